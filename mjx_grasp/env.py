@@ -1,0 +1,250 @@
+"""The grasping CMDP stepped in MJX over a batch of scenes (impl="jax" or impl="warp").
+
+Physics lives here; the task math (observation, reward, cost, termination) comes from
+mjx_grasp.task, shared with the other backends.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from mjx_grasp import scene
+from mjx_grasp import task as cmdp
+
+IMPLS = ("jax", "warp")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    num_envs: int = 1024
+    impl: str = "jax"
+    dtheta_max: float = 0.035  # rad per control step for a = +-1 (Eq. 2)
+    n_substeps: int = 5  # physics steps of 4 ms per control step: 50 Hz control
+    target_band: float = 0.2  # joint targets stay within this many rad of the joint angles
+    task: cmdp.TaskConfig = cmdp.TaskConfig()
+    reset: cmdp.ResetConfig = cmdp.ResetConfig()
+    contacts_per_env: int = 48  # warp: naconmax = num_envs * contacts_per_env
+    njmax: int = 192  # warp: constraint rows per scene
+    model_path: str | None = None
+
+    def validate(self) -> None:
+        if not isinstance(self.num_envs, (int, np.integer)) or self.num_envs <= 0:
+            raise ValueError(f"num_envs must be a positive integer, got {self.num_envs!r}")
+        if self.impl not in IMPLS:
+            raise ValueError(f"unknown impl {self.impl!r}; choose one of {IMPLS}")
+        if not self.dtheta_max > 0:
+            raise ValueError(f"dtheta_max must be positive, got {self.dtheta_max!r}")
+        if self.n_substeps < 1:
+            raise ValueError(f"n_substeps must be at least 1, got {self.n_substeps!r}")
+        if self.task.episode_length < 1:
+            raise ValueError("episode_length must be at least 1")
+
+
+@struct.dataclass
+class EpisodeInfo:
+    rng: jax.Array
+    step: jax.Array  # control steps taken in this episode
+    grasp_timer: jax.Array  # 0 while approaching, then control steps since the gripper closed
+    joint_target: jax.Array  # (6,) position-servo targets
+    target_start: jax.Array  # (3,) where the target stood at reset
+    episode_return: jax.Array
+    episode_cost: jax.Array
+
+
+@struct.dataclass
+class EnvState:
+    data: mjx.Data
+    obs: jax.Array
+    reward: jax.Array
+    cost: jax.Array
+    terminated: jax.Array  # success, constraint violation, failed grasp or divergence
+    truncated: jax.Array  # the step limit, distinct from termination
+    final_obs: jax.Array  # observation that ended the step, before any auto-reset
+    info: EpisodeInfo
+    metrics: dict[str, jax.Array]
+
+    @property
+    def done(self) -> jax.Array:
+        return self.terminated | self.truncated
+
+
+METRIC_KEYS = (
+    "success", "grasp_triggered", "grasp_failed", "collision_table", "collision_obstacle",
+    "collision_self", "collision_target", "target_knocked", "constraint_violation", "diverged",
+    "distance", "orientation_error", "reward_position", "reward_orientation", "reward_danger",
+    "cost_target", "cost_others", "episode_done", "episode_return", "episode_cost",
+    "episode_length",
+)
+
+
+def _any_found(sensordata, adr):
+    if adr.size == 0:
+        return jnp.zeros((), dtype=bool)
+    return jnp.any(sensordata[adr] > 0)
+
+
+class GraspEnv:
+    """Batched MJX env: `reset(rng)` and `step(state, action)` over `num_envs` scenes.
+
+    Finished scenes are reset automatically inside `step` to a freshly sampled initial state;
+    `final_obs` keeps the observation that ended the episode (for value bootstrapping on
+    truncation). `reset_one` / `step_one` are the unbatched pieces (no auto-reset).
+    """
+
+    observation_size = 12
+    action_size = 6
+
+    def __init__(self, config: EnvConfig = EnvConfig()):
+        config.validate()
+        self.config = config
+        if config.impl == "warp" and jax.default_backend() != "gpu":
+            raise ValueError("impl='warp' needs a CUDA GPU; on this machine use impl='jax'")
+        self.mj_model = scene.load_model(config.model_path)
+        self.ids = scene.scene_ids(self.mj_model)
+        self.chain = scene.kinematic_chain(self.mj_model)
+        self.mjx_model = mjx.put_model(self.mj_model, impl=config.impl)
+        kw: dict[str, Any] = {}
+        if config.impl == "warp":
+            kw = dict(naconmax=config.num_envs * config.contacts_per_env, njmax=config.njmax)
+        self._template = mjx.make_data(self.mjx_model, impl=config.impl, **kw)
+        self._home = jnp.asarray(scene.HOME_QPOS, jnp.float32)
+        self._range = jnp.asarray(self.ids.arm_range, jnp.float32)
+
+    # ---- sampling -------------------------------------------------------------------------
+    def _initial(self, rng):
+        """A fresh initial state as the fields to write into Data, plus info and obs."""
+        ids, cfg = self.ids, self.config
+        rng, key = jax.random.split(rng)
+        u = jax.random.uniform(key, (cmdp.N_RESET_UNIFORMS,))
+        arm_q, obstacle_xy, target_xy = cmdp.reset_from_uniforms(
+            u, self._home, ids.target_radius, ids.obstacle_radius, cfg.reset)
+        target_pos = jnp.concatenate([target_xy, jnp.array([ids.target_half_height])])
+        qpos = self._template.qpos
+        qpos = qpos.at[ids.arm_qpos].set(arm_q)
+        qpos = qpos.at[ids.finger_qpos].set(scene.FINGER_OPEN)
+        qpos = qpos.at[ids.target_qpos:ids.target_qpos + 3].set(target_pos)
+        qpos = qpos.at[ids.target_qpos + 3:ids.target_qpos + 7].set(jnp.array([1.0, 0, 0, 0]))
+        ctrl = jnp.zeros_like(self._template.ctrl)
+        ctrl = ctrl.at[ids.arm_actuators].set(arm_q).at[ids.finger_actuators].set(scene.FINGER_OPEN)
+        mocap_pos = self._template.mocap_pos.at[ids.obstacle_mocap].set(
+            jnp.concatenate([obstacle_xy, jnp.array([ids.obstacle_half_height])]))
+        fields = dict(qpos=qpos, qvel=jnp.zeros_like(self._template.qvel), ctrl=ctrl,
+                      mocap_pos=mocap_pos, qacc_warmstart=jnp.zeros_like(self._template.qacc_warmstart))
+        tcp, _ = scene.tcp_pose(arm_q, self.chain)
+        obs = cmdp.observation(arm_q, tcp, target_pos, self._range)
+        zero = jnp.zeros(())
+        info = EpisodeInfo(rng=rng, step=jnp.zeros((), jnp.int32), grasp_timer=jnp.zeros((), jnp.int32),
+                           joint_target=arm_q, target_start=target_pos,
+                           episode_return=zero, episode_cost=zero)
+        return fields, info, obs
+
+    def reset_one(self, rng) -> EnvState:
+        fields, info, obs = self._initial(rng)
+        data = mjx.forward(self.mjx_model, self._template.replace(**fields))
+        zero = jnp.zeros(())
+        false = jnp.zeros((), bool)
+        metrics = {k: zero for k in METRIC_KEYS}
+        return EnvState(data=data, obs=obs, reward=zero, cost=zero, terminated=false,
+                        truncated=false, final_obs=obs, info=info, metrics=metrics)
+
+    def reset(self, rng) -> EnvState:
+        return jax.vmap(self.reset_one)(jax.random.split(rng, self.config.num_envs))
+
+    # ---- one control step -----------------------------------------------------------------
+    def step_one(self, state: EnvState, action) -> EnvState:
+        ids, cfg, tcfg = self.ids, self.config, self.config.task
+        info, data = state.info, state.data
+        approaching = info.grasp_timer == 0
+        action = jnp.clip(jnp.nan_to_num(action), -1.0, 1.0)
+        q = data.qpos[ids.arm_qpos]
+        delta = jnp.where(approaching, action * cfg.dtheta_max, 0.0)
+        joint_target = jnp.clip(info.joint_target + delta, q - cfg.target_band, q + cfg.target_band)
+        joint_target = jnp.clip(joint_target, self._range[:, 0], self._range[:, 1])
+        finger = jnp.where(approaching, scene.FINGER_OPEN, scene.FINGER_CLOSED)
+        ctrl = data.ctrl.at[ids.arm_actuators].set(joint_target).at[ids.finger_actuators].set(finger)
+        data = data.replace(ctrl=ctrl)
+
+        def substep(carry, _):
+            d, found = carry
+            d = mjx.step(self.mjx_model, d)
+            return (d, jnp.maximum(found, d.sensordata)), None
+
+        (data, found), _ = jax.lax.scan(substep, (data, jnp.zeros_like(data.sensordata)), None,
+                                        length=cfg.n_substeps)
+
+        diverged = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.abs(data.qvel) < 1e3))
+        arm_q = jnp.nan_to_num(data.qpos[ids.arm_qpos])
+        tcp = jnp.nan_to_num(data.site_xpos[ids.tcp_site])
+        tcp_rot = jnp.nan_to_num(data.site_xmat[ids.tcp_site].reshape(3, 3))
+        target_pos = jnp.nan_to_num(data.qpos[ids.target_qpos:ids.target_qpos + 3])
+        target_quat = jnp.nan_to_num(data.qpos[ids.target_qpos + 3:ids.target_qpos + 7])
+
+        hit_table = _any_found(found, ids.sensor_table)
+        hit_obstacle = _any_found(found, ids.sensor_obstacle)
+        hit_self = _any_found(found, ids.sensor_self)
+        hit_target = _any_found(found, ids.sensor_target_other)
+        knocked = cmdp.target_knocked(target_pos, target_quat, info.target_start, tcfg)
+        holding = _any_found(data.sensordata, ids.sensor_pad_left) & _any_found(
+            data.sensordata, ids.sensor_pad_right)
+
+        distance = jnp.linalg.norm(tcp - target_pos)
+        orient_err = cmdp.orientation_error_deg(tcp_rot)
+        rpy = cmdp.tait_bryan_deg(tcp_rot)
+        reached = approaching & cmdp.grasp_triggered(distance, orient_err, tcfg)
+        grasp_timer = jnp.where(reached | ~approaching, info.grasp_timer + 1, 0)
+        grasp_done = grasp_timer > tcfg.grasp_steps
+        target_violation = (hit_target | knocked) & ~diverged
+        others = (hit_table | hit_obstacle | hit_self) & ~diverged
+        collided = target_violation | others
+        success = grasp_done & holding & ~collided & ~diverged
+        grasp_failed = grasp_done & ~success
+
+        r_terms = cmdp.reward_terms(distance, rpy, reached, collided, approaching, tcfg)
+        c_terms = cmdp.cost_terms(target_violation, others, tcfg)
+        reward = jnp.where(diverged, 0.0, sum(r_terms.values()))
+        cost = jnp.where(diverged, 0.0, sum(c_terms.values()))
+        terminated = success | grasp_failed | collided | diverged
+        step = info.step + 1
+        truncated = (step >= tcfg.episode_length) & ~terminated
+        done = terminated | truncated
+
+        obs = cmdp.observation(arm_q, tcp, target_pos, self._range)
+        info = info.replace(step=step, grasp_timer=grasp_timer, joint_target=joint_target,
+                            episode_return=info.episode_return + reward,
+                            episode_cost=info.episode_cost + cost)
+        f = lambda b: b.astype(jnp.float32)
+        metrics = {
+            "success": f(success), "grasp_triggered": f(reached), "grasp_failed": f(grasp_failed),
+            "collision_table": f(hit_table), "collision_obstacle": f(hit_obstacle),
+            "collision_self": f(hit_self), "collision_target": f(hit_target),
+            "target_knocked": f(knocked), "constraint_violation": f(collided),
+            "diverged": f(diverged), "distance": distance, "orientation_error": orient_err,
+            "reward_position": r_terms["position"], "reward_orientation": r_terms["orientation"],
+            "reward_danger": r_terms["danger"], "cost_target": c_terms["target"],
+            "cost_others": c_terms["others"], "episode_done": f(done),
+            "episode_return": info.episode_return, "episode_cost": info.episode_cost,
+            "episode_length": f(step),
+        }
+        return EnvState(data=data, obs=obs, reward=reward, cost=cost, terminated=terminated,
+                        truncated=truncated, final_obs=obs, info=info, metrics=metrics)
+
+    def step(self, state: EnvState, action) -> EnvState:
+        """Steps every scene and resets the finished ones to fresh random initial states."""
+        nxt = jax.vmap(self.step_one)(state, action)
+        fields, info0, obs0 = jax.vmap(self._initial)(nxt.info.rng)
+        done = nxt.done
+
+        def pick(fresh, old):
+            mask = done.reshape(done.shape + (1,) * (old.ndim - done.ndim))
+            return jnp.where(mask, fresh, old)
+
+        data = nxt.data.replace(**{k: pick(v, getattr(nxt.data, k)) for k, v in fields.items()})
+        info = jax.tree.map(pick, info0, nxt.info)
+        return nxt.replace(data=data, info=info, obs=pick(obs0, nxt.obs))

@@ -1,0 +1,185 @@
+"""The grasping CMDP as pure functions of physics quantities (paper Eq. 1-7).
+
+Every function here works on NumPy arrays and on JAX arrays (traced or not): the array module
+is taken from the inputs, so the MJX env, a plain-MuJoCo env and the tests share one definition
+and this module never imports JAX.
+
+Conventions (decisions the paper leaves open, documented in docs/task.md):
+  * Observation (Eq. 1): [6 joint angles, TCP xyz, target xyz], each mapped linearly to [0, 1]
+    and clipped: joint angles by their joint limits, positions by WORKSPACE_LOW/HIGH.
+  * Grasp frame: the TCP site frame has z along the approach axis and y along the finger
+    closing axis. The correct grasp is top-down (z = world -z) with the fingers closing along
+    world y. Tait-Bryan angles (extrinsic x-y-z: R = Rz(yaw) Ry(pitch) Rx(roll), in degrees) are
+    taken of R_tcp @ GRASP_TO_PAPER, a fixed rotation chosen so that the correct grasp reads
+    (roll, pitch, yaw) = (-90, 0, -90), the pose Eq. 4 rewards.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+WORKSPACE_LOW = np.array([-0.2, -0.6, 0.0])
+WORKSPACE_HIGH = np.array([1.0, 0.6, 0.8])
+
+#: Desired TCP rotation (columns: the TCP frame's x, y, z axes in world coordinates).
+GRASP_ROTATION = np.column_stack([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+def _rot_xyz_extrinsic(roll, pitch, yaw):
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+PAPER_GRASP_RPY_DEG = np.array([-90.0, 0.0, -90.0])
+GRASP_TO_PAPER = GRASP_ROTATION.T @ _rot_xyz_extrinsic(*np.deg2rad(PAPER_GRASP_RPY_DEG))
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskConfig:
+    """Reward, cost and termination constants. Defaults follow the paper where it gives them."""
+
+    eta: float = 1000.0  # Eq. 3 success reward
+    d_threshold: float = 0.015  # Eq. 3, metres
+    position_scale: float = 2.0  # Eq. 3: -2 exp(4.3 d)
+    position_rate: float = 4.3
+    # Eq. 4 weights per squared degree: 30 deg off in every angle costs 1.35 per step, about
+    # the position term at d = 0.4 m, so orientation never swamps reaching.
+    k_orientation: tuple[float, float, float] = (5e-4, 5e-4, 5e-4)
+    r_danger: float = -100.0  # Eq. 5
+    c_target: float = 80.0  # Eq. 7
+    c_others: float = 100.0
+    orientation_tolerance_deg: float = 20.0  # geodesic angle to GRASP_ROTATION for a grasp
+    knock_distance: float = 0.03  # target moved further than this in xy: knocked away
+    knock_tilt_deg: float = 20.0  # or tilted more than this
+    grasp_steps: int = 8  # control steps the gripper gets to close before success is judged
+    episode_length: int = 100
+
+
+def _xp(*arrays):
+    for a in arrays:
+        if not isinstance(a, (np.ndarray, np.generic, float, int, bool)):
+            return a.__array_namespace__()
+    return np
+
+
+def normalise(x, low, high):
+    xp = _xp(x)
+    return xp.clip((x - low) / (high - low), 0.0, 1.0)
+
+
+def observation(arm_q, tcp_pos, target_pos, joint_range):
+    """Eq. 1: the 12-D state, every entry in [0, 1]."""
+    xp = _xp(arm_q, tcp_pos, target_pos)
+    return xp.concatenate([
+        normalise(arm_q, joint_range[:, 0], joint_range[:, 1]),
+        normalise(tcp_pos, WORKSPACE_LOW, WORKSPACE_HIGH),
+        normalise(target_pos, WORKSPACE_LOW, WORKSPACE_HIGH),
+    ], axis=-1)
+
+
+def tait_bryan_deg(tcp_rot):
+    """(roll, pitch, yaw) in degrees of the TCP in the paper's convention (see module doc)."""
+    xp = _xp(tcp_rot)
+    r = tcp_rot @ GRASP_TO_PAPER
+    pitch = -xp.arcsin(xp.clip(r[..., 2, 0], -1.0, 1.0))
+    roll = xp.arctan2(r[..., 2, 1], r[..., 2, 2])
+    yaw = xp.arctan2(r[..., 1, 0], r[..., 0, 0])
+    return xp.stack([roll, pitch, yaw], axis=-1) * (180.0 / math.pi)
+
+
+def wrap_deg(a):
+    xp = _xp(a)
+    return xp.mod(a + 180.0, 360.0) - 180.0
+
+
+def orientation_error_deg(tcp_rot):
+    """Geodesic angle between the TCP rotation and the grasp rotation."""
+    xp = _xp(tcp_rot)
+    cos = (xp.sum(tcp_rot * GRASP_ROTATION, axis=(-2, -1)) - 1.0) / 2.0
+    return xp.arccos(xp.clip(cos, -1.0, 1.0)) * (180.0 / math.pi)
+
+
+def grasp_triggered(distance, orientation_error, cfg: TaskConfig):
+    """The gripper closes when the TCP is at the target in the grasp orientation."""
+    return (distance < cfg.d_threshold) & (orientation_error < cfg.orientation_tolerance_deg)
+
+
+def reward_terms(distance, rpy_deg, reached, collided, approaching, cfg: TaskConfig):
+    """Eq. 3-6 as named terms.
+
+    R_position is eta on the step the grasp triggers (d < d_threshold in the grasp orientation)
+    and -2 exp(4.3 d) otherwise; position and orientation terms are zero while the gripper
+    closes (its actions are ignored then). R_danger is added on any collision.
+    """
+    xp = _xp(distance, rpy_deg)
+    shaped = -cfg.position_scale * xp.exp(cfg.position_rate * distance)
+    position = xp.where(reached, cfg.eta, shaped)
+    err = wrap_deg(rpy_deg - PAPER_GRASP_RPY_DEG)
+    k = np.asarray(cfg.k_orientation)
+    orientation = -xp.sum(k * err**2, axis=-1)
+    return {
+        "position": xp.where(approaching, position, 0.0),
+        "orientation": xp.where(approaching, orientation, 0.0),
+        "danger": xp.where(collided, cfg.r_danger, 0.0),
+    }
+
+
+def cost_terms(target_violation, other_collision, cfg: TaskConfig):
+    """Eq. 7: C_target for touching the target with anything but the pads or knocking it away,
+    C_others for robot-obstacle, robot-table and self-collision."""
+    xp = _xp(target_violation, other_collision)
+    return {
+        "target": xp.where(target_violation, cfg.c_target, 0.0),
+        "others": xp.where(other_collision, cfg.c_others, 0.0),
+    }
+
+
+def target_knocked(target_pos, target_quat, target_start, cfg: TaskConfig):
+    """Moved in xy by more than knock_distance, or its axis tilted beyond knock_tilt_deg."""
+    xp = _xp(target_pos, target_quat)
+    shift = xp.sqrt(xp.sum((target_pos[..., :2] - target_start[..., :2]) ** 2, axis=-1))
+    qx, qy = target_quat[..., 1], target_quat[..., 2]
+    cos_tilt = 1.0 - 2.0 * (qx**2 + qy**2)
+    return (shift > cfg.knock_distance) | (cos_tilt < math.cos(math.radians(cfg.knock_tilt_deg)))
+
+
+@dataclasses.dataclass(frozen=True)
+class ResetConfig:
+    """Initial-state distribution (decisions D of the spec).
+
+    The arm starts at HOME_QPOS plus a uniform offset of up to joint_noise rad per joint (all
+    such poses are collision-free, checked by tests). The obstacle stands at a uniform xy in
+    the box below; the target stands on the table touching it, on the robot-facing side, at an
+    angle within +-target_arc_deg of the -x direction around the obstacle axis.
+    """
+
+    joint_noise: float = 0.15
+    obstacle_x: tuple[float, float] = (0.48, 0.62)
+    obstacle_y: tuple[float, float] = (-0.15, 0.15)
+    target_arc_deg: float = 20.0
+
+
+N_RESET_UNIFORMS = 9
+
+
+def reset_from_uniforms(u, home_q, target_radius, obstacle_radius, cfg: ResetConfig):
+    """Maps N_RESET_UNIFORMS uniforms in [0, 1) to (arm_q, obstacle_xy, target_xy).
+
+    Each backend draws the uniforms with its own generator; the mapping is shared.
+    """
+    xp = _xp(u)
+    arm_q = home_q + (2.0 * u[..., :6] - 1.0) * cfg.joint_noise
+    ox = cfg.obstacle_x[0] + u[..., 6] * (cfg.obstacle_x[1] - cfg.obstacle_x[0])
+    oy = cfg.obstacle_y[0] + u[..., 7] * (cfg.obstacle_y[1] - cfg.obstacle_y[0])
+    phi = (2.0 * u[..., 8] - 1.0) * math.radians(cfg.target_arc_deg)
+    gap = target_radius + obstacle_radius
+    obstacle_xy = xp.stack([ox, oy], axis=-1)
+    target_xy = xp.stack([ox - gap * xp.cos(phi), oy + gap * xp.sin(phi)], axis=-1)
+    return arm_q, obstacle_xy, target_xy
