@@ -6,7 +6,6 @@ mjx_grasp.task, shared with the other backends.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import jax
@@ -17,34 +16,7 @@ from mujoco import mjx
 
 from mjx_grasp import scene
 from mjx_grasp import task as cmdp
-
-IMPLS = ("jax", "warp")
-
-
-@dataclasses.dataclass(frozen=True)
-class EnvConfig:
-    num_envs: int = 1024
-    impl: str = "jax"
-    dtheta_max: float = 0.035  # rad per control step for a = +-1 (Eq. 2)
-    n_substeps: int = 5  # physics steps of 4 ms per control step: 50 Hz control
-    target_band: float = 0.2  # joint targets stay within this many rad of the joint angles
-    task: cmdp.TaskConfig = cmdp.TaskConfig()
-    reset: cmdp.ResetConfig = cmdp.ResetConfig()
-    contacts_per_env: int = 48  # warp: naconmax = num_envs * contacts_per_env
-    njmax: int = 192  # warp: constraint rows per scene
-    model_path: str | None = None
-
-    def validate(self) -> None:
-        if not isinstance(self.num_envs, (int, np.integer)) or self.num_envs <= 0:
-            raise ValueError(f"num_envs must be a positive integer, got {self.num_envs!r}")
-        if self.impl not in IMPLS:
-            raise ValueError(f"unknown impl {self.impl!r}; choose one of {IMPLS}")
-        if not self.dtheta_max > 0:
-            raise ValueError(f"dtheta_max must be positive, got {self.dtheta_max!r}")
-        if self.n_substeps < 1:
-            raise ValueError(f"n_substeps must be at least 1, got {self.n_substeps!r}")
-        if self.task.episode_length < 1:
-            raise ValueError("episode_length must be at least 1")
+from mjx_grasp.config import IMPLS, METRIC_KEYS, EnvConfig  # noqa: F401  (re-exported)
 
 
 @struct.dataclass
@@ -73,15 +45,6 @@ class EnvState:
     @property
     def done(self) -> jax.Array:
         return self.terminated | self.truncated
-
-
-METRIC_KEYS = (
-    "success", "grasp_triggered", "grasp_failed", "collision_table", "collision_obstacle",
-    "collision_self", "collision_target", "target_knocked", "constraint_violation", "diverged",
-    "distance", "orientation_error", "reward_position", "reward_orientation", "reward_danger",
-    "cost_target", "cost_others", "episode_done", "episode_return", "episode_cost",
-    "episode_length",
-)
 
 
 def _any_found(sensordata, adr):
