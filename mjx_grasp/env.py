@@ -169,8 +169,10 @@ class GraspEnv:
         success = grasp_done & holding & ~collided & ~diverged
         grasp_failed = grasp_done & ~success
 
-        r_terms = cmdp.reward_terms(distance, rpy, reached, collided, approaching, tcfg)
-        c_terms = cmdp.cost_terms(target_violation, others, tcfg)
+        # strong float32: weak-typed outputs would make the next jitted step retrace
+        strong = lambda terms: {k: v.astype(jnp.float32) for k, v in terms.items()}
+        r_terms = strong(cmdp.reward_terms(distance, rpy, reached, collided, approaching, tcfg))
+        c_terms = strong(cmdp.cost_terms(target_violation, others, tcfg))
         reward = jnp.where(diverged, 0.0, sum(r_terms.values()))
         cost = jnp.where(diverged, 0.0, sum(c_terms.values()))
         terminated = success | grasp_failed | collided | diverged
