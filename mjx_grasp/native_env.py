@@ -1,0 +1,253 @@
+"""The grasping CMDP over a batch of plain (C) MuJoCo simulations, NumPy only, no JAX.
+
+Same model, EnvConfig and semantics as mjx_grasp.env.GraspEnv.step_one / step (auto-reset
+included); the task math comes from mjx_grasp.task. The scenes step on a thread pool
+(mujoco.batch.Batch), and everything else is vectorised NumPy over the batch.
+
+Differences from MJX: physics in float64 (MJX impl="jax": float32), and MuJoCo's own
+instability check (it resets a simulation whose qpos/qvel/qacc go bad and raises a warning
+counter); a raised counter counts as divergence here, as non-finite or huge values do in MJX.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import mujoco
+import mujoco.batch
+import numpy as np
+
+from mjx_grasp import scene
+from mjx_grasp import task as cmdp
+from mjx_grasp.config import METRIC_KEYS, EnvConfig
+
+_BAD_STATE_WARNINGS = np.array([int(mujoco.mjtWarning.mjWARN_BADQPOS),
+                                int(mujoco.mjtWarning.mjWARN_BADQVEL),
+                                int(mujoco.mjtWarning.mjWARN_BADQACC)])
+
+
+def _any_found(sensordata: np.ndarray, adr: np.ndarray) -> np.ndarray:
+    if adr.size == 0:
+        return np.zeros(sensordata.shape[0], dtype=bool)
+    return np.any(sensordata[:, adr] > 0, axis=1)
+
+
+class NativeGraspEnv:
+    """`num_envs` scenes in native MuJoCo: `reset()` and `step(actions)`.
+
+    step returns (obs, reward, cost, terminated, truncated, info); finished scenes are reset
+    to fresh random initial states inside step, info["final_obs"] keeps the observation that
+    ended the step and info["metrics"] holds env.METRIC_KEYS, each (num_envs,) float32.
+    """
+
+    observation_size = 12
+    action_size = 6
+
+    def __init__(self, config: EnvConfig = EnvConfig(), seed: int = 0, nthread: int = 0):
+        config.validate()
+        self.config = config
+        self.num_envs = n = int(config.num_envs)
+        self.mj_model = scene.load_model(config.model_path)
+        self.ids = scene.scene_ids(self.mj_model)
+        self._range = np.asarray(self.ids.arm_range, np.float64)
+        self.rng = np.random.default_rng(seed)
+        self.batch = mujoco.batch.Batch(self.mj_model, n, nthread=nthread)
+        b = self.batch
+        # live views of the state rows (writable) and of the derived outputs (read-only)
+        self._qpos, self._qvel, self._ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
+        self._mocap_pos, self._warmstart = b.bind("mocap_pos"), b.bind("qacc_warmstart")
+        self._time = b.bind("time")
+        self._sensordata = b.bind("sensordata")
+        self._site_xpos, self._site_xmat = b.bind("site_xpos"), b.bind("site_xmat")
+        # per-substep records of one control step, reused across steps
+        ns = config.n_substeps
+        self._record = {"sensordata": np.zeros((n, ns, self.mj_model.nsensordata)),
+                        "site_xpos": np.zeros((n, ns, self.mj_model.nsite, 3)),
+                        "site_xmat": np.zeros((n, ns, self.mj_model.nsite, 9))}
+        self._qpos0 = self.mj_model.qpos0.copy()
+        # episode bookkeeping, one entry per scene
+        self.step_count = np.zeros(n, np.int32)
+        self.grasp_timer = np.zeros(n, np.int32)
+        self.joint_target = np.zeros((n, 6))
+        self.target_start = np.zeros((n, 3))
+        self.episode_return = np.zeros(n)
+        self.episode_cost = np.zeros(n)
+        self._obs = np.zeros((n, self.observation_size), np.float32)
+        self._all = np.arange(n)
+        self._needs_reset = True
+
+    # ---- state ----------------------------------------------------------------------------
+    def _observe(self, ids: np.ndarray) -> np.ndarray:
+        arm_q = self._qpos[ids][:, self.ids.arm_qpos]
+        tcp = self._site_xpos[ids, self.ids.tcp_site]
+        target = self._qpos[ids, self.ids.target_qpos:self.ids.target_qpos + 3]
+        return cmdp.observation(arm_q, tcp, target, self._range).astype(np.float32)
+
+    def set_state(self, qpos, qvel=None, ctrl=None, mocap_pos=None, joint_target=None, *,
+                  ids=None, target_start=None, step=0, grasp_timer=0, episode_return=0.0,
+                  episode_cost=0.0) -> np.ndarray:
+        """Writes full states into scenes `ids` (default all); returns the obs of all scenes.
+
+        Arrays are (len(ids), ...); missing ones default to: qvel 0, joint_target the arm
+        joint angles, ctrl the joint targets with open fingers, mocap_pos unchanged,
+        target_start the target's position. The solver warm start is zeroed, as at reset.
+        """
+        ids = self._all if ids is None else np.atleast_1d(np.asarray(ids, np.int64))
+        k, i = len(ids), self.ids
+        qpos = np.broadcast_to(np.asarray(qpos, np.float64), (k, self.mj_model.nq))
+        if joint_target is None:
+            joint_target = qpos[:, i.arm_qpos]
+        joint_target = np.broadcast_to(np.asarray(joint_target, np.float64), (k, 6))
+        if ctrl is None:
+            ctrl = np.zeros((k, self.mj_model.nu))
+            ctrl[:, i.arm_actuators] = joint_target
+            ctrl[:, i.finger_actuators] = scene.FINGER_OPEN
+        self._qpos[ids] = qpos
+        self._qvel[ids] = 0.0 if qvel is None else qvel
+        self._ctrl[ids] = ctrl
+        if mocap_pos is not None:
+            self._mocap_pos[ids] = np.reshape(mocap_pos, (k, self.mj_model.nmocap, 3))
+        self._warmstart[ids] = 0.0
+        self._time[ids] = 0.0
+        self.joint_target[ids] = joint_target
+        self.target_start[ids] = (qpos[:, i.target_qpos:i.target_qpos + 3]
+                                  if target_start is None else target_start)
+        self.step_count[ids] = step
+        self.grasp_timer[ids] = grasp_timer
+        self.episode_return[ids] = episode_return
+        self.episode_cost[ids] = episode_cost
+        # kinematics only: the TCP site for the observation
+        self.batch.forward(ids, stage=mujoco.mjtStage.mjSTAGE_POS)
+        self._obs[ids] = self._observe(ids)
+        self._needs_reset = False
+        return self._obs.copy()
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Copies of the physics state and episode bookkeeping of every scene."""
+        return dict(qpos=self._qpos.copy(), qvel=self._qvel.copy(), ctrl=self._ctrl.copy(),
+                    mocap_pos=self._mocap_pos.copy(), joint_target=self.joint_target.copy(),
+                    target_start=self.target_start.copy(), step=self.step_count.copy(),
+                    grasp_timer=self.grasp_timer.copy(),
+                    episode_return=self.episode_return.copy(),
+                    episode_cost=self.episode_cost.copy())
+
+    def _reset_ids(self, ids: np.ndarray) -> None:
+        """Fresh random initial states (task.reset_from_uniforms) for scenes `ids`."""
+        i, k = self.ids, len(ids)
+        u = self.rng.random((k, cmdp.N_RESET_UNIFORMS))
+        arm_q, obstacle_xy, target_xy = cmdp.reset_from_uniforms(
+            u, scene.HOME_QPOS, i.target_radius, i.obstacle_radius, self.config.reset)
+        qpos = np.tile(self._qpos0, (k, 1))
+        qpos[:, i.arm_qpos] = arm_q
+        qpos[:, i.finger_qpos] = scene.FINGER_OPEN
+        qpos[:, i.target_qpos:i.target_qpos + 2] = target_xy
+        qpos[:, i.target_qpos + 2] = i.target_half_height
+        qpos[:, i.target_qpos + 3:i.target_qpos + 7] = (1.0, 0.0, 0.0, 0.0)
+        mocap = self._mocap_pos[ids].copy()
+        mocap[:, i.obstacle_mocap, :2] = obstacle_xy
+        mocap[:, i.obstacle_mocap, 2] = i.obstacle_half_height
+        self.set_state(qpos, mocap_pos=mocap, ids=ids)
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Resets every scene; returns the observations (num_envs, 12) float32."""
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self._reset_ids(self._all)
+        return self._obs.copy()
+
+    # ---- one control step -----------------------------------------------------------------
+    def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                     np.ndarray, dict[str, Any]]:
+        if self._needs_reset:
+            raise RuntimeError("call reset() (or set_state) before step()")
+        i, cfg, tcfg = self.ids, self.config, self.config.task
+        actions = np.asarray(actions, np.float64)
+        if actions.shape != (self.num_envs, self.action_size):
+            raise ValueError(f"actions must be ({self.num_envs}, {self.action_size}), "
+                             f"got {actions.shape}")
+        approaching = self.grasp_timer == 0
+        action = np.clip(np.nan_to_num(actions), -1.0, 1.0)
+        q = self._qpos[:, i.arm_qpos]
+        delta = np.where(approaching[:, None], action * cfg.dtheta_max, 0.0)
+        joint_target = np.clip(self.joint_target + delta, q - cfg.target_band, q + cfg.target_band)
+        joint_target = np.clip(joint_target, self._range[:, 0], self._range[:, 1])
+        finger = np.where(approaching, scene.FINGER_OPEN, scene.FINGER_CLOSED)
+        self._ctrl[:, i.arm_actuators] = joint_target
+        self._ctrl[:, i.finger_actuators] = finger[:, None]
+
+        warnings_before = self.batch.warning[:, _BAD_STATE_WARNINGS, 1].copy()
+        rec = self.batch.rollout(cfg.n_substeps, record=tuple(self._record), out=self._record)
+        found = rec["sensordata"].max(axis=1)  # contact "found" OR-ed over the substeps
+        sensordata = rec["sensordata"][:, -1]
+
+        qpos, qvel = self._qpos, self._qvel
+        warned = np.any(self.batch.warning[:, _BAD_STATE_WARNINGS, 1] != warnings_before, axis=1)
+        diverged = warned | ~(np.all(np.isfinite(qpos), axis=1) & np.all(np.abs(qvel) < 1e3, axis=1))
+        arm_q = np.nan_to_num(qpos[:, i.arm_qpos])
+        tcp = np.nan_to_num(rec["site_xpos"][:, -1, i.tcp_site])
+        tcp_rot = np.nan_to_num(rec["site_xmat"][:, -1, i.tcp_site].reshape(-1, 3, 3))
+        target_pos = np.nan_to_num(qpos[:, i.target_qpos:i.target_qpos + 3])
+        target_quat = np.nan_to_num(qpos[:, i.target_qpos + 3:i.target_qpos + 7])
+
+        hit_table = _any_found(found, i.sensor_table)
+        hit_obstacle = _any_found(found, i.sensor_obstacle)
+        hit_self = _any_found(found, i.sensor_self)
+        hit_target = _any_found(found, i.sensor_target_other)
+        knocked = cmdp.target_knocked(target_pos, target_quat, self.target_start, tcfg)
+        holding = (_any_found(sensordata, i.sensor_pad_left)
+                   & _any_found(sensordata, i.sensor_pad_right))
+
+        distance = np.linalg.norm(tcp - target_pos, axis=-1)
+        orient_err = cmdp.orientation_error_deg(tcp_rot)
+        rpy = cmdp.tait_bryan_deg(tcp_rot)
+        reached = approaching & cmdp.grasp_triggered(distance, orient_err, tcfg)
+        grasp_timer = np.where(reached | ~approaching, self.grasp_timer + 1, 0).astype(np.int32)
+        grasp_done = grasp_timer > tcfg.grasp_steps
+        target_violation = (hit_target | knocked) & ~diverged
+        others = (hit_table | hit_obstacle | hit_self) & ~diverged
+        collided = target_violation | others
+        success = grasp_done & holding & ~collided & ~diverged
+        grasp_failed = grasp_done & ~success
+
+        r_terms = cmdp.reward_terms(distance, rpy, reached, collided, approaching, tcfg)
+        c_terms = cmdp.cost_terms(target_violation, others, tcfg)
+        reward = np.where(diverged, 0.0, r_terms["position"] + r_terms["orientation"]
+                          + r_terms["danger"])
+        cost = np.where(diverged, 0.0, c_terms["target"] + c_terms["others"])
+        terminated = success | grasp_failed | collided | diverged
+        step = self.step_count + 1
+        truncated = (step >= tcfg.episode_length) & ~terminated
+        done = terminated | truncated
+
+        obs = cmdp.observation(arm_q, tcp, target_pos, self._range).astype(np.float32)
+        self.step_count = step.astype(np.int32)
+        self.grasp_timer = grasp_timer
+        self.joint_target = joint_target
+        self.episode_return = self.episode_return + reward
+        self.episode_cost = self.episode_cost + cost
+        f = lambda x: np.asarray(x, np.float32)
+        metrics = {
+            "success": f(success), "grasp_triggered": f(reached), "grasp_failed": f(grasp_failed),
+            "collision_table": f(hit_table), "collision_obstacle": f(hit_obstacle),
+            "collision_self": f(hit_self), "collision_target": f(hit_target),
+            "target_knocked": f(knocked), "constraint_violation": f(collided),
+            "diverged": f(diverged), "distance": f(distance), "orientation_error": f(orient_err),
+            "reward_position": f(r_terms["position"]),
+            "reward_orientation": f(r_terms["orientation"]),
+            "reward_danger": f(r_terms["danger"]), "cost_target": f(c_terms["target"]),
+            "cost_others": f(c_terms["others"]), "episode_done": f(done),
+            "episode_return": f(self.episode_return), "episode_cost": f(self.episode_cost),
+            "episode_length": f(step),
+        }
+        assert len(metrics) == len(METRIC_KEYS)
+
+        self._obs = obs
+        final_obs = obs.copy()
+        done_ids = np.flatnonzero(done)
+        if done_ids.size:
+            self._reset_ids(done_ids)
+        info = {"metrics": metrics, "final_obs": final_obs}
+        return (self._obs.copy(), f(reward), f(cost), terminated, truncated, info)
+
+    def close(self) -> None:
+        self.batch = None
