@@ -1,0 +1,76 @@
+"""Shared, session-scoped env fixtures: MJX compiles slowly on CPU, so every test reuses one
+GraspEnv (2 scenes, impl="jax") and one jitted reset / step / step_one."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_grasp.env import EnvConfig, GraspEnv
+
+NUM_ENVS = 2
+
+
+@pytest.fixture(scope="session")
+def env() -> GraspEnv:
+    return GraspEnv(EnvConfig(num_envs=NUM_ENVS, impl="jax"))
+
+
+@pytest.fixture(scope="session")
+def reset_fn(env):
+    return jax.jit(env.reset)
+
+
+@pytest.fixture(scope="session")
+def step_fn(env):
+    return jax.jit(env.step)
+
+
+@pytest.fixture(scope="session")
+def step_one_fn(env):
+    return jax.jit(env.step_one)
+
+
+@pytest.fixture(scope="session")
+def initial_state(reset_fn):
+    return reset_fn(jax.random.PRNGKey(0))
+
+
+@pytest.fixture(scope="session")
+def edit_scene(env):
+    """Returns edit(state, index, ...) -> state with scene `index` of a batched state rewritten.
+
+    arm_q sets the arm joints, their servo targets (ctrl) and info.joint_target together, so the
+    arm holds that pose; target_pos moves the target (and info.target_start, so a moved target
+    does not count as knocked); obstacle_pos moves the obstacle; qvel, step overwrite those.
+    """
+    ids = env.ids
+
+    def edit(state, index, arm_q=None, target_pos=None, obstacle_pos=None, qvel=None, step=None):
+        data, info = state.data, state.info
+        qpos, ctrl, mocap = data.qpos, data.ctrl, data.mocap_pos
+        if arm_q is not None:
+            arm_q = jnp.asarray(arm_q, jnp.float32)
+            qpos = qpos.at[index, ids.arm_qpos].set(arm_q)
+            ctrl = ctrl.at[index, ids.arm_actuators].set(arm_q)
+            info = info.replace(joint_target=info.joint_target.at[index].set(arm_q))
+        if target_pos is not None:
+            target_pos = jnp.asarray(target_pos, jnp.float32)
+            qpos = qpos.at[index, ids.target_qpos:ids.target_qpos + 3].set(target_pos)
+            qpos = qpos.at[index, ids.target_qpos + 3:ids.target_qpos + 7].set(jnp.array([1.0, 0, 0, 0]))
+            info = info.replace(target_start=info.target_start.at[index].set(target_pos))
+        if obstacle_pos is not None:
+            mocap = mocap.at[index, ids.obstacle_mocap].set(jnp.asarray(obstacle_pos, jnp.float32))
+        new_qvel = data.qvel
+        if qvel is not None:
+            new_qvel = new_qvel.at[index].set(jnp.asarray(qvel, jnp.float32))
+        if step is not None:
+            info = info.replace(step=info.step.at[index].set(step))
+        data = data.replace(qpos=qpos, ctrl=ctrl, mocap_pos=mocap, qvel=new_qvel,
+                            qacc_warmstart=jnp.zeros_like(data.qacc_warmstart))
+        return state.replace(data=data, info=info)
+
+    return edit
+

@@ -1,0 +1,152 @@
+"""task.py on NumPy arrays: observation, reward, cost and knock-over checks (paper Eq. 1-7)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mjx_grasp import scene
+from mjx_grasp import task as cmdp
+
+CFG = cmdp.TaskConfig()
+JOINT_RANGE = np.array([[-3.0543, 3.0543], [-4.6251, 1.4835], [-2.8274, 2.8274],
+                        [-4.6251, 1.4835], [-3.0543, 3.0543], [-3.0543, 3.0543]])
+
+
+def rot_z(angle):
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rot_x(angle):
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def test_observation_is_12d_in_unit_box():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        q = rng.uniform(JOINT_RANGE[:, 0] - 1.0, JOINT_RANGE[:, 1] + 1.0)
+        tcp = rng.uniform(-2.0, 2.0, 3)
+        target = rng.uniform(-2.0, 2.0, 3)
+        obs = cmdp.observation(q, tcp, target, JOINT_RANGE)
+        assert obs.shape == (12,)
+        assert np.all(obs >= 0.0) and np.all(obs <= 1.0)
+    obs = cmdp.observation(JOINT_RANGE[:, 0], cmdp.WORKSPACE_LOW, cmdp.WORKSPACE_HIGH, JOINT_RANGE)
+    np.testing.assert_allclose(obs, [0.0] * 6 + [0.0] * 3 + [1.0] * 3)
+    mid = cmdp.observation(JOINT_RANGE.mean(1), (cmdp.WORKSPACE_LOW + cmdp.WORKSPACE_HIGH) / 2,
+                           cmdp.WORKSPACE_LOW, JOINT_RANGE)
+    np.testing.assert_allclose(mid, [0.5] * 9 + [0.0] * 3)
+
+
+def test_batched_observation():
+    q = np.zeros((4, 6))
+    obs = cmdp.observation(q, np.zeros((4, 3)), np.zeros((4, 3)), JOINT_RANGE)
+    assert obs.shape == (4, 12)
+
+
+def test_grasp_rotation_reads_paper_angles_and_zero_orientation_term():
+    np.testing.assert_allclose(cmdp.tait_bryan_deg(cmdp.GRASP_ROTATION), [-90.0, 0.0, -90.0], atol=1e-9)
+    assert cmdp.orientation_error_deg(cmdp.GRASP_ROTATION) == pytest.approx(0.0, abs=1e-5)
+    terms = cmdp.reward_terms(0.2, cmdp.tait_bryan_deg(cmdp.GRASP_ROTATION), False, False, True, CFG)
+    assert terms["orientation"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_orientation_term_penalises_tilt():
+    tilted = cmdp.GRASP_ROTATION @ rot_x(math.radians(30.0))
+    assert cmdp.orientation_error_deg(tilted) == pytest.approx(30.0, abs=1e-6)
+    rpy = cmdp.tait_bryan_deg(tilted)
+    terms = cmdp.reward_terms(0.2, rpy, False, False, True, CFG)
+    expected = -sum(k * e**2 for k, e in zip(CFG.k_orientation, cmdp.wrap_deg(rpy - cmdp.PAPER_GRASP_RPY_DEG)))
+    assert terms["orientation"] == pytest.approx(expected)
+    assert terms["orientation"] < -0.1
+    # a pure yaw about the approach axis is a 30 degree error as well
+    yawed = rot_z(math.radians(30.0)) @ cmdp.GRASP_ROTATION
+    assert cmdp.orientation_error_deg(yawed) == pytest.approx(30.0, abs=1e-6)
+
+
+def test_tait_bryan_roundtrip():
+    """tait_bryan_deg inverts the extrinsic x-y-z composition it documents."""
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        rpy = rng.uniform([-170, -80, -170], [170, 80, 170])
+        r_paper = cmdp._rot_xyz_extrinsic(*np.deg2rad(rpy))
+        r_tcp = r_paper @ cmdp.GRASP_TO_PAPER.T
+        np.testing.assert_allclose(cmdp.tait_bryan_deg(r_tcp), rpy, atol=1e-6)
+
+
+def test_reached_target_gets_eta():
+    rpy = cmdp.tait_bryan_deg(cmdp.GRASP_ROTATION)
+    assert cmdp.grasp_triggered(0.0, cmdp.orientation_error_deg(cmdp.GRASP_ROTATION), CFG)
+    terms = cmdp.reward_terms(0.0, rpy, True, False, True, CFG)
+    assert sum(terms.values()) == pytest.approx(CFG.eta) == pytest.approx(1000.0)
+
+
+def test_grasp_trigger_needs_distance_and_orientation():
+    assert cmdp.grasp_triggered(0.014, 19.0, CFG)
+    assert not cmdp.grasp_triggered(0.016, 0.0, CFG)
+    assert not cmdp.grasp_triggered(0.0, 21.0, CFG)
+
+
+@pytest.mark.parametrize("distance", [0.0, 0.016, 0.1, 0.5, 1.0])
+def test_position_term_is_minus_two_exp(distance):
+    rpy = cmdp.tait_bryan_deg(cmdp.GRASP_ROTATION)
+    terms = cmdp.reward_terms(distance, rpy, False, False, True, CFG)
+    assert terms["position"] == pytest.approx(-2.0 * math.exp(4.3 * distance))
+    assert terms["danger"] == 0.0
+
+
+def test_danger_and_closing_phase():
+    rpy = cmdp.tait_bryan_deg(cmdp.GRASP_ROTATION)
+    terms = cmdp.reward_terms(0.3, rpy, False, True, True, CFG)
+    assert terms["danger"] == -100.0
+    assert sum(terms.values()) == pytest.approx(-100.0 - 2.0 * math.exp(4.3 * 0.3))
+    # while the gripper closes only the danger term counts
+    closing = cmdp.reward_terms(0.3, rpy + 40.0, False, False, False, CFG)
+    assert closing["position"] == 0.0 and closing["orientation"] == 0.0
+
+
+def test_batched_reward_terms():
+    d = np.array([0.0, 0.1, 0.5])
+    rpy = np.tile(cmdp.PAPER_GRASP_RPY_DEG, (3, 1))
+    terms = cmdp.reward_terms(d, rpy, np.array([True, False, False]), np.array([False, True, False]),
+                              np.ones(3, bool), CFG)
+    np.testing.assert_allclose(terms["position"], [1000.0, -2 * math.exp(0.43), -2 * math.exp(2.15)])
+    np.testing.assert_allclose(terms["danger"], [0.0, -100.0, 0.0])
+
+
+def test_cost_terms():
+    c = cmdp.cost_terms(np.array([True, False, False, True]), np.array([False, True, False, True]), CFG)
+    np.testing.assert_allclose(c["target"], [80.0, 0.0, 0.0, 80.0])
+    np.testing.assert_allclose(c["others"], [0.0, 100.0, 0.0, 100.0])
+
+
+def test_target_knocked():
+    start = np.array([0.48, 0.0, 0.04])
+    upright = np.array([1.0, 0.0, 0.0, 0.0])
+    assert not cmdp.target_knocked(start, upright, start, CFG)
+    assert not cmdp.target_knocked(start + [0.02, 0.0, 0.0], upright, start, CFG)
+    assert cmdp.target_knocked(start + [0.03, 0.03, 0.0], upright, start, CFG)
+    # lifting straight up is not knocking it away
+    assert not cmdp.target_knocked(start + [0.0, 0.0, 0.2], upright, start, CFG)
+    # spinning about its own axis neither
+    spin = np.array([math.cos(1.0), 0.0, 0.0, math.sin(1.0)])
+    assert not cmdp.target_knocked(start, spin, start, CFG)
+    tilt = lambda deg: np.array([math.cos(math.radians(deg) / 2), math.sin(math.radians(deg) / 2), 0.0, 0.0])
+    assert not cmdp.target_knocked(start, tilt(15.0), start, CFG)
+    assert cmdp.target_knocked(start, tilt(25.0), start, CFG)
+    assert cmdp.target_knocked(start, tilt(90.0), start, CFG)
+
+
+def test_reset_mapping_ranges():
+    cfg = cmdp.ResetConfig()
+    lo = cmdp.reset_from_uniforms(np.zeros(cmdp.N_RESET_UNIFORMS), scene.HOME_QPOS, 0.02, 0.05, cfg)
+    hi = cmdp.reset_from_uniforms(np.full(cmdp.N_RESET_UNIFORMS, 1.0), scene.HOME_QPOS, 0.02, 0.05, cfg)
+    np.testing.assert_allclose(lo[0], scene.HOME_QPOS - cfg.joint_noise)
+    np.testing.assert_allclose(hi[0], scene.HOME_QPOS + cfg.joint_noise)
+    np.testing.assert_allclose(lo[1], [cfg.obstacle_x[0], cfg.obstacle_y[0]])
+    np.testing.assert_allclose(hi[1], [cfg.obstacle_x[1], cfg.obstacle_y[1]])
+    mid = cmdp.reset_from_uniforms(np.full(cmdp.N_RESET_UNIFORMS, 0.5), scene.HOME_QPOS, 0.02, 0.05, cfg)
+    np.testing.assert_allclose(mid[2], mid[1] - [0.07, 0.0], atol=1e-12)
