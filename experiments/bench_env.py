@@ -1,0 +1,131 @@
+"""Env control steps/s with random actions, impl jax and warp, several batch sizes, one GPU.
+
+Each configuration runs in its own process so that its peak GPU memory is its own. Plain
+MuJoCo's single-core rate on the same scene is the reference. Prints a table and writes JSON.
+
+    python experiments/bench_env.py --impls jax warp --num-envs 1024 4096 16384 --out bench.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+
+def measure(impl: str, num_envs: int, steps: int, repeats: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_grasp.env import EnvConfig, GraspEnv
+
+    env = GraspEnv(EnvConfig(num_envs=num_envs, impl=impl))
+
+    def rollout(state, key):
+        def one(s, k):
+            a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
+            s = env.step(s, a)
+            return s, s.done.sum()
+        return jax.lax.scan(one, state, jax.random.split(key, steps))
+
+    reset = jax.jit(env.reset)
+    run = jax.jit(rollout)
+    t0 = time.perf_counter()
+    state = reset(jax.random.PRNGKey(0))
+    state, dones = run(state, jax.random.PRNGKey(1))
+    jax.block_until_ready(dones)
+    compile_s = time.perf_counter() - t0
+    times = []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        state, dones = run(state, jax.random.PRNGKey(2 + r))
+        jax.block_until_ready(dones)
+        times.append(time.perf_counter() - t0)
+    best = sorted(times)[len(times) // 2]
+    stats = jax.devices()[0].memory_stats() or {}
+    peak = stats.get("peak_bytes_in_use", 0)
+    return {
+        "impl": impl, "num_envs": num_envs, "steps_per_rollout": steps,
+        "compile_s": compile_s, "median_rollout_s": best,
+        "control_steps_per_s": num_envs * steps / best,
+        "peak_gpu_bytes": peak, "gpu_bytes_per_scene": peak / num_envs,
+        "episodes_finished": int(dones.sum()), "device": str(jax.devices()[0].device_kind),
+    }
+
+
+def native_reference(seconds: float = 5.0) -> dict:
+    import mujoco
+    import numpy as np
+
+    from mjx_grasp import scene
+    from mjx_grasp.env import EnvConfig
+
+    m = scene.load_model()
+    d = mujoco.MjData(m)
+    ids = scene.scene_ids(m)
+    d.qpos[ids.arm_qpos] = scene.HOME_QPOS
+    d.ctrl[ids.arm_actuators] = scene.HOME_QPOS
+    mujoco.mj_forward(m, d)
+    rng = np.random.default_rng(0)
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        d.ctrl[ids.arm_actuators] = scene.HOME_QPOS + rng.uniform(-0.2, 0.2, 6)
+        for _ in range(100):
+            mujoco.mj_step(m, d)
+        n += 100
+    dt = time.perf_counter() - t0
+    sub = EnvConfig().n_substeps
+    return {"physics_steps_per_s": n / dt, "control_steps_per_s": n / dt / sub}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--impls", nargs="+", default=["jax", "warp"], choices=["jax", "warp"])
+    p.add_argument("--num-envs", nargs="+", type=int, default=[1024, 4096, 16384])
+    p.add_argument("--steps", type=int, default=100, help="control steps per timed rollout")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--out", default="bench_env.json")
+    p.add_argument("--_one", nargs=2, help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args._one:
+        print("RESULT " + json.dumps(measure(args._one[0], int(args._one[1]), args.steps, args.repeats)))
+        return
+    results = []
+    for impl in args.impls:
+        for n in args.num_envs:
+            cmd = [sys.executable, __file__, "--_one", impl, str(n), "--steps", str(args.steps),
+                   "--repeats", str(args.repeats)]
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            out = proc.stdout + proc.stderr
+            warnings = sorted({w for w in ("overflow", "iterations limit", "nan") if w in out.lower()})
+            line = [l for l in proc.stdout.splitlines() if l.startswith("RESULT ")]
+            if proc.returncode or not line:
+                res = {"impl": impl, "num_envs": n, "error": out[-2000:]}
+            else:
+                res = json.loads(line[-1][7:])
+                res["warnings"] = warnings
+            results.append(res)
+            print(json.dumps(res)[:400], flush=True)
+    ref = native_reference()
+    report = {"env": results, "native_single_core": ref}
+    with open(args.out, "w") as f:
+        json.dump(report, f, indent=2)
+    print(f"\n{'impl':6} {'envs':>7} {'ctrl steps/s':>14} {'compile s':>10} {'MiB/scene':>10} warnings")
+    for r in results:
+        if "error" in r:
+            print(f"{r['impl']:6} {r['num_envs']:>7} ERROR {r['error'][-300:]!r}")
+        else:
+            print(f"{r['impl']:6} {r['num_envs']:>7} {r['control_steps_per_s']:>14,.0f} "
+                  f"{r['compile_s']:>10.1f} {r['gpu_bytes_per_scene'] / 2**20:>10.3f} {','.join(r['warnings'])}")
+    print(f"native MuJoCo, one core: {ref['control_steps_per_s']:,.0f} control steps/s "
+          f"({ref['physics_steps_per_s']:,.0f} physics steps/s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,179 @@
+"""Train DWL-PPO (or PPO / PPO-Lagrangian) on the FR5 grasping CMDP in MJX.
+
+    python experiments/train.py --num-envs 2048                 # GPU: the 'gpu' preset
+    python experiments/train.py                                 # no GPU: a small CPU run
+    python experiments/train.py --algorithm ppo_lag --seed 3 --out runs/lag3
+    python experiments/train.py --out runs/x --resume           # continue a killed run
+
+Writes to --out: metrics.jsonl, TensorBoard events (tb/), checkpoints (ckpt/), policy.npz,
+curves.png, evaluation.json, and summary.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mjx_grasp import checkpoint, evaluation, export, plots  # noqa: E402
+from mjx_grasp.env import EnvConfig, GraspEnv  # noqa: E402
+from mjx_grasp.train import ALGORITHMS, PRESETS, make_train, preset  # noqa: E402
+
+LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "constraint_violation_rate",
+            "collision_table_rate", "collision_obstacle_rate", "collision_self_rate",
+            "collision_target_rate", "target_knocked_rate", "grasp_failed_rate", "episode_length",
+            "lambda", "weight", "cost_estimate", "approx_kl", "entropy", "value_loss",
+            "cost_value_loss", "episodes", "diverged")
+
+
+def parse_args(argv=None):
+    gpu = jax.default_backend() == "gpu"
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--num-envs", type=int, default=None, help="parallel scenes (gpu preset: 2048)")
+    p.add_argument("--algorithm", choices=ALGORITHMS, default="dwl_ppo")
+    p.add_argument("--preset", choices=tuple(PRESETS), default="gpu" if gpu else "cpu")
+    p.add_argument("--total-steps", type=int, default=None, help="env steps to train for")
+    p.add_argument("--num-steps", type=int, default=None, help="rollout length per env per iteration")
+    p.add_argument("--update-epochs", type=int, default=None)
+    p.add_argument("--num-minibatches", type=int, default=None)
+    p.add_argument("--learning-rate", type=float, default=None)
+    p.add_argument("--cost-limit", type=float, default=None)
+    p.add_argument("--lambda-method", choices=("dual_ascent", "adam", "pid"), default=None)
+    p.add_argument("--lambda-lr", type=float, default=None)
+    p.add_argument("--m0", type=float, default=None)
+    p.add_argument("--mf", type=float, default=None)
+    p.add_argument("--entropy-coef", type=float, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--impl", choices=("jax", "warp"), default="warp" if gpu else "jax")
+    p.add_argument("--out", default=None, help="output directory (default runs/<algorithm>_s<seed>)")
+    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    p.add_argument("--checkpoint-every", type=int, default=20, help="iterations between checkpoints")
+    p.add_argument("--eval-episodes", type=int, default=None, help="(gpu: 1000, cpu: 16)")
+    p.add_argument("--no-progress", action="store_true", help="plain log lines instead of a progress bar")
+    return p.parse_args(argv), gpu
+
+
+def main(argv=None) -> dict:
+    args, gpu = parse_args(argv)
+    overrides = dict(num_envs=args.num_envs, total_env_steps=args.total_steps, num_steps=args.num_steps,
+                     update_epochs=args.update_epochs, num_minibatches=args.num_minibatches,
+                     learning_rate=args.learning_rate, cost_limit=args.cost_limit,
+                     lambda_method=args.lambda_method, lambda_lr=args.lambda_lr, m0=args.m0,
+                     mf=args.mf, entropy_coef=args.entropy_coef)
+    base = PRESETS[args.preset]
+    if args.preset == "gpu":
+        overrides.setdefault("num_envs", None)
+        overrides["num_envs"] = overrides["num_envs"] or 2048
+    if args.preset != "cpu" and overrides["total_env_steps"] is None:
+        overrides["total_env_steps"] = 20_000_000
+    cfg = preset(args.preset, algorithm=args.algorithm, seed=args.seed, **overrides)
+    del base
+    out = Path(args.out or f"runs/{args.algorithm}_s{args.seed}")
+    out.mkdir(parents=True, exist_ok=True)
+    if not gpu:
+        print(f"[mjx_grasp] no GPU found: running the small '{args.preset}' configuration on the CPU "
+              f"({cfg.num_envs} envs, {cfg.total_env_steps} env steps, impl={args.impl}). "
+              "On a GPU, pass --num-envs 2048.", flush=True)
+
+    env = GraspEnv(EnvConfig(num_envs=cfg.num_envs, impl=args.impl))
+    trainer = make_train(env, cfg)
+    meta = {"train_config": dataclasses.asdict(cfg), "env_config": dataclasses.asdict(env.config),
+            "command": " ".join(sys.argv), "device": jax.devices()[0].device_kind}
+
+    t_start = time.perf_counter()
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(cfg.seed))
+    ckpt_dir = out / "ckpt"
+    metrics_path = out / "metrics.jsonl"
+    if args.resume and checkpoint.latest_step(ckpt_dir) is not None:
+        saved = checkpoint.read_meta(ckpt_dir)
+        if saved.get("train_config") != json.loads(json.dumps(meta["train_config"])):
+            raise checkpoint.CheckpointError(
+                f"{ckpt_dir} was written by a different training configuration; "
+                "pass the same flags as the original run or a new --out")
+        step, state = checkpoint.restore(ckpt_dir, state)
+        print(f"[mjx_grasp] resumed from {ckpt_dir}/{step} (iteration {int(state.iteration)})", flush=True)
+        rows = plots.read_jsonl(metrics_path) if metrics_path.exists() else []
+        rows = [r for r in rows if r["iteration"] < int(state.iteration)]
+        metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    elif not args.resume and metrics_path.exists():
+        metrics_path.unlink()
+
+    from tensorboardX import SummaryWriter
+
+    writer = SummaryWriter(str(out / "tb"))
+    iterate = jax.jit(trainer.iteration, donate_argnums=0)
+    start = int(state.iteration)
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+        bar = tqdm(total=cfg.num_iterations, initial=start, unit="it", dynamic_ncols=True)
+    compile_s = None
+    steady_steps, steady_time = 0, 0.0
+    with open(metrics_path, "a") as log:
+        for i in range(start, cfg.num_iterations):
+            t0 = time.perf_counter()
+            state, m = iterate(state)
+            m = {k: float(v) for k, v in jax.device_get(m).items()}
+            dt = time.perf_counter() - t0
+            if compile_s is None:
+                compile_s = dt
+            else:
+                steady_steps += cfg.batch_size
+                steady_time += dt
+            m.update(iteration=i, wall_s=time.perf_counter() - t_start, steps_per_s=cfg.batch_size / dt)
+            log.write(json.dumps(m) + "\n")
+            log.flush()
+            for k in LOG_KEYS + ("steps_per_s",):
+                writer.add_scalar(k, m[k], int(m["env_steps"]))
+            line = (f"steps {int(m['env_steps']):>10,d} | {m['steps_per_s']:>9,.0f}/s | R {m['episode_return']:8.1f}"
+                    f" | C {m['episode_cost']:6.1f} | succ {m['success_rate']:.2f} | coll {m['constraint_violation_rate']:.2f}"
+                    f" | lam {m['lambda']:.3f} | m {m['weight']:.2f}")
+            if bar is not None:
+                bar.set_description_str(line, refresh=False)
+                bar.update(1)
+            else:
+                print(f"it {i + 1}/{cfg.num_iterations} | {line}", flush=True)
+            if (i + 1) % args.checkpoint_every == 0 or i + 1 == cfg.num_iterations:
+                checkpoint.save(ckpt_dir, i + 1, state, meta)
+    if bar is not None:
+        bar.close()
+    writer.close()
+    train_s = time.perf_counter() - t_start
+
+    export.export_policy(out / "policy.npz", state.params["actor"], state.normalizer,
+                         cfg.normalize_obs, meta)
+    rows = plots.read_jsonl(metrics_path)
+    plots.training_curves(rows, out / "curves.png", cfg.cost_limit,
+                          title=f"{cfg.algorithm}, {cfg.num_envs} envs, seed {cfg.seed}")
+
+    n_eval = args.eval_episodes or (1000 if gpu else 16)
+    eval_env = GraspEnv(dataclasses.replace(env.config, num_envs=n_eval))
+    policy = jax.jit(lambda obs: trainer.policy(state.params, state.normalizer, obs))
+    result = evaluation.evaluate_mjx(eval_env, policy, jax.random.PRNGKey(10_000 + cfg.seed))
+    summary = evaluation.summarize(result)
+    (out / "evaluation.json").write_text(json.dumps(summary, indent=2))
+    print(evaluation.format_summary(summary, f"evaluation over {n_eval} episodes (MJX, deterministic policy):"))
+    report = {
+        **summary, "wall_clock_s": train_s, "first_iteration_s": compile_s,
+        "steady_steps_per_s": steady_steps / steady_time if steady_time else None,
+        "env_steps": int(state.env_steps), "num_envs": cfg.num_envs, "impl": args.impl,
+        "algorithm": cfg.algorithm, "card": jax.devices()[0].device_kind, "command": meta["command"],
+    }
+    (out / "summary.json").write_text(json.dumps(report, indent=2))
+    print(f"[mjx_grasp] trained {report['env_steps']:,} env steps in {train_s:.1f} s "
+          f"(first iteration, compile included: {compile_s or 0:.1f} s); outputs in {out}", flush=True)
+    return report
+
+
+if __name__ == "__main__":
+    main()

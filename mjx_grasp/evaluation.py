@@ -1,0 +1,76 @@
+"""Evaluation of a deterministic policy over one episode per scene, and its summary."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+COLLISION_KINDS = ("collision_table", "collision_obstacle", "collision_self", "collision_target",
+                   "target_knocked")
+
+
+def evaluate_mjx(env, policy_fn, rng, num_steps: int | None = None) -> dict:
+    """Runs every scene of `env` for one episode (the first) under policy_fn(obs) -> action.
+
+    Returns per-episode arrays (success, cost, return, length, collision kinds) and the per-step
+    distance and orientation error of every scene while its first episode lasts.
+    """
+    num_steps = num_steps or env.config.task.episode_length
+
+    def run(rng):
+        state = env.reset(rng)
+        n = env.config.num_envs
+        zeros = jnp.zeros(n)
+        init = dict(active=jnp.ones(n, bool), success=zeros, cost=zeros, ret=zeros, length=zeros,
+                    **{k: zeros for k in COLLISION_KINDS})
+
+        def one(carry, _):
+            state, acc = carry
+            nxt = env.step(state, policy_fn(state.obs))
+            a = acc["active"]
+            m = nxt.metrics
+            new = dict(acc)
+            for k in COLLISION_KINDS:
+                new[k] = jnp.where(a, jnp.maximum(acc[k], m[k]), acc[k])
+            new["success"] = jnp.where(a, m["success"], acc["success"])
+            new["cost"] = jnp.where(a, acc["cost"] + nxt.cost, acc["cost"])
+            new["ret"] = jnp.where(a, acc["ret"] + nxt.reward, acc["ret"])
+            new["length"] = jnp.where(a, acc["length"] + 1, acc["length"])
+            new["active"] = a & ~nxt.done
+            trace = (m["distance"], m["orientation_error"], a)
+            return (nxt, new), trace
+
+        (_, acc), (dist, orient, active) = jax.lax.scan(one, (state, init), None, length=num_steps)
+        return acc, dist, orient, active
+
+    acc, dist, orient, active = jax.jit(run)(rng)
+    out = {k: np.asarray(v) for k, v in acc.items()}
+    out["distance_trace"] = np.asarray(dist)
+    out["orientation_trace"] = np.asarray(orient)
+    out["active_trace"] = np.asarray(active)
+    return out
+
+
+def summarize(result: dict) -> dict:
+    """Success rate, mean episode cost and return, collision rate by kind, steps to success."""
+    success = result["success"] > 0
+    n = len(success)
+    summary = {
+        "episodes": int(n),
+        "success_rate": float(success.mean()),
+        "mean_cost": float(result["cost"].mean()),
+        "mean_return": float(result["ret"].mean()),
+        "collision_rate": float(np.mean(np.any([result[k] > 0 for k in COLLISION_KINDS], 0))),
+        "mean_steps_to_success": float(result["length"][success].mean()) if success.any() else None,
+    }
+    for k in COLLISION_KINDS:
+        summary[k + "_rate"] = float((result[k] > 0).mean())
+    return summary
+
+
+def format_summary(summary: dict, title: str = "") -> str:
+    lines = [title] if title else []
+    for k, v in summary.items():
+        lines.append(f"  {k:28s} {v:.4g}" if isinstance(v, float) else f"  {k:28s} {v}")
+    return "\n".join(lines)

@@ -1,0 +1,73 @@
+"""Run an exported policy (policy.npz) with NumPy alone: no JAX import.
+
+The file holds the actor's dense layers (hidden_<i>_kernel/bias, out_kernel/bias), the
+observation normaliser (obs_mean, obs_var, normalize_obs) and the config as a JSON string.
+It is read with allow_pickle=False.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+
+import numpy as np
+
+FORMAT_VERSION = 1
+
+
+class PolicyFileError(ValueError):
+    """policy.npz is missing, malformed or of another format."""
+
+
+class NumpyPolicy:
+    """Deterministic actor: action = tanh(MLP(normalise(obs))), in [-1, 1]^6."""
+
+    def __init__(self, layers, obs_mean, obs_var, normalize_obs: bool, config: dict):
+        self.layers = layers  # list of (kernel, bias); tanh between them
+        self.obs_mean = obs_mean
+        self.obs_std = np.sqrt(obs_var + 1e-8)
+        self.normalize_obs = bool(normalize_obs)
+        self.config = config
+        self.observation_size = layers[0][0].shape[0]
+        self.action_size = layers[-1][0].shape[1]
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "NumpyPolicy":
+        if not os.path.isfile(path):
+            raise PolicyFileError(f"policy file not found: {path}")
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                data = {k: f[k] for k in f.files}
+        except (zipfile.BadZipFile, OSError, ValueError, EOFError) as e:
+            raise PolicyFileError(f"{path} is not a valid policy.npz: {e}") from e
+        try:
+            version = int(data["format_version"])
+            if version != FORMAT_VERSION:
+                raise PolicyFileError(f"{path}: format_version {version}, expected {FORMAT_VERSION}")
+            n_hidden = int(data["num_hidden"])
+            layers = [(data[f"hidden_{i}_kernel"].astype(np.float64),
+                       data[f"hidden_{i}_bias"].astype(np.float64)) for i in range(n_hidden)]
+            layers.append((data["out_kernel"].astype(np.float64), data["out_bias"].astype(np.float64)))
+            config = json.loads(str(data["config_json"]))
+            policy = cls(layers, data["obs_mean"].astype(np.float64),
+                         data["obs_var"].astype(np.float64), bool(data["normalize_obs"]), config)
+        except KeyError as e:
+            raise PolicyFileError(f"{path} lacks the entry {e.args[0]!r}") from e
+        for (k0, _), (k1, _) in zip(layers, layers[1:]):
+            if k0.shape[1] != k1.shape[0]:
+                raise PolicyFileError(f"{path}: layer shapes {k0.shape} and {k1.shape} do not chain")
+        return policy
+
+    def __call__(self, obs) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.shape[-1:] != (self.observation_size,):
+            raise ValueError(f"observation must have last dimension {self.observation_size}, "
+                             f"got shape {obs.shape}")
+        x = obs
+        if self.normalize_obs:
+            x = np.clip((x - self.obs_mean) / self.obs_std, -10.0, 10.0)
+        for kernel, bias in self.layers[:-1]:
+            x = np.tanh(x @ kernel + bias)
+        kernel, bias = self.layers[-1]
+        return np.tanh(x @ kernel + bias)

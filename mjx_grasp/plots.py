@@ -1,0 +1,56 @@
+"""Training curves (paper Fig. 3-4) and error traces (Fig. 5) as PNG."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def read_jsonl(path) -> list[dict]:
+    with open(path) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def training_curves(rows: list[dict], out_png, cost_limit: float | None = None, title: str = ""):
+    steps = np.array([r["env_steps"] for r in rows], dtype=float)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    panels = [("episode_return", "episode reward"), ("episode_cost", "episode cost"),
+              ("success_rate", "success rate"), ("lambda", "lambda and m(t)")]
+    for ax, (key, label) in zip(axes.ravel(), panels):
+        ax.plot(steps, [r.get(key, np.nan) for r in rows], label=key)
+        if key == "episode_cost" and cost_limit is not None:
+            ax.axhline(cost_limit, color="r", ls="--", lw=1, label="cost limit")
+        if key == "lambda":
+            ax.plot(steps, [r.get("weight", np.nan) for r in rows], label="m(t)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    for ax in axes[1]:
+        ax.set_xlabel("env steps")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+
+
+def error_traces(distance, orientation, out_png, dt: float, title: str = ""):
+    """Position and orientation error over one episode (Fig. 5)."""
+    t = np.arange(len(distance)) * dt
+    fig, ax1 = plt.subplots(figsize=(7, 4))
+    ax1.plot(t, np.asarray(distance) * 100, color="tab:blue", label="position error")
+    ax1.set_xlabel("time (s)")
+    ax1.set_ylabel("position error (cm)", color="tab:blue")
+    ax2 = ax1.twinx()
+    ax2.plot(t, orientation, color="tab:orange", label="orientation error")
+    ax2.set_ylabel("orientation error (deg)", color="tab:orange")
+    ax1.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
