@@ -209,7 +209,8 @@ class NativeGraspEnv:
         success = grasp_done & holding & ~collided & ~diverged
         grasp_failed = grasp_done & ~success
 
-        r_terms = cmdp.reward_terms(distance, rpy, reached, collided, approaching, tcfg)
+        with np.errstate(over="ignore"):  # exp of a diverged scene's distance
+            r_terms = cmdp.reward_terms(distance, rpy, reached, collided, approaching, tcfg)
         c_terms = cmdp.cost_terms(target_violation, others, tcfg)
         reward = np.where(diverged, 0.0, r_terms["position"] + r_terms["orientation"]
                           + r_terms["danger"])
@@ -226,20 +227,20 @@ class NativeGraspEnv:
         self.episode_return = self.episode_return + reward
         self.episode_cost = self.episode_cost + cost
         f = lambda x: np.asarray(x, np.float32)
-        metrics = {
-            "success": f(success), "grasp_triggered": f(reached), "grasp_failed": f(grasp_failed),
-            "collision_table": f(hit_table), "collision_obstacle": f(hit_obstacle),
-            "collision_self": f(hit_self), "collision_target": f(hit_target),
-            "target_knocked": f(knocked), "constraint_violation": f(collided),
-            "diverged": f(diverged), "distance": f(distance), "orientation_error": f(orient_err),
-            "reward_position": f(r_terms["position"]),
-            "reward_orientation": f(r_terms["orientation"]),
-            "reward_danger": f(r_terms["danger"]), "cost_target": f(c_terms["target"]),
-            "cost_others": f(c_terms["others"]), "episode_done": f(done),
-            "episode_return": f(self.episode_return), "episode_cost": f(self.episode_cost),
-            "episode_length": f(step),
-        }
-        assert len(metrics) == len(METRIC_KEYS)
+        with np.errstate(over="ignore"):  # a diverged scene's terms may overflow float32
+            metrics = {
+                "success": f(success), "grasp_triggered": f(reached), "grasp_failed": f(grasp_failed),
+                "collision_table": f(hit_table), "collision_obstacle": f(hit_obstacle),
+                "collision_self": f(hit_self), "collision_target": f(hit_target),
+                "target_knocked": f(knocked), "constraint_violation": f(collided),
+                "diverged": f(diverged), "distance": f(distance), "orientation_error": f(orient_err),
+                "reward_position": f(r_terms["position"]),
+                "reward_orientation": f(r_terms["orientation"]),
+                "reward_danger": f(r_terms["danger"]), "cost_target": f(c_terms["target"]),
+                "cost_others": f(c_terms["others"]), "episode_done": f(done),
+                "episode_return": f(self.episode_return), "episode_cost": f(self.episode_cost),
+                "episode_length": f(step),
+            }
 
         self._obs = obs
         final_obs = obs.copy()

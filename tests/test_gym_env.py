@@ -1,0 +1,90 @@
+"""The Gymnasium-style vector env (native backend): API contract over a short episode."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mjx_grasp import gym_env
+from mjx_grasp import task as cmdp
+from mjx_grasp.config import METRIC_KEYS, EnvConfig
+
+N, EPISODE = 4, 6
+
+
+@pytest.fixture()
+def venv():
+    cfg = dataclasses.replace(EnvConfig(num_envs=N), task=cmdp.TaskConfig(episode_length=EPISODE))
+    env = gym_env.GraspVectorEnv(cfg, nthread=1)
+    yield env
+    env.close()
+
+
+def test_spaces(venv):
+    assert venv.num_envs == N
+    assert venv.single_observation_space.shape == (12,)
+    assert venv.single_action_space.shape == (6,)
+    assert venv.observation_space.shape == (N, 12)
+    assert venv.action_space.shape == (N, 6)
+    for space, lo, hi in ((venv.observation_space, 0, 1), (venv.action_space, -1, 1)):
+        assert space.dtype == np.float32
+        assert np.all(space.low == lo) and np.all(space.high == hi)
+    assert str(venv.metadata["autoreset_mode"]).lower().endswith("samestep") or \
+        getattr(venv.metadata["autoreset_mode"], "value", None) == "SameStep"
+
+
+def test_episode_contract_and_autoreset(venv):
+    obs, info = venv.reset(seed=0)
+    assert isinstance(info, dict)
+    assert obs.shape == (N, 12) and obs.dtype == np.float32
+    assert venv.observation_space.contains(obs)
+    venv.action_space.seed(1)
+    ended = np.zeros(N, bool)
+    for k in range(EPISODE):
+        actions = venv.action_space.sample()
+        assert venv.action_space.contains(actions)
+        obs, reward, cost, terminated, truncated, info = venv.step(actions)
+        assert obs.shape == (N, 12) and obs.dtype == np.float32
+        assert venv.observation_space.contains(obs)
+        for x in (reward, cost):
+            assert x.shape == (N,) and x.dtype == np.float32 and np.all(np.isfinite(x))
+        assert np.all(cost >= 0)
+        for flag in (terminated, truncated):
+            assert flag.shape == (N,) and flag.dtype == np.bool_
+        assert not np.any(terminated & truncated)
+        assert set(METRIC_KEYS) <= set(info)
+        assert info["final_obs"].shape == (N, 12)
+        np.testing.assert_array_equal(info["_final_obs"], terminated | truncated)
+        live = ~(terminated | truncated)
+        np.testing.assert_array_equal(info["final_obs"][live], obs[live])
+        if k < EPISODE - 1:
+            assert not truncated.any()
+            ended |= terminated
+    # scenes still in their first episode end at the step limit and restart in the same step
+    done = terminated | truncated
+    assert done[~ended].all() and truncated[~ended & ~terminated].all()
+    assert not np.allclose(info["final_obs"][done], obs[done])
+    obs, reward, cost, terminated, truncated, info = venv.step(np.zeros((N, 6), np.float32))
+    np.testing.assert_array_equal(info["episode_length"][done], 1)
+
+
+def test_seeded_reset_repeats(venv):
+    a, _ = venv.reset(seed=7)
+    b, _ = venv.reset(seed=7)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_fallback_box():
+    box = gym_env.Box(-1.0, 1.0, (3, 2), seed=0)
+    x = box.sample()
+    assert x.shape == (3, 2) and x.dtype == np.float32 and box.contains(x)
+    assert not box.contains(np.full((3, 2), 2.0, np.float32))
+    assert not box.contains(np.zeros((2, 2), np.float32))
+
+
+def test_gymnasium_spaces_when_installed(venv):
+    gymnasium = pytest.importorskip("gymnasium")
+    assert isinstance(venv.observation_space, gymnasium.spaces.Box)
+    assert isinstance(venv.single_action_space, gymnasium.spaces.Box)
