@@ -183,11 +183,12 @@ class NativeGraspEnv:
         qpos, qvel = self._qpos, self._qvel
         warned = np.any(self.batch.warning[:, _BAD_STATE_WARNINGS, 1] != warnings_before, axis=1)
         diverged = warned | ~(np.all(np.isfinite(qpos), axis=1) & np.all(np.abs(qvel) < 1e3, axis=1))
-        arm_q = np.nan_to_num(qpos[:, i.arm_qpos])
-        tcp = np.nan_to_num(rec["site_xpos"][:, -1, i.tcp_site])
-        tcp_rot = np.nan_to_num(rec["site_xmat"][:, -1, i.tcp_site].reshape(-1, 3, 3))
-        target_pos = np.nan_to_num(qpos[:, i.target_qpos:i.target_qpos + 3])
-        target_quat = np.nan_to_num(qpos[:, i.target_qpos + 3:i.target_qpos + 7])
+        clean = np.nan_to_num if diverged.any() else (lambda x: x)
+        arm_q = clean(qpos[:, i.arm_qpos])
+        tcp = clean(rec["site_xpos"][:, -1, i.tcp_site])
+        tcp_rot = clean(rec["site_xmat"][:, -1, i.tcp_site].reshape(-1, 3, 3))
+        target_pos = clean(qpos[:, i.target_qpos:i.target_qpos + 3])
+        target_quat = clean(qpos[:, i.target_qpos + 3:i.target_qpos + 7])
 
         hit_table = _any_found(found, i.sensor_table)
         hit_obstacle = _any_found(found, i.sensor_obstacle)

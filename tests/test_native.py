@@ -3,9 +3,11 @@
 Parity: the native env takes the MJX env's exact state (qpos, qvel, ctrl, mocap, episode info)
 and the same actions; both then step and must agree on observations, rewards, costs, flags and
 metrics within PARITY_* below. Physics differ slightly (MJX float32, C float64): the target
-settles into the table differently for a few steps after a reset (about 3e-4 m), and with
-actuator forces at their limits MJX's implicitfast integrator departs from C's (it stays below
-saturation here). The MJX env and its jitted functions come from conftest's session fixtures.
+settles into the table differently for a few steps after a reset (about 3e-4 m) and is squeezed
+slightly differently by the closing fingers (about 1e-3 m). With actuator forces at their
+forcerange limits MJX's implicitfast integrator departs further from C's (several mrad within
+10 substeps at 0.2 rad servo error), so the scenarios keep the servos below saturation.
+The MJX env and its jitted functions come from conftest's session fixtures.
 """
 
 from __future__ import annotations
@@ -24,10 +26,13 @@ from mjx_grasp import task as cmdp
 from mjx_grasp.config import METRIC_KEYS, EnvConfig
 from mjx_grasp.native_env import NativeGraspEnv
 
-PARITY_OBS_ATOL = 1e-3  # normalised observation units
-PARITY_REWARD_ATOL, PARITY_REWARD_RTOL = 0.05, 1e-3
+# Measured worst cases over the rollout below, on CPU: obs 8.7e-4 (target y while the fingers
+# squeeze it), else <= 3.6e-4 (target settling); reward 0.017 absolute, 1.1e-3 relative;
+# distance 2.8e-4 m; orientation error 0.05 deg. Costs, flags and event metrics agree exactly.
+PARITY_OBS_ATOL = 1.5e-3  # normalised observation units
+PARITY_REWARD_ATOL, PARITY_REWARD_RTOL = 0.05, 2e-3
 PARITY_DISTANCE_ATOL = 1e-3  # metres
-PARITY_ORIENTATION_ATOL = 0.5  # degrees
+PARITY_ORIENTATION_ATOL = 0.25  # degrees
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 EXACT_METRICS = ("success", "grasp_triggered", "grasp_failed", "collision_table",
                  "collision_obstacle", "collision_self", "collision_target", "target_knocked",
