@@ -1,0 +1,97 @@
+"""The brax adapter: brax's own PPO trainer runs on it end to end, and its wrappers see the
+env's termination, cost and resets."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.wrappers import training as brax_training
+from brax.training.agents.ppo import networks as ppo_networks
+from brax.training.agents.ppo import train as ppo
+
+from mjx_grasp import brax_env
+from mjx_grasp.brax_env import BRAX_METRIC_KEYS, BraxGraspEnv, install_brax_compat
+
+PADS_IN_TABLE_Q = (-0.3806, -1.7167, -2.2971, -0.6986, 1.5708, -1.9514)  # see test_env.py
+
+
+def test_install_brax_compat_is_idempotent_and_replicates():
+    install_brax_compat()
+    fn = jax.device_put_replicated
+    install_brax_compat()
+    assert jax.device_put_replicated is fn
+    devices = jax.local_devices()
+    tree = {"w": jnp.arange(3.0), "n": jnp.int32(4)}
+    out = jax.device_put_replicated(tree, devices)
+    assert out["w"].shape == (len(devices), 3) and out["n"].shape == (len(devices),)
+    np.testing.assert_array_equal(np.asarray(out["w"][0]), [0.0, 1.0, 2.0])
+    assert int(out["n"][0]) == 4
+
+
+def test_adapter_interface(env):
+    benv = BraxGraspEnv(env=env)
+    assert benv.observation_size == 12 and benv.action_size == 6 and benv.backend == "mjx"
+    assert benv.dt == pytest.approx(0.02)
+    state = jax.eval_shape(benv.reset, jax.random.PRNGKey(0))
+    assert state.obs.shape == (12,) and state.reward.shape == () and state.done.shape == ()
+    assert set(state.metrics) == set(BRAX_METRIC_KEYS) and "cost" in state.metrics
+    assert all(v.shape == () for v in state.metrics.values())
+    data, info = state.pipeline_state
+    assert data.qpos.shape == (env.mj_model.nq,) and info.joint_target.shape == (6,)
+    nxt = jax.eval_shape(benv.step, state, jax.ShapeDtypeStruct((6,), jnp.float32))
+    assert jax.tree.structure(nxt) == jax.tree.structure(state)
+
+
+def test_fresh_reset_wrapper_on_collision(env):
+    """A scene driven into the table ends with done, cost 100 and a freshly sampled scene."""
+    wrapped = brax_env.wrap_for_training(BraxGraspEnv(env=env), episode_length=100)
+    state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(3), 2))
+    data, info = state.pipeline_state
+    ids = env.ids
+    q = jnp.asarray(PADS_IN_TABLE_Q, jnp.float32)
+    data = data.replace(qpos=data.qpos.at[0, ids.arm_qpos].set(q),
+                        ctrl=data.ctrl.at[0, ids.arm_actuators].set(q))
+    info = info.replace(joint_target=info.joint_target.at[0].set(q))
+    state = state.replace(pipeline_state=(data, info))
+    target_before = np.asarray(data.qpos[:, ids.target_qpos:ids.target_qpos + 2])
+    nxt = jax.jit(wrapped.step)(state, jnp.zeros((2, 6)))
+    np.testing.assert_array_equal(np.asarray(nxt.done), [1.0, 0.0])
+    np.testing.assert_array_equal(np.asarray(nxt.metrics["cost"]), [100.0, 0.0])
+    assert float(nxt.metrics["collision_table"][0]) == 1.0
+    assert float(nxt.reward[0]) < -100.0
+    new_data, new_info = nxt.pipeline_state
+    assert int(new_info.step[0]) == 0 and int(new_info.step[1]) == 1
+    target_after = np.asarray(new_data.qpos[:, ids.target_qpos:ids.target_qpos + 2])
+    assert np.linalg.norm(target_after[0] - target_before[0]) > 1e-3
+    np.testing.assert_allclose(target_after[1], target_before[1], atol=1e-3)
+    q_after = np.asarray(new_data.qpos[0, ids.arm_qpos])
+    assert np.abs(q_after - np.asarray(q)).max() > 0.1
+
+
+def test_brax_ppo_trains_on_adapter(env):
+    install_brax_compat()
+    make_policy, params, metrics = ppo.train(
+        environment=BraxGraspEnv(env=env),
+        num_timesteps=20,
+        num_envs=2,
+        episode_length=100,
+        unroll_length=5,
+        batch_size=2,
+        num_minibatches=2,
+        num_updates_per_batch=1,
+        num_evals=1,
+        num_eval_envs=2,
+        network_factory=functools.partial(ppo_networks.make_ppo_networks,
+                                          policy_hidden_layer_sizes=(8,), value_hidden_layer_sizes=(8,)),
+        seed=0,
+    )
+    normalizer, policy, value = params
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(params))
+    assert "eval/episode_reward" in metrics and "eval/episode_cost" in metrics
+    assert np.isfinite(metrics["eval/episode_reward"])
+    act, _ = make_policy(params, deterministic=True)(jnp.zeros(12), jax.random.PRNGKey(0))
+    assert act.shape == (6,) and np.all(np.abs(np.asarray(act)) <= 1.0)
