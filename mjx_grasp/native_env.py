@@ -38,6 +38,8 @@ class NativeGraspEnv:
     step returns (obs, reward, cost, terminated, truncated, info); finished scenes are reset
     to fresh random initial states inside step, info["final_obs"] keeps the observation that
     ended the step and info["metrics"] holds env.METRIC_KEYS, each (num_envs,) float32.
+    set_state / get_state write and read full states (tests, replaying MJX states). nthread:
+    the batch's threads, 0 for one per CPU.
     """
 
     observation_size = 12
@@ -57,8 +59,7 @@ class NativeGraspEnv:
         self._qpos, self._qvel, self._ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
         self._mocap_pos, self._warmstart = b.bind("mocap_pos"), b.bind("qacc_warmstart")
         self._time = b.bind("time")
-        self._sensordata = b.bind("sensordata")
-        self._site_xpos, self._site_xmat = b.bind("site_xpos"), b.bind("site_xmat")
+        self._site_xpos = b.bind("site_xpos")  # for observations after set_state's forward
         # per-substep records of one control step, reused across steps
         ns = config.n_substeps
         self._record = {"sensordata": np.zeros((n, ns, self.mj_model.nsensordata)),
