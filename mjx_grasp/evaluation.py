@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 COLLISION_KINDS = ("collision_table", "collision_obstacle", "collision_self", "collision_target",
@@ -16,6 +14,9 @@ def evaluate_mjx(env, policy_fn, rng, num_steps: int | None = None) -> dict:
     Returns per-episode arrays (success, cost, return, length, collision kinds) and the per-step
     distance and orientation error of every scene while its first episode lasts.
     """
+    import jax
+    import jax.numpy as jnp
+
     num_steps = num_steps or env.config.task.episode_length
 
     def run(rng):
@@ -49,6 +50,37 @@ def evaluate_mjx(env, policy_fn, rng, num_steps: int | None = None) -> dict:
     out["distance_trace"] = np.asarray(dist)
     out["orientation_trace"] = np.asarray(orient)
     out["active_trace"] = np.asarray(active)
+    return out
+
+
+def evaluate_native(env, policy, seed: int = 0, record_qpos: bool = False) -> dict:
+    """The same protocol on the plain-MuJoCo backend with a NumPy policy (no JAX)."""
+    n = env.config.num_envs
+    obs = env.reset(seed=seed)
+    acc = dict(active=np.ones(n, bool), success=np.zeros(n), cost=np.zeros(n), ret=np.zeros(n),
+               length=np.zeros(n), **{k: np.zeros(n) for k in COLLISION_KINDS})
+    dist, orient, active, qpos = [], [], [], []
+    for _ in range(env.config.task.episode_length):
+        if record_qpos:
+            qpos.append(env.get_state()["qpos"].copy())
+        obs, reward, cost, terminated, truncated, info = env.step(policy(obs))
+        m, a = info["metrics"], acc["active"].copy()
+        for k in COLLISION_KINDS:
+            acc[k] = np.where(a, np.maximum(acc[k], m[k]), acc[k])
+        acc["success"] = np.where(a, m["success"], acc["success"])
+        acc["cost"] = np.where(a, acc["cost"] + cost, acc["cost"])
+        acc["ret"] = np.where(a, acc["ret"] + reward, acc["ret"])
+        acc["length"] = np.where(a, acc["length"] + 1, acc["length"])
+        acc["active"] = a & ~(terminated | truncated)
+        dist.append(m["distance"])
+        orient.append(m["orientation_error"])
+        active.append(a)
+    out = dict(acc)
+    out["distance_trace"] = np.array(dist)
+    out["orientation_trace"] = np.array(orient)
+    out["active_trace"] = np.array(active)
+    if record_qpos:
+        out["qpos_trace"] = np.array(qpos)
     return out
 
 

@@ -1,0 +1,152 @@
+"""Evaluate a trained policy over N episodes, in MJX and/or in plain MuJoCo without JAX.
+
+    python experiments/evaluate.py policies/dwl_ppo.npz --episodes 1000 --backend native
+    python experiments/evaluate.py runs/dwl_ppo_s0 --backend both --episodes 256
+
+POLICY is a policy.npz (experiments/export.py) or a run directory (its policy.npz, or else its
+latest checkpoint). The native backend runs the NumPy policy on mujoco.batch and never imports
+JAX. Reports success rate, mean episode cost, collision rate by kind and steps to success as
+JSON and text, plots position and orientation error over one successful episode (paper Fig. 5)
+and, where an offscreen GL context exists, saves frames of that grasp (Fig. 6).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from mjx_grasp import evaluation, plots  # noqa: E402
+from mjx_grasp.config import EnvConfig  # noqa: E402
+from mjx_grasp.numpy_policy import NumpyPolicy  # noqa: E402
+
+
+def resolve_policy(path: Path) -> Path:
+    if path.is_file():
+        return path
+    if (path / "policy.npz").is_file():
+        return path / "policy.npz"
+    if (path / "ckpt").is_dir():
+        sys.path.insert(0, str(ROOT / "experiments"))
+        from export import export_from_run  # JAX from here on
+
+        out = path / "policy.npz"
+        export_from_run(path, out)
+        return out
+    raise FileNotFoundError(f"no policy.npz or checkpoint found at {path}")
+
+
+def first_success(result: dict):
+    idx = np.flatnonzero(result["success"] > 0)
+    if idx.size == 0:
+        return None, None, None
+    i = int(idx[0])
+    steps = int(result["length"][i])
+    return i, result["distance_trace"][:steps, i], result["orientation_trace"][:steps, i]
+
+
+def render_frames(qpos_trace, mocap_trace, scene_index: int, out_dir: Path, every: int = 10) -> list[str]:
+    """PNG frames of one episode with mujoco.Renderer; [] where no offscreen GL context exists."""
+    try:
+        import mujoco
+        from PIL import Image
+
+        from mjx_grasp import scene
+
+        m = scene.load_model()
+        d = mujoco.MjData(m)
+        renderer = mujoco.Renderer(m, 480, 640)
+    except Exception as e:  # no GL context: skip frames, say why
+        print(f"[evaluate] no frames: offscreen rendering unavailable ({type(e).__name__}: {e})")
+        return []
+    paths = []
+    try:
+        ids = scene.scene_ids(m)
+        d.mocap_pos[:] = mocap_trace[scene_index]
+        for t in range(0, len(qpos_trace), every):
+            d.qpos[:] = qpos_trace[t][scene_index]
+            mujoco.mj_forward(m, d)
+            renderer.update_scene(d, camera="front")
+            path = out_dir / f"grasp_frame_{t:03d}.png"
+            Image.fromarray(renderer.render()).save(path)
+            paths.append(str(path))
+        del ids
+    finally:
+        renderer.close()
+    return paths
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("policy", type=Path)
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--backend", choices=("native", "mjx", "both"), default="native")
+    p.add_argument("--impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
+    p.add_argument("--seed", type=int, default=12345)
+    p.add_argument("--out", type=Path, default=None, help="output directory (default: beside the policy)")
+    p.add_argument("--frames", action="store_true", help="render frames of one successful grasp (native)")
+    args = p.parse_args(argv)
+    if args.episodes <= 0:
+        raise SystemExit(f"--episodes must be positive, got {args.episodes}")
+    policy_path = resolve_policy(args.policy)
+    policy = NumpyPolicy.load(policy_path)
+    out = args.out or policy_path.parent / "eval"
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = EnvConfig(num_envs=args.episodes)
+    report = {"policy": str(policy_path), "episodes": args.episodes}
+
+    if args.backend in ("native", "both"):
+        from mjx_grasp.native_env import NativeGraspEnv
+
+        env = NativeGraspEnv(cfg, seed=args.seed)
+        res = evaluation.evaluate_native(env, policy, seed=args.seed, record_qpos=args.frames)
+        summary = evaluation.summarize(res)
+        report["native"] = summary
+        print(evaluation.format_summary(summary, f"plain MuJoCo (NumPy policy, no JAX), {args.episodes} episodes:"))
+        i, dist, orient = first_success(res)
+        if i is not None:
+            plots.error_traces(dist, orient, out / "errors_native.png", dt=0.02,
+                               title="position and orientation error, one successful grasp (MuJoCo)")
+            if args.frames:
+                mocap = env.get_state()["mocap_pos"]
+                report["frames"] = render_frames(res["qpos_trace"], [mocap[i]] * args.episodes, i, out)
+        env.close()
+
+    if args.backend in ("mjx", "both"):
+        import jax
+        import jax.numpy as jnp
+
+        from mjx_grasp.env import GraspEnv
+
+        layers = [(jnp.asarray(k, jnp.float32), jnp.asarray(b, jnp.float32)) for k, b in policy.layers]
+        mean, std = jnp.asarray(policy.obs_mean, jnp.float32), jnp.asarray(policy.obs_std, jnp.float32)
+
+        def jax_policy(obs):
+            x = jnp.clip((obs - mean) / std, -10.0, 10.0) if policy.normalize_obs else obs
+            for k, b in layers[:-1]:
+                x = jnp.tanh(x @ k + b)
+            return jnp.tanh(x @ layers[-1][0] + layers[-1][1])
+
+        env = GraspEnv(EnvConfig(num_envs=args.episodes, impl=args.impl))
+        res = evaluation.evaluate_mjx(env, jax_policy, jax.random.PRNGKey(args.seed))
+        summary = evaluation.summarize(res)
+        report["mjx"] = summary
+        print(evaluation.format_summary(summary, f"MJX impl={args.impl}, {args.episodes} episodes:"))
+        i, dist, orient = first_success(res)
+        if i is not None:
+            plots.error_traces(dist, orient, out / "errors_mjx.png", dt=0.02,
+                               title="position and orientation error, one successful grasp (MJX)")
+
+    (out / "evaluation.json").write_text(json.dumps(report, indent=2))
+    print(f"[evaluate] wrote {out / 'evaluation.json'}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
