@@ -1,0 +1,82 @@
+"""Runs the scripted grasp controller (mjx_grasp.scripted) through the normal env and reports
+how often it succeeds: evidence that the task is solvable under the env's action scale and
+reset ranges.
+
+    python experiments/scripted_check.py --num-envs 8 --episodes 1 --out scripted.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mjx_grasp import scripted  # noqa: E402
+from mjx_grasp.env import EnvConfig, GraspEnv  # noqa: E402
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--num-envs", type=int, default=8)
+    p.add_argument("--episodes", type=int, default=1, help="episodes counted per scene")
+    p.add_argument("--impl", choices=("jax", "warp"), default="jax")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--dtheta-max", type=float, default=EnvConfig.dtheta_max,
+                   help="rad per control step for a = +-1")
+    d = scripted.ScriptedConfig()
+    p.add_argument("--pregrasp-height", type=float, default=d.pregrasp_height)
+    p.add_argument("--max-linear-step", type=float, default=d.max_linear_step)
+    p.add_argument("--descent-step", type=float, default=d.descent_step)
+    p.add_argument("--out", type=Path, default=None, help="JSON file for the results")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    config = EnvConfig(num_envs=args.num_envs, impl=args.impl, dtheta_max=args.dtheta_max)
+    cfg = scripted.ScriptedConfig(pregrasp_height=args.pregrasp_height,
+                                  max_linear_step=args.max_linear_step,
+                                  descent_step=args.descent_step)
+    env = GraspEnv(config)
+    num_steps = args.episodes * config.task.episode_length  # every episode ends by then
+
+    @jax.jit
+    def run(rng):
+        return scripted.rollout(env, cfg, env.reset(rng), num_steps)[1]
+
+    start = time.time()
+    history = jax.device_get(run(jax.random.PRNGKey(args.seed)))
+    wall = time.time() - start
+    summary = scripted.summarize(history, args.episodes)
+    result = {
+        "num_envs": args.num_envs, "episodes_per_env": args.episodes, "impl": args.impl,
+        "seed": args.seed, "dtheta_max": args.dtheta_max, "scripted": dataclasses.asdict(cfg),
+        "control_steps": num_steps, "wall_s_including_compile": wall, **summary,
+    }
+    print(f"scripted grasp, {summary['episodes']} episodes ({args.num_envs} scenes x {args.episodes}), "
+          f"impl={args.impl}, dtheta_max={args.dtheta_max} rad/step")
+    print(f"  success rate        {summary['success_rate']:.3f}")
+    print("  collision rate      " + ", ".join(f"{k} {v:.3f}" for k, v in summary["collision_rate"].items()))
+    print(f"  target knocked      {summary['target_knocked_rate']:.3f}")
+    print(f"  grasp failed        {summary['grasp_failed_rate']:.3f}")
+    print(f"  truncated           {summary['truncated_rate']:.3f}")
+    steps = summary["mean_steps_to_success"]
+    print(f"  mean steps to success {steps:.1f}" if steps is not None else "  mean steps to success -")
+    print(f"  mean episode return {summary['mean_episode_return']:.1f}, cost {summary['mean_episode_cost']:.1f}")
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(result, indent=2))
+        print(f"wrote {args.out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,165 @@
+"""A classical grasp controller that drives the env through its normal action interface.
+
+It shows the task is solvable under the env's action scale (EnvConfig.dtheta_max) and reset
+ranges. Per control step and scene:
+  1. phase "approach": move the TCP to a pre-grasp point pregrasp_height above the target
+     centre in the grasp orientation (task.GRASP_ROTATION);
+  2. phase "descend" (once the measured TCP is within switch_distance of that point): move
+     straight down to the target centre, slowly (descent_step per step), where the env closes
+     the gripper.
+The Cartesian error (position, capped at max_linear_step per step, and orientation as a
+rotation vector) is mapped to a joint increment by damped least squares on the Jacobian of
+scene.tcp_pose, taken at the commanded joint targets; the increment is scaled down as a whole
+(keeping its direction) so no joint exceeds dtheta_max, and the action is increment / dtheta_max.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mjx_grasp import scene
+from mjx_grasp import task as cmdp
+from mjx_grasp.env import EnvState, GraspEnv
+
+APPROACH, DESCEND = 0, 1
+
+
+@dataclasses.dataclass(frozen=True)
+class ScriptedConfig:
+    pregrasp_height: float = 0.07  # m above the target centre
+    switch_distance: float = 0.01  # measured TCP this close to the pre-grasp point: descend
+    max_linear_step: float = 0.02  # m of position error fed to the solver per step (approach)
+    descent_step: float = 0.005  # the same while descending: slow, so the servo lag stays small
+    rotation_weight: float = 0.2  # m of position error per rad of orientation error
+    damping: float = 0.02  # damped least squares lambda (in m)
+
+
+@struct.dataclass
+class ControllerState:
+    phase: jax.Array  # APPROACH or DESCEND, per scene
+
+
+def init_controller(num_envs: int) -> ControllerState:
+    return ControllerState(phase=jnp.zeros((num_envs,), jnp.int32))
+
+
+def _rotation_error(rot, rot_des):
+    """Rotation vector (world frame, small-angle form) that turns rot towards rot_des."""
+    return 0.5 * jnp.sum(jnp.cross(rot.T, rot_des.T), axis=0)
+
+
+def _pose_jacobian(arm_q, chain):
+    """(6, 6) Jacobian of [TCP position, TCP orientation] w.r.t. the arm joints."""
+    pose = lambda q: scene.tcp_pose(q, chain)
+    pos_jac, rot_jac = jax.jacfwd(pose)(arm_q)  # (3, 6), (3, 3, 6)
+    rot = pose(arm_q)[1]
+    # angular velocity of joint j: vee(dR/dq_j R^T)
+    w = jnp.einsum("ikj,lk->jil", rot_jac, rot)  # (6 joints, 3, 3)
+    ang_jac = jnp.stack([w[:, 2, 1], w[:, 0, 2], w[:, 1, 0]], axis=0)
+    return jnp.concatenate([pos_jac, ang_jac], axis=0)
+
+
+def controller_step(chain, dtheta_max: float, cfg: ScriptedConfig, phase, joint_target,
+                    tcp_measured, target_pos, episode_step):
+    """One scene: (action in [-1, 1]^6, next phase)."""
+    phase = jnp.where(episode_step == 0, APPROACH, phase)
+    pregrasp = target_pos + jnp.array([0.0, 0.0, cfg.pregrasp_height])
+    at_pregrasp = jnp.linalg.norm(tcp_measured - pregrasp) < cfg.switch_distance
+    phase = jnp.where(at_pregrasp, DESCEND, phase)
+    goal = jnp.where(phase == DESCEND, target_pos, pregrasp)
+
+    tcp, rot = scene.tcp_pose(joint_target, chain)
+    pos_err = goal - tcp
+    norm = jnp.linalg.norm(pos_err)
+    cap = jnp.where(phase == DESCEND, cfg.descent_step, cfg.max_linear_step)
+    pos_err = pos_err * jnp.minimum(1.0, cap / jnp.maximum(norm, 1e-9))
+    rot_err = _rotation_error(rot, jnp.asarray(cmdp.GRASP_ROTATION, rot.dtype))
+    err = jnp.concatenate([pos_err, cfg.rotation_weight * rot_err])
+    weights = jnp.array([1.0, 1.0, 1.0] + [cfg.rotation_weight] * 3)
+    jac = _pose_jacobian(joint_target, chain) * weights[:, None]
+    dq = jac.T @ jnp.linalg.solve(jac @ jac.T + cfg.damping**2 * jnp.eye(6), err)
+    action = dq / dtheta_max
+    action = action / jnp.maximum(1.0, jnp.max(jnp.abs(action)))
+    return action, phase
+
+
+def make_policy(env: GraspEnv, cfg: ScriptedConfig = ScriptedConfig()):
+    """Batched policy: (ControllerState, EnvState) -> (actions (num_envs, 6), ControllerState)."""
+    ids, chain, dtheta_max = env.ids, env.chain, env.config.dtheta_max
+
+    def one(phase, state: EnvState):
+        tcp = state.data.site_xpos[ids.tcp_site]
+        target = state.data.qpos[ids.target_qpos:ids.target_qpos + 3]
+        return controller_step(chain, dtheta_max, cfg, phase, state.info.joint_target, tcp, target,
+                               state.info.step)
+
+    def policy(ctrl: ControllerState, state: EnvState):
+        action, phase = jax.vmap(one)(ctrl.phase, state)
+        return action, ControllerState(phase=phase)
+
+    return policy
+
+
+ROLLOUT_KEYS = ("episode_done", "success", "grasp_triggered", "grasp_failed", "collision_table",
+                "collision_obstacle", "collision_self", "collision_target", "target_knocked",
+                "constraint_violation", "diverged", "episode_length", "episode_return", "episode_cost")
+
+
+def rollout(env: GraspEnv, cfg: ScriptedConfig, state: EnvState, num_steps: int):
+    """num_steps control steps of the batched env under the controller (lax.scan).
+
+    Returns the final state and a dict of per-step metrics (ROLLOUT_KEYS plus "truncated"),
+    each (num_steps, num_envs).
+    """
+    policy = make_policy(env, cfg)
+
+    def body(carry, _):
+        ctrl, s = carry
+        action, ctrl = policy(ctrl, s)
+        s = env.step(s, action)
+        out = {k: s.metrics[k] for k in ROLLOUT_KEYS}
+        out["truncated"] = s.truncated.astype(jnp.float32)
+        return (ctrl, s), out
+
+    ctrl0 = init_controller(state.obs.shape[0])
+    (_, state), history = jax.lax.scan(body, (ctrl0, state), None, length=num_steps)
+    return state, history
+
+
+def summarize(history: dict[str, np.ndarray], episodes: int) -> dict:
+    """Statistics of the first `episodes` finished episodes of every scene.
+
+    history: per-step metrics, each (num_steps, num_envs), as `rollout` returns them. Rates are
+    fractions of the counted episodes ending that way.
+    """
+    h = {k: np.asarray(v) for k, v in history.items()}
+    done = h["episode_done"] > 0
+    index = np.cumsum(done, axis=0)  # episodes finished so far, including this step
+    counted = done & (index <= episodes)
+    # steps inside a counted episode: one of the first `episodes`, and finished in the history
+    in_counted = (index - done < np.minimum(episodes, index[-1]))
+    n = int(counted.sum())
+    rate = lambda k: float((h[k] > 0)[counted].sum() / max(n, 1))
+    success = counted & (h["success"] > 0)
+    out = {
+        "episodes": n,
+        "episodes_requested": int(episodes * done.shape[1]),
+        "success_rate": rate("success"),
+        "collision_rate": {k: rate(f"collision_{k}") for k in ("table", "obstacle", "self", "target")},
+        "target_knocked_rate": rate("target_knocked"),
+        "constraint_violation_rate": rate("constraint_violation"),
+        # the grasp triggers at most once per episode
+        "grasp_triggered_rate": float(((h["grasp_triggered"] > 0) & in_counted).sum() / max(n, 1)),
+        "grasp_failed_rate": rate("grasp_failed"),
+        "truncated_rate": rate("truncated"),
+        "diverged_rate": rate("diverged"),
+        "mean_steps_to_success": float(h["episode_length"][success].mean()) if success.any() else None,
+        "mean_episode_return": float(h["episode_return"][counted].mean()) if n else None,
+        "mean_episode_cost": float(h["episode_cost"][counted].mean()) if n else None,
+    }
+    return out
