@@ -54,7 +54,10 @@ def parse_args(argv=None):
     p.add_argument("--mf", type=float, default=None)
     p.add_argument("--entropy-coef", type=float, default=None)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--impl", choices=("jax", "warp"), default="warp" if gpu else "jax")
+    p.add_argument("--backend", choices=("mjx", "native"), default="mjx" if gpu else "native",
+                   help="physics: MJX (rollout fused into the compiled iteration) or plain MuJoCo "
+                        "stepped on the host (default without a GPU)")
+    p.add_argument("--impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
     p.add_argument("--out", default=None, help="output directory (default runs/<algorithm>_s<seed>)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     p.add_argument("--checkpoint-every", type=int, default=20, help="iterations between checkpoints")
@@ -76,19 +79,32 @@ def main(argv=None) -> dict:
         overrides["num_envs"] = overrides["num_envs"] or 2048
     if args.preset != "cpu" and overrides["total_env_steps"] is None:
         overrides["total_env_steps"] = 20_000_000
+    if args.preset == "cpu" and args.backend == "mjx":
+        # MJX on a CPU steps ~70 env steps/s: a smoke run only.
+        overrides["num_envs"] = overrides["num_envs"] or 8
+        overrides["num_steps"] = overrides["num_steps"] or 16
+        overrides["num_minibatches"] = overrides["num_minibatches"] or 2
+        overrides["total_env_steps"] = overrides["total_env_steps"] or 1_280
     cfg = preset(args.preset, algorithm=args.algorithm, seed=args.seed, **overrides)
     del base
     out = Path(args.out or f"runs/{args.algorithm}_s{args.seed}")
     out.mkdir(parents=True, exist_ok=True)
     if not gpu:
         print(f"[mjx_grasp] no GPU found: running the small '{args.preset}' configuration on the CPU "
-              f"({cfg.num_envs} envs, {cfg.total_env_steps} env steps, impl={args.impl}). "
-              "On a GPU, pass --num-envs 2048.", flush=True)
+              f"({cfg.num_envs} envs, {cfg.total_env_steps:,} env steps, backend={args.backend}). "
+              "On a GPU: python experiments/train.py --num-envs 2048", flush=True)
 
-    env = GraspEnv(EnvConfig(num_envs=cfg.num_envs, impl=args.impl))
+    if args.backend == "native":
+        from mjx_grasp.host_rollout import HostCollector
+        from mjx_grasp.native_env import NativeGraspEnv
+
+        env = NativeGraspEnv(EnvConfig(num_envs=cfg.num_envs), seed=cfg.seed)
+    else:
+        env = GraspEnv(EnvConfig(num_envs=cfg.num_envs, impl=args.impl))
     trainer = make_train(env, cfg)
     meta = {"train_config": dataclasses.asdict(cfg), "env_config": dataclasses.asdict(env.config),
-            "command": " ".join(sys.argv), "device": jax.devices()[0].device_kind}
+            "backend": args.backend, "command": " ".join(sys.argv),
+            "device": jax.devices()[0].device_kind}
 
     t_start = time.perf_counter()
     state = jax.jit(trainer.init)(jax.random.PRNGKey(cfg.seed))
@@ -111,7 +127,15 @@ def main(argv=None) -> dict:
     from tensorboardX import SummaryWriter
 
     writer = SummaryWriter(str(out / "tb"))
-    iterate = jax.jit(trainer.iteration, donate_argnums=0)
+    if args.backend == "native":
+        collector = HostCollector(trainer, env, seed=cfg.seed)
+        update = jax.jit(trainer.update, donate_argnums=0)
+
+        def iterate(state):
+            traj, rng = collector.collect(state)
+            return update(state.replace(rng=rng), traj, state.env_state)
+    else:
+        iterate = jax.jit(trainer.iteration, donate_argnums=0)
     start = int(state.iteration)
     bar = None
     if not args.no_progress:
@@ -156,17 +180,28 @@ def main(argv=None) -> dict:
     plots.training_curves(rows, out / "curves.png", cfg.cost_limit,
                           title=f"{cfg.algorithm}, {cfg.num_envs} envs, seed {cfg.seed}")
 
-    n_eval = args.eval_episodes or (1000 if gpu else 16)
-    eval_env = GraspEnv(dataclasses.replace(env.config, num_envs=n_eval))
-    policy = jax.jit(lambda obs: trainer.policy(state.params, state.normalizer, obs))
-    result = evaluation.evaluate_mjx(eval_env, policy, jax.random.PRNGKey(10_000 + cfg.seed))
+    n_eval = args.eval_episodes or (1000 if gpu or args.backend == "native" else 16)
+    if args.backend == "native":
+        from mjx_grasp.native_env import NativeGraspEnv
+        from mjx_grasp.numpy_policy import NumpyPolicy
+
+        eval_env = NativeGraspEnv(EnvConfig(num_envs=n_eval), seed=10_000 + cfg.seed)
+        result = evaluation.evaluate_native(eval_env, NumpyPolicy.load(out / "policy.npz"),
+                                            seed=10_000 + cfg.seed)
+        eval_env.close()
+    else:
+        eval_env = GraspEnv(EnvConfig(num_envs=n_eval, impl=args.impl))
+        policy = jax.jit(lambda obs: trainer.policy(state.params, state.normalizer, obs))
+        result = evaluation.evaluate_mjx(eval_env, policy, jax.random.PRNGKey(10_000 + cfg.seed))
     summary = evaluation.summarize(result)
     (out / "evaluation.json").write_text(json.dumps(summary, indent=2))
-    print(evaluation.format_summary(summary, f"evaluation over {n_eval} episodes (MJX, deterministic policy):"))
+    print(evaluation.format_summary(
+        summary, f"evaluation over {n_eval} episodes ({args.backend}, deterministic policy):"))
     report = {
         **summary, "wall_clock_s": train_s, "first_iteration_s": compile_s,
         "steady_steps_per_s": steady_steps / steady_time if steady_time else None,
-        "env_steps": int(state.env_steps), "num_envs": cfg.num_envs, "impl": args.impl,
+        "env_steps": int(state.env_steps), "num_envs": cfg.num_envs, "backend": args.backend,
+        "impl": args.impl if args.backend == "mjx" else None,
         "algorithm": cfg.algorithm, "card": jax.devices()[0].device_kind, "command": meta["command"],
     }
     (out / "summary.json").write_text(json.dumps(report, indent=2))

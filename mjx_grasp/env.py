@@ -63,6 +63,7 @@ class GraspEnv:
 
     observation_size = 12
     action_size = 6
+    jax_native = True  # stepped inside compiled code (see train.make_train)
 
     def __init__(self, config: EnvConfig = EnvConfig()):
         config.validate()

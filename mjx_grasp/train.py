@@ -71,6 +71,11 @@ class TrainConfig:
     def lambda_steps_per_iteration(self) -> int:
         return max(1, round(self.batch_size / self.lambda_update_every))
 
+    @property
+    def lambda_update_period(self) -> int:
+        """Iterations between multiplier updates (> 1 when a batch is under 20,000 steps)."""
+        return max(1, round(self.lambda_update_every / self.batch_size))
+
     def validate(self) -> None:
         if self.algorithm not in ALGORITHMS:
             raise ValueError(f"unknown algorithm {self.algorithm!r}; choose one of {ALGORITHMS}")
@@ -101,9 +106,9 @@ PRESETS: dict[str, dict[str, Any]] = {
                   lambda_lr=0.035, lambda_method="adam", normalize_obs=False),
     # Thousands of envs: short rollouts, few large minibatches.
     "gpu": dict(num_steps=32, update_epochs=4, num_minibatches=8, normalize_obs=True),
-    # A CPU machine: small batch, finishes in minutes.
-    "cpu": dict(num_envs=8, num_steps=16, update_epochs=4, num_minibatches=2,
-                total_env_steps=1_280),
+    # A CPU machine with the native MuJoCo backend: 64 envs, minutes on 2 cores.
+    "cpu": dict(num_envs=64, num_steps=32, update_epochs=4, num_minibatches=4,
+                total_env_steps=2_000_000),
 }
 
 
@@ -153,7 +158,9 @@ class Trainer:
     nets: nets_lib.Networks
     optimizer: optax.GradientTransformation
     init: Callable
-    iteration: Callable
+    iteration: Callable  # fused MJX rollout + update, one compiled function
+    update: Callable  # (state, traj, env_state) -> (state, metrics), for host rollouts
+    act: Callable  # (params, normalizer, obs, key) -> (u, log_prob, action)
     train: Callable
     policy: Callable  # (params, normalizer, obs) -> deterministic action
 
@@ -164,6 +171,9 @@ def make_train(env, config: TrainConfig) -> Trainer:
         raise ValueError(f"env has num_envs={env.config.num_envs} but the trainer expects "
                          f"{config.num_envs}")
     cfg = config
+    # A JAX env is stepped inside the compiled iteration; any other (the native MuJoCo
+    # backend) is stepped on the host and fed to `update`.
+    fused = bool(getattr(env, "jax_native", False))
     nets = nets_lib.make_networks(env.observation_size, env.action_size, cfg.hidden)
     m0, mf = cfg.weights()
     use_lambda = cfg.algorithm != "ppo"
@@ -186,7 +196,8 @@ def make_train(env, config: TrainConfig) -> Trainer:
         state = TrainState(
             params=params, opt_state=optimizer.init(params),
             normalizer=nets_lib.normalizer_init(env.observation_size),
-            lagrange=lagrange.init(lam0), env_state=env.reset(k_env), rng=rng,
+            lagrange=lagrange.init(lam0),
+            env_state=env.reset(k_env) if fused else jnp.zeros(()), rng=rng,
             iteration=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32),
             cost_estimate=jnp.zeros(()))
         return _strip_weak(state)
@@ -201,10 +212,9 @@ def make_train(env, config: TrainConfig) -> Trainer:
             log_prob = nets_lib.gaussian_log_prob(u, mean, log_std)
             nxt = env.step(env_state, jnp.tanh(u))
             tr = {
-                "obs": obs, "raw_obs": env_state.obs, "raw_action": u, "log_prob": log_prob,
+                "raw_obs": env_state.obs, "raw_action": u, "log_prob": log_prob,
                 "reward": nxt.reward, "cost": nxt.cost, "terminated": nxt.terminated,
-                "done": nxt.done,
-                "final_obs": nets_lib.normalize(state.normalizer, nxt.final_obs, cfg.normalize_obs),
+                "done": nxt.done, "final_obs": nxt.final_obs,
                 "metrics": {k: nxt.metrics[k] for k in ROLLOUT_METRICS},
             }
             return (nxt, rng), tr
@@ -229,13 +239,31 @@ def make_train(env, config: TrainConfig) -> Trainer:
         out["diverged"] = jnp.sum(m["diverged"])
         return out, n
 
+    def act(params, normalizer, obs, key):
+        """Samples (pre-squash action u, its log-probability, action tanh(u))."""
+        obs = nets_lib.normalize(normalizer, obs, cfg.normalize_obs)
+        mean, log_std = nets.actor.apply({"params": params["actor"]}, obs)
+        u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+        return u, nets_lib.gaussian_log_prob(u, mean, log_std), jnp.tanh(u)
+
     def iteration(state: TrainState):
         env_state, rng, traj = rollout(state)
+        return update(state.replace(rng=rng), traj, env_state)
+
+    def update(state: TrainState, traj: dict, env_state):
+        """Everything after the rollout: GAE, epochs, multiplier, weight, normaliser, metrics.
+
+        traj holds [num_steps, num_envs] arrays (raw_obs, raw_action, log_prob, reward, cost,
+        terminated, done, final_obs, metrics); a host-side rollout can feed it too.
+        """
+        rng = state.rng
         params = state.params
-        v_r = value("reward_critic", params, traj["obs"])
-        v_r_next = value("reward_critic", params, traj["final_obs"])
-        v_c = value("cost_critic", params, traj["obs"])
-        v_c_next = value("cost_critic", params, traj["final_obs"])
+        obs = nets_lib.normalize(state.normalizer, traj["raw_obs"], cfg.normalize_obs)
+        final_obs = nets_lib.normalize(state.normalizer, traj["final_obs"], cfg.normalize_obs)
+        v_r = value("reward_critic", params, obs)
+        v_r_next = value("reward_critic", params, final_obs)
+        v_c = value("cost_critic", params, obs)
+        v_c_next = value("cost_critic", params, final_obs)
         adv, ret = losses.compute_gae(traj["reward"], v_r, v_r_next, traj["terminated"],
                                       traj["done"], cfg.gamma, cfg.gae_lambda)
         cost_adv, cost_ret = losses.compute_gae(traj["cost"], v_c, v_c_next, traj["terminated"],
@@ -250,11 +278,12 @@ def make_train(env, config: TrainConfig) -> Trainer:
                 0, cfg.lambda_steps_per_iteration,
                 lambda _, s: lagrange.update(s, cost_estimate, cfg.cost_limit, cfg.lambda_lr,
                                              cfg.lambda_method), lam_state)
-            lam_state = jax.tree.map(lambda a, b: jnp.where(n_done > 0, a, b), stepped, lam_state)
+            due = (n_done > 0) & (state.iteration % cfg.lambda_update_period == 0)
+            lam_state = jax.tree.map(lambda a, b: jnp.where(due, a, b), stepped, lam_state)
         progress = state.iteration.astype(jnp.float32) / cfg.num_iterations
         weight = lagrange.dynamic_weight(progress, m0, mf)
 
-        batch = {"obs": traj["obs"], "raw_action": traj["raw_action"],
+        batch = {"obs": obs, "raw_action": traj["raw_action"],
                  "log_prob": traj["log_prob"], "adv": adv, "return": ret,
                  "cost_adv": cost_adv, "cost_return": cost_ret}
         batch = jax.tree.map(lambda x: x.reshape((cfg.batch_size,) + x.shape[2:]), batch)
@@ -292,6 +321,8 @@ def make_train(env, config: TrainConfig) -> Trainer:
         return new_state, metrics
 
     def train(rng):
+        if not fused:
+            raise ValueError("train(rng) needs a JAX env; use host_rollout.train_host for this env")
         state = init(rng)
         return jax.lax.scan(lambda s, _: iteration(s), state, None, length=cfg.num_iterations)
 
@@ -300,4 +331,4 @@ def make_train(env, config: TrainConfig) -> Trainer:
         return nets_lib.deterministic_action(nets, params["actor"], obs)
 
     return Trainer(config=cfg, env=env, nets=nets, optimizer=optimizer, init=init,
-                   iteration=iteration, train=train, policy=policy)
+                   iteration=iteration, update=update, act=act, train=train, policy=policy)
