@@ -22,8 +22,13 @@ def training_curves(rows: list[dict], out_png, cost_limit: float | None = None, 
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     panels = [("episode_return", "episode reward"), ("episode_cost", "episode cost"),
               ("success_rate", "success rate"), ("lambda", "lambda and m(t)")]
+    def series(key):
+        # Iterations in which no episode finished carry no episode statistics.
+        return [r.get(key, np.nan) if r.get("episodes", 1) > 0 or key in ("lambda", "weight")
+                else np.nan for r in rows]
+
     for ax, (key, label) in zip(axes.ravel(), panels):
-        ax.plot(steps, [r.get(key, np.nan) for r in rows], label=key)
+        ax.plot(steps, series(key), label=key)
         if key == "episode_cost" and cost_limit is not None:
             ax.axhline(cost_limit, color="r", ls="--", lw=1, label="cost limit")
         if key == "lambda":
