@@ -37,10 +37,15 @@ class NumpyPolicy:
         if not os.path.isfile(path):
             raise PolicyFileError(f"policy file not found: {path}")
         try:
-            with np.load(path, allow_pickle=False) as f:
-                data = {k: f[k] for k in f.files}
+            loaded = np.load(path, allow_pickle=False)
+            if isinstance(loaded, np.lib.npyio.NpzFile):
+                with loaded as f:
+                    data = {k: f[k] for k in f.files}
         except (zipfile.BadZipFile, OSError, ValueError, EOFError) as e:
             raise PolicyFileError(f"{path} is not a valid policy.npz: {e}") from e
+        if not isinstance(loaded, np.lib.npyio.NpzFile):  # a bare .npy array
+            raise PolicyFileError(f"{path} is not a valid policy.npz: it holds a single array, "
+                                  f"not an .npz archive")
         try:
             version = int(data["format_version"])
             if version != FORMAT_VERSION:
@@ -54,6 +59,8 @@ class NumpyPolicy:
                          data["obs_var"].astype(np.float64), bool(data["normalize_obs"]), config)
         except KeyError as e:
             raise PolicyFileError(f"{path} lacks the entry {e.args[0]!r}") from e
+        except json.JSONDecodeError as e:
+            raise PolicyFileError(f"{path}: config_json is not valid JSON: {e}") from e
         for (k0, _), (k1, _) in zip(layers, layers[1:]):
             if k0.shape[1] != k1.shape[0]:
                 raise PolicyFileError(f"{path}: layer shapes {k0.shape} and {k1.shape} do not chain")
