@@ -1,0 +1,55 @@
+"""Training on the native backend: host rollout + the compiled update."""
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_grasp.config import EnvConfig
+from mjx_grasp.host_rollout import HostCollector
+from mjx_grasp.native_env import NativeGraspEnv
+from mjx_grasp.train import TrainConfig, make_train
+
+
+@pytest.fixture(scope="module")
+def setup():
+    cfg = TrainConfig(num_envs=4, num_steps=8, total_env_steps=64, update_epochs=2,
+                      num_minibatches=2, lambda_method="dual_ascent", lambda_update_every=1,
+                      cost_limit=-1.0)
+    env = NativeGraspEnv(EnvConfig(num_envs=4), seed=0)
+    trainer = make_train(env, cfg)
+    state = trainer.init(jax.random.PRNGKey(0))
+    return cfg, env, trainer, state
+
+
+def test_host_rollout_feeds_the_compiled_update(setup):
+    cfg, env, trainer, state = setup
+    collector = HostCollector(trainer, env, seed=1)
+    traj, rng = collector.collect(state)
+    assert traj["raw_obs"].shape == (cfg.num_steps, cfg.num_envs, 12)
+    assert traj["raw_action"].shape == (cfg.num_steps, cfg.num_envs, 6)
+    assert np.all((traj["raw_obs"] >= 0) & (traj["raw_obs"] <= 1))
+    update = jax.jit(trainer.update)
+    new, metrics = update(state.replace(rng=rng), traj, state.env_state)
+    assert int(new.env_steps) == cfg.batch_size
+    assert all(np.isfinite(float(v)) for v in metrics.values())
+    changed = jax.tree.map(lambda a, b: bool(np.any(np.asarray(a) != np.asarray(b))),
+                           state.params, new.params)
+    assert all(jax.tree.leaves(changed))
+
+
+def test_host_rollout_episode_cost_moves_the_multiplier(setup):
+    cfg, env, trainer, state = setup
+    collector = HostCollector(trainer, env, seed=2)
+    update = jax.jit(trainer.update)
+    # Force every episode to end on the next step, so J_c is measured (cost_limit -1 < J_c).
+    env.step_count[:] = env.config.task.episode_length - 1
+    traj, rng = collector.collect(state)
+    new, metrics = update(state.replace(rng=rng), traj, state.env_state)
+    assert float(metrics["episodes"]) >= cfg.num_envs
+    assert float(new.lagrange.value) > float(state.lagrange.value)
+
+
+def test_train_run_requires_a_jax_env(setup):
+    _, _, trainer, _ = setup
+    with pytest.raises(ValueError, match="JAX env"):
+        trainer.train(jax.random.PRNGKey(0))
