@@ -51,7 +51,8 @@ def first_success(result: dict):
     return i, result["distance_trace"][:steps, i], result["orientation_trace"][:steps, i]
 
 
-def render_frames(qpos_trace, mocap_trace, scene_index: int, out_dir: Path, every: int = 10) -> list[str]:
+def render_frames(qpos_trace, mocap_pos, scene_index: int, steps: int, out_dir: Path,
+                  every: int = 8) -> list[str]:
     """PNG frames of one episode with mujoco.Renderer; [] where no offscreen GL context exists."""
     try:
         import mujoco
@@ -67,16 +68,14 @@ def render_frames(qpos_trace, mocap_trace, scene_index: int, out_dir: Path, ever
         return []
     paths = []
     try:
-        ids = scene.scene_ids(m)
-        d.mocap_pos[:] = mocap_trace[scene_index]
-        for t in range(0, len(qpos_trace), every):
+        d.mocap_pos[:] = mocap_pos[scene_index]
+        for t in list(range(0, steps, every)) + [steps - 1]:
             d.qpos[:] = qpos_trace[t][scene_index]
             mujoco.mj_forward(m, d)
             renderer.update_scene(d, camera="front")
             path = out_dir / f"grasp_frame_{t:03d}.png"
             Image.fromarray(renderer.render()).save(path)
             paths.append(str(path))
-        del ids
     finally:
         renderer.close()
     return paths
@@ -114,8 +113,8 @@ def main(argv=None) -> dict:
             plots.error_traces(dist, orient, out / "errors_native.png", dt=0.02,
                                title="position and orientation error, one successful grasp (MuJoCo)")
             if args.frames:
-                mocap = env.get_state()["mocap_pos"]
-                report["frames"] = render_frames(res["qpos_trace"], [mocap[i]] * args.episodes, i, out)
+                report["frames"] = render_frames(res["qpos_trace"], res["mocap_pos_initial"], i,
+                                                 int(res["length"][i]), out)
         env.close()
 
     if args.backend in ("mjx", "both"):

@@ -60,6 +60,7 @@ def evaluate_native(env, policy, seed: int = 0, record_qpos: bool = False) -> di
     acc = dict(active=np.ones(n, bool), success=np.zeros(n), cost=np.zeros(n), ret=np.zeros(n),
                length=np.zeros(n), **{k: np.zeros(n) for k in COLLISION_KINDS})
     dist, orient, active, qpos = [], [], [], []
+    mocap0 = env.get_state()["mocap_pos"].copy() if record_qpos else None
     for _ in range(env.config.task.episode_length):
         if record_qpos:
             qpos.append(env.get_state()["qpos"].copy())
@@ -81,6 +82,7 @@ def evaluate_native(env, policy, seed: int = 0, record_qpos: bool = False) -> di
     out["active_trace"] = np.array(active)
     if record_qpos:
         out["qpos_trace"] = np.array(qpos)
+        out["mocap_pos_initial"] = mocap0
     return out
 
 

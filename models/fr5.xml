@@ -49,7 +49,7 @@
   <worldbody>
     <light pos="0.4 -0.6 1.6" dir="-0.2 0.4 -1" diffuse="0.8 0.8 0.8"/>
     <geom name="table" type="plane" size="1.2 1.2 0.05" material="table"/>
-    <camera name="front" pos="1.35 -0.55 0.75" xyaxes="0.38 0.92 0 -0.38 0.16 0.91"/>
+    <camera name="front" pos="0.3 -1.65 0.95" xyaxes="1 0 0 0 0.447 0.894"/>
 
     <body name="base_link" pos="0 0 0">
       <inertial pos="-0.00032 -0.0003 0.04246" mass="1.6185" diaginertia="0.0030836 0.0030825 0.0045209"/>
