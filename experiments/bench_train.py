@@ -132,7 +132,7 @@ def measure_dwl(env: GraspEnv, iterations: int) -> dict:
 
 
 def measure_brax(env: GraspEnv, total_steps: int, num_evals: int, run_evals: bool,
-                 wrap: str, fix_shim: bool = True) -> dict:
+                 wrap: str) -> dict:
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
     from flax import linen
@@ -141,21 +141,6 @@ def measure_brax(env: GraspEnv, total_steps: int, num_evals: int, run_evals: boo
     from mjx_grasp.brax_env import BraxGraspEnv, install_brax_compat
 
     install_brax_compat()
-    shim_fixed = False
-    if fix_shim and getattr(jax.device_put_replicated, "__module__", "") == brax_env.__name__:
-        # brax_env's shim replicates through a pmap without an axis name, so the training state
-        # comes out sharded over a mesh axis '_internal_pmap_axis_name', while brax's
-        # training_epoch pmap (axis 'i') returns it over 'i': the second epoch then misses the
-        # jit cache and recompiles the whole epoch. Same function, brax's axis name.
-        axis = ppo._PMAP_AXIS_NAME
-
-        def device_put_replicated(x, devices):
-            devices = list(devices)
-            return jax.pmap(lambda _: x, axis_name=axis, devices=devices)(
-                jnp.arange(len(devices)))
-
-        jax.device_put_replicated = device_put_replicated
-        shim_fixed = True
     n = env.config.num_envs
     ours = preset("gpu", num_envs=n)
     # batch_size * num_minibatches = n: one training step = n * UNROLL env steps, as ours.
@@ -205,7 +190,6 @@ def measure_brax(env: GraspEnv, total_steps: int, num_evals: int, run_evals: boo
     sps = (s2 - s1) / (t2 - t1)
     segments = [(b[1] - a[1]) / (b[0] - a[0]) for a, b in zip(train_calls, train_calls[1:])]
     out["brax_segment_steps_per_s"] = segments  # epochs 2, 3, ...: all should be alike
-    out["brax_shim_axis_fixed"] = shim_fixed
     if len(segments) > 1 and min(segments) < 0.5 * max(segments):
         out["brax_warning"] = ("steady-state segments differ by more than 2x (a recompile in "
                                "a later epoch?); brax_ppo_steps_per_s_last_segment is the last one")
@@ -231,9 +215,6 @@ def main(argv=None) -> dict:
                    help="run brax's evaluator between epochs (included in the timed segments)")
     p.add_argument("--brax-wrap", choices=("fresh", "brax"), default="fresh",
                    help="fresh: mjx_grasp.brax_env.wrap_for_training; brax: brax's AutoReset")
-    p.add_argument("--brax-shim-as-is", action="store_true",
-                   help="use install_brax_compat()'s device_put_replicated unchanged (its "
-                        "training state sharding makes brax recompile its second epoch)")
     p.add_argument("--raw-repeats", type=int, default=5, help="timed 32-step raw rollouts")
     p.add_argument("--parts", nargs="+", choices=("raw", "dwl", "brax"),
                    default=["raw", "dwl", "brax"])
@@ -269,8 +250,7 @@ def main(argv=None) -> dict:
     parts = [("raw", lambda: measure_raw(env, args.raw_repeats)),
              ("dwl", lambda: measure_dwl(env, args.iterations)),
              ("brax", lambda: measure_brax(env, args.brax_steps, args.brax_evals,
-                                           args.brax_run_evals, args.brax_wrap,
-                                           not args.brax_shim_as_is))]
+                                           args.brax_run_evals, args.brax_wrap))]
     for name, fn in parts:
         if name not in args.parts:
             continue

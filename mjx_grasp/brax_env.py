@@ -42,20 +42,24 @@ from mjx_grasp.env import METRIC_KEYS, EnvConfig, EnvState, GraspEnv
 BRAX_METRIC_KEYS = ("cost",) + tuple(k for k in METRIC_KEYS if not k.startswith("episode_"))
 
 
+BRAX_PMAP_AXIS = "i"  # brax.training.agents.ppo.train._PMAP_AXIS_NAME
+
+
 def install_brax_compat() -> None:
     """Defines `jax.device_put_replicated` where this jax lacks it (removed in jax 0.10).
 
     brax 0.14.2's trainers call it once to copy the training state onto the local devices; the
     replacement returns the same thing: every leaf stacked along a new leading device axis, one
     copy per device, sharded the way pmap expects. Idempotent; does nothing on a jax that still
-    has the function.
+    has the function. The replicas carry brax's pmap axis name ("i"), so brax's compiled
+    training epoch sees the same sharding on every call and is compiled once.
     """
     if hasattr(jax, "device_put_replicated"):
         return
 
     def device_put_replicated(x: Any, devices):
         devices = list(devices)
-        replicate = jax.pmap(lambda _: x, devices=devices)
+        replicate = jax.pmap(lambda _: x, axis_name=BRAX_PMAP_AXIS, devices=devices)
         return replicate(jnp.arange(len(devices)))
 
     jax.device_put_replicated = device_put_replicated
