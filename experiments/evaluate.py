@@ -51,6 +51,18 @@ def first_success(result: dict):
     return i, result["distance_trace"][:steps, i], result["orientation_trace"][:steps, i]
 
 
+def report_backend(name: str, res: dict, title: str, out: Path, report: dict):
+    """Summary to the report and stdout, and the error plot of the first successful grasp."""
+    summary = evaluation.summarize(res)
+    report[name] = summary
+    print(evaluation.format_summary(summary, title))
+    i, dist, orient = first_success(res)
+    if i is not None:
+        plots.error_traces(dist, orient, out / f"errors_{name}.png", dt=0.02,
+                           title=f"position and orientation error, one successful grasp ({name})")
+    return i
+
+
 def render_frames(qpos_trace, mocap_pos, scene_index: int, steps: int, out_dir: Path,
                   every: int = 8) -> list[str]:
     """PNG frames of one episode with mujoco.Renderer; [] where no offscreen GL context exists."""
@@ -105,16 +117,11 @@ def main(argv=None) -> dict:
 
         env = NativeGraspEnv(cfg, seed=args.seed)
         res = evaluation.evaluate_native(env, policy, seed=args.seed, record_qpos=args.frames)
-        summary = evaluation.summarize(res)
-        report["native"] = summary
-        print(evaluation.format_summary(summary, f"plain MuJoCo (NumPy policy, no JAX), {args.episodes} episodes:"))
-        i, dist, orient = first_success(res)
-        if i is not None:
-            plots.error_traces(dist, orient, out / "errors_native.png", dt=0.02,
-                               title="position and orientation error, one successful grasp (MuJoCo)")
-            if args.frames:
-                report["frames"] = render_frames(res["qpos_trace"], res["mocap_pos_initial"], i,
-                                                 int(res["length"][i]), out)
+        i = report_backend("native", res, f"plain MuJoCo (NumPy policy, no JAX), {args.episodes} "
+                           "episodes:", out, report)
+        if i is not None and args.frames:
+            report["frames"] = render_frames(res["qpos_trace"], res["mocap_pos_initial"], i,
+                                             int(res["length"][i]), out)
         env.close()
 
     if args.backend in ("mjx", "both"):
@@ -134,13 +141,7 @@ def main(argv=None) -> dict:
 
         env = GraspEnv(EnvConfig(num_envs=args.episodes, impl=args.impl))
         res = evaluation.evaluate_mjx(env, jax_policy, jax.random.PRNGKey(args.seed))
-        summary = evaluation.summarize(res)
-        report["mjx"] = summary
-        print(evaluation.format_summary(summary, f"MJX impl={args.impl}, {args.episodes} episodes:"))
-        i, dist, orient = first_success(res)
-        if i is not None:
-            plots.error_traces(dist, orient, out / "errors_mjx.png", dt=0.02,
-                               title="position and orientation error, one successful grasp (MJX)")
+        report_backend("mjx", res, f"MJX impl={args.impl}, {args.episodes} episodes:", out, report)
 
     (out / "evaluation.json").write_text(json.dumps(report, indent=2))
     print(f"[evaluate] wrote {out / 'evaluation.json'}")

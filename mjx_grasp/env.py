@@ -161,14 +161,11 @@ class GraspEnv:
         distance = jnp.linalg.norm(tcp - target_pos)
         orient_err = cmdp.orientation_error_deg(tcp_rot)
         rpy = cmdp.tait_bryan_deg(tcp_rot)
-        reached = approaching & cmdp.grasp_triggered(distance, orient_err, tcfg)
-        grasp_timer = jnp.where(reached | ~approaching, info.grasp_timer + 1, 0)
-        grasp_done = grasp_timer > tcfg.grasp_steps
-        target_violation = (hit_target | knocked) & ~diverged
-        others = (hit_table | hit_obstacle | hit_self) & ~diverged
-        collided = target_violation | others
-        success = grasp_done & holding & ~collided & ~diverged
-        grasp_failed = grasp_done & ~success
+        ev = cmdp.episode_events(distance, orient_err, approaching, info.grasp_timer, hit_table,
+                                 hit_obstacle, hit_self, hit_target, knocked, holding, diverged, tcfg)
+        reached, grasp_timer, success, grasp_failed = (
+            ev["reached"], ev["grasp_timer"], ev["success"], ev["grasp_failed"])
+        target_violation, others, collided = ev["target_violation"], ev["others"], ev["collided"]
 
         # strong float32: weak-typed outputs would make the next jitted step retrace
         strong = lambda terms: {k: v.astype(jnp.float32) for k, v in terms.items()}

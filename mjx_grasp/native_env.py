@@ -202,14 +202,11 @@ class NativeGraspEnv:
         distance = np.linalg.norm(tcp - target_pos, axis=-1)
         orient_err = cmdp.orientation_error_deg(tcp_rot)
         rpy = cmdp.tait_bryan_deg(tcp_rot)
-        reached = approaching & cmdp.grasp_triggered(distance, orient_err, tcfg)
-        grasp_timer = np.where(reached | ~approaching, self.grasp_timer + 1, 0).astype(np.int32)
-        grasp_done = grasp_timer > tcfg.grasp_steps
-        target_violation = (hit_target | knocked) & ~diverged
-        others = (hit_table | hit_obstacle | hit_self) & ~diverged
-        collided = target_violation | others
-        success = grasp_done & holding & ~collided & ~diverged
-        grasp_failed = grasp_done & ~success
+        ev = cmdp.episode_events(distance, orient_err, approaching, self.grasp_timer, hit_table,
+                                 hit_obstacle, hit_self, hit_target, knocked, holding, diverged, tcfg)
+        reached, success, grasp_failed = ev["reached"], ev["success"], ev["grasp_failed"]
+        grasp_timer = ev["grasp_timer"].astype(np.int32)
+        target_violation, others, collided = ev["target_violation"], ev["others"], ev["collided"]
 
         with np.errstate(over="ignore"):  # exp of a diverged scene's distance
             r_terms = cmdp.reward_terms(distance, rpy, reached, collided, approaching, tcfg)

@@ -111,6 +111,26 @@ def grasp_triggered(distance, orientation_error, cfg: TaskConfig):
     return (distance < cfg.d_threshold) & (orientation_error < cfg.orientation_tolerance_deg)
 
 
+def episode_events(distance, orientation_error, approaching, grasp_timer, hit_table, hit_obstacle,
+                   hit_self, hit_target, knocked, holding, diverged, cfg: TaskConfig) -> dict:
+    """The step's events: grasp trigger and timer, constraint violations, success or failure.
+
+    The gripper closes on the trigger; after grasp_steps control steps the grasp succeeds if
+    both pads hold the target and nothing collided, and fails otherwise.
+    """
+    xp = _xp(distance, grasp_timer)
+    reached = approaching & grasp_triggered(distance, orientation_error, cfg)
+    grasp_timer = xp.where(reached | ~approaching, grasp_timer + 1, 0)
+    grasp_done = grasp_timer > cfg.grasp_steps
+    target_violation = (hit_target | knocked) & ~diverged
+    others = (hit_table | hit_obstacle | hit_self) & ~diverged
+    collided = target_violation | others
+    success = grasp_done & holding & ~collided & ~diverged
+    return {"reached": reached, "grasp_timer": grasp_timer, "target_violation": target_violation,
+            "others": others, "collided": collided, "success": success,
+            "grasp_failed": grasp_done & ~success}
+
+
 def reward_terms(distance, rpy_deg, reached, collided, approaching, cfg: TaskConfig):
     """Eq. 3-6 as named terms.
 
