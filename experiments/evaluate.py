@@ -101,8 +101,14 @@ def main(argv=None) -> dict:
     p.add_argument("--impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
     p.add_argument("--seed", type=int, default=12345)
     p.add_argument("--out", type=Path, default=None, help="output directory (default: beside the policy)")
-    p.add_argument("--frames", action="store_true", help="render frames of one successful grasp (native)")
+    p.add_argument("--frames", action="store_true",
+                   help="render frames of one successful grasp (native backend); offscreen GL: "
+                        "MUJOCO_GL=osmesa (Debian: libosmesa6, the default here) or egl")
     args = p.parse_args(argv)
+    if args.frames:
+        import os
+
+        os.environ.setdefault("MUJOCO_GL", "osmesa")
     if args.episodes <= 0:
         raise SystemExit(f"--episodes must be positive, got {args.episodes}")
     policy_path = resolve_policy(args.policy)
