@@ -63,11 +63,24 @@ def parse_args(argv=None):
     p.add_argument("--checkpoint-every", type=int, default=20, help="iterations between checkpoints")
     p.add_argument("--eval-episodes", type=int, default=None, help="(gpu: 1000, cpu: 16)")
     p.add_argument("--no-progress", action="store_true", help="plain log lines instead of a progress bar")
+    p.add_argument("--compile-cache", default=str(Path.home() / ".cache" / "mjx_grasp" / "jax"),
+                   help="JAX persistent compilation cache directory ('' turns it off)")
     return p.parse_args(argv), gpu
+
+
+def enable_compile_cache(directory: str) -> None:
+    """JAX's persistent compilation cache: a second run with the same shapes skips XLA compiles."""
+    if not directory:
+        return
+    Path(directory).mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", directory)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 def main(argv=None) -> dict:
     args, gpu = parse_args(argv)
+    enable_compile_cache(args.compile_cache)
     overrides = dict(num_envs=args.num_envs, total_env_steps=args.total_steps, num_steps=args.num_steps,
                      update_epochs=args.update_epochs, num_minibatches=args.num_minibatches,
                      learning_rate=args.learning_rate, cost_limit=args.cost_limit,
