@@ -147,6 +147,11 @@ def main(argv=None) -> dict:
         def iterate(state):
             traj, rng = collector.collect(state)
             return update(state.replace(rng=rng), traj, state.env_state)
+    elif len(jax.devices()) > 1:
+        from mjx_grasp import distributed
+
+        iterate, state = distributed.sharded_iteration(trainer, state, distributed.data_mesh())
+        print(f"[mjx_grasp] data-parallel over {len(jax.devices())} devices", flush=True)
     else:
         iterate = jax.jit(trainer.iteration, donate_argnums=0)
     start = int(state.iteration)
