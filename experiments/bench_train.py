@@ -35,7 +35,7 @@ keeps what it measured.
     python experiments/bench_train.py --impl jax --num-envs 2048 --iterations 10 \\
         --brax-steps 3000000 --out bench_train.json
     python experiments/bench_train.py --num-envs 4 --iterations 1 --brax-steps 256 \\
-        --raw-repeats 1 --out /tmp/bench_train_cpu.json          # CPU smoke test
+        --raw-repeats 1 --out bench_train_cpu.json          # CPU smoke test
 """
 
 from __future__ import annotations
