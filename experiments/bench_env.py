@@ -21,21 +21,12 @@ sys.path.insert(0, ROOT)
 
 def measure(impl: str, num_envs: int, steps: int, repeats: int) -> dict:
     import jax
-    import jax.numpy as jnp
 
-    from mjx_grasp.env import EnvConfig, GraspEnv
+    from mjx_grasp.env import EnvConfig, GraspEnv, random_rollout
 
     env = GraspEnv(EnvConfig(num_envs=num_envs, impl=impl))
-
-    def rollout(state, key):
-        def one(s, k):
-            a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
-            s = env.step(s, a)
-            return s, s.done.sum()
-        return jax.lax.scan(one, state, jax.random.split(key, steps))
-
     reset = jax.jit(env.reset)
-    run = jax.jit(rollout)
+    run = jax.jit(random_rollout(env, steps))
     t0 = time.perf_counter()
     state = reset(jax.random.PRNGKey(0))
     state, dones = run(state, jax.random.PRNGKey(1))

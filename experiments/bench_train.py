@@ -57,7 +57,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mjx_grasp.env import EnvConfig, GraspEnv  # noqa: E402
+from mjx_grasp.env import EnvConfig, GraspEnv, random_rollout  # noqa: E402
 from mjx_grasp.train import make_train, preset  # noqa: E402
 
 UNROLL = 32
@@ -73,15 +73,7 @@ def _error(exc: BaseException) -> str:
 
 def measure_raw(env: GraspEnv, repeats: int) -> dict:
     n = env.config.num_envs
-
-    def rollout(state, key):
-        def one(s, k):
-            a = jax.random.uniform(k, (n, env.action_size), minval=-1.0, maxval=1.0)
-            s = env.step(s, a)
-            return s, s.done.sum()
-        return jax.lax.scan(one, state, jax.random.split(key, UNROLL))
-
-    run = jax.jit(rollout)
+    run = jax.jit(random_rollout(env, UNROLL))
     t0 = time.perf_counter()
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))
     state, dones = run(state, jax.random.PRNGKey(1))

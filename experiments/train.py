@@ -61,7 +61,7 @@ def parse_args(argv=None):
     p.add_argument("--out", default=None, help="output directory (default runs/<algorithm>_s<seed>)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     p.add_argument("--checkpoint-every", type=int, default=20, help="iterations between checkpoints")
-    p.add_argument("--eval-episodes", type=int, default=None, help="(gpu: 1000, cpu: 16)")
+    p.add_argument("--eval-episodes", type=int, default=None, help="(default 1000; 16 for MJX on a CPU)")
     p.add_argument("--no-progress", action="store_true", help="plain log lines instead of a progress bar")
     p.add_argument("--compile-cache", default=str(Path.home() / ".cache" / "mjx_grasp" / "jax"),
                    help="JAX persistent compilation cache directory ('' turns it off)")
@@ -86,12 +86,6 @@ def main(argv=None) -> dict:
                      learning_rate=args.learning_rate, cost_limit=args.cost_limit,
                      lambda_method=args.lambda_method, lambda_lr=args.lambda_lr, m0=args.m0,
                      mf=args.mf, entropy_coef=args.entropy_coef)
-    base = PRESETS[args.preset]
-    if args.preset == "gpu":
-        overrides.setdefault("num_envs", None)
-        overrides["num_envs"] = overrides["num_envs"] or 2048
-    if args.preset != "cpu" and overrides["total_env_steps"] is None:
-        overrides["total_env_steps"] = 20_000_000
     if args.preset == "cpu" and args.backend == "mjx":
         # MJX on a CPU steps ~70 env steps/s: a smoke run only.
         overrides["num_envs"] = overrides["num_envs"] or 8
@@ -99,7 +93,6 @@ def main(argv=None) -> dict:
         overrides["num_minibatches"] = overrides["num_minibatches"] or 2
         overrides["total_env_steps"] = overrides["total_env_steps"] or 1_280
     cfg = preset(args.preset, algorithm=args.algorithm, seed=args.seed, **overrides)
-    del base
     out = Path(args.out or f"runs/{args.algorithm}_s{args.seed}")
     out.mkdir(parents=True, exist_ok=True)
     if not gpu:

@@ -211,3 +211,18 @@ class GraspEnv:
         data = nxt.data.replace(**{k: pick(v, getattr(nxt.data, k)) for k, v in fields.items()})
         info = jax.tree.map(pick, info0, nxt.info)
         return nxt.replace(data=data, info=info, obs=pick(obs0, nxt.obs))
+
+
+def random_rollout(env: GraspEnv, steps: int):
+    """(state, key) -> (state, finished episodes per step): `steps` control steps with uniform
+    random actions in one lax.scan; the benchmarks' raw-stepping baseline."""
+
+    def rollout(state, key):
+        def one(s, k):
+            a = jax.random.uniform(k, (env.config.num_envs, env.action_size), minval=-1.0, maxval=1.0)
+            s = env.step(s, a)
+            return s, s.done.sum()
+
+        return jax.lax.scan(one, state, jax.random.split(key, steps))
+
+    return rollout
