@@ -117,12 +117,13 @@ def preset(name: str, **overrides) -> TrainConfig:
         raise ValueError(f"unknown preset {name!r}; choose one of {tuple(PRESETS)}")
     fields = dict(PRESETS[name])
     fields.update({k: v for k, v in overrides.items() if v is not None})
-    if name == "paper" and "num_envs" in fields:
-        # 20,000 steps per update, whatever the number of envs.
-        fields.setdefault("num_steps", 10)
-        fields["num_steps"] = max(1, round(20_000 / fields["num_envs"]))
-        mb = max(1, (fields["num_envs"] * fields["num_steps"]) // 64)
-        while (fields["num_envs"] * fields["num_steps"]) % mb:
+    if name == "paper":
+        # 20,000 steps per update and minibatches of about 64, whatever the number of envs.
+        num_envs = fields.get("num_envs", TrainConfig.num_envs)
+        fields["num_steps"] = max(1, round(20_000 / num_envs))
+        batch = num_envs * fields["num_steps"]
+        mb = max(1, batch // 64)
+        while batch % mb:
             mb -= 1
         fields["num_minibatches"] = mb
     return TrainConfig(**fields)
