@@ -160,6 +160,7 @@ class Trainer:
     optimizer: optax.GradientTransformation
     init: Callable
     iteration: Callable  # fused MJX rollout + update, one compiled function
+    rollout: Callable  # state -> (env_state, rng, traj): the MJX rollout alone
     update: Callable  # (state, traj, env_state) -> (state, metrics), for host rollouts
     act: Callable  # (params, normalizer, obs, key) -> (u, log_prob, action)
     train: Callable
@@ -332,4 +333,4 @@ def make_train(env, config: TrainConfig) -> Trainer:
         return nets_lib.deterministic_action(nets, params["actor"], obs)
 
     return Trainer(config=cfg, env=env, nets=nets, optimizer=optimizer, init=init,
-                   iteration=iteration, update=update, act=act, train=train, policy=policy)
+                   iteration=iteration, rollout=rollout, update=update, act=act, train=train, policy=policy)
