@@ -39,6 +39,7 @@ def measure(impl: str, num_envs: int, steps: int, repeats: int) -> dict:
         jax.block_until_ready(dones)
         times.append(time.perf_counter() - t0)
     best = sorted(times)[len(times) // 2]
+    overflow = warp_overflow(state.data)
     stats = jax.devices()[0].memory_stats() or {}
     peak = stats.get("peak_bytes_in_use", 0)
     return {
@@ -47,7 +48,33 @@ def measure(impl: str, num_envs: int, steps: int, repeats: int) -> dict:
         "control_steps_per_s": num_envs * steps / best,
         "peak_gpu_bytes": peak, "gpu_bytes_per_scene": peak / num_envs,
         "episodes_finished": int(dones.sum()), "device": str(jax.devices()[0].device_kind),
+        "warp_overflow_flags": overflow,
     }
+
+
+def warp_overflow(data) -> dict | None:
+    """impl="warp": per-scene overflow bitmask of the last step (broadphase, narrowphase,
+    njmax, solver iterations, ...) as {flag name: scenes with it set}; None for impl="jax"."""
+    import numpy as np
+
+    flags = getattr(getattr(data, "_impl", None), "overflow", None)
+    if flags is None:
+        return None
+    flags = np.asarray(flags).astype(np.int64).ravel()
+    try:
+        from mujoco_warp import OverflowType
+        names = {t.name: int(t.value) for t in OverflowType if t.name not in ("NONE", "ALL")}
+    except Exception:  # an older mujoco_warp: report the raw bits
+        names = {f"bit{b}": 1 << b for b in range(16)}
+    return {name: int(np.count_nonzero(flags & bit)) for name, bit in names.items()}
+
+
+
+def overflow_str(flags: dict | None) -> str:
+    if flags is None:
+        return ""
+    hit = {k: v for k, v in flags.items() if v}
+    return "overflow flags: " + (", ".join(f"{k} in {v} scenes" for k, v in hit.items()) or "none")
 
 
 def native_reference(seconds: float = 5.0) -> dict:
@@ -94,13 +121,16 @@ def main() -> None:
                    "--repeats", str(args.repeats)]
             proc = subprocess.run(cmd, capture_output=True, text=True)
             out = proc.stdout + proc.stderr
-            warnings = sorted({w for w in ("overflow", "iterations limit", "nan") if w in out.lower()})
+            log = "\n".join(l for l in out.splitlines() if not l.startswith("RESULT "))
+            warnings = sorted({w for w in ("overflow", "iterations limit", "nan") if w in log.lower()})
             line = [l for l in proc.stdout.splitlines() if l.startswith("RESULT ")]
             if proc.returncode or not line:
                 res = {"impl": impl, "num_envs": n, "error": out[-2000:]}
             else:
                 res = json.loads(line[-1][7:])
                 res["warnings"] = warnings
+                res["warning_lines"] = [l for l in log.splitlines()
+                                        if any(w in l.lower() for w in ("overflow", "iterations limit"))][:20]
             results.append(res)
             print(json.dumps(res)[:400], flush=True)
     ref = native_reference()
@@ -113,7 +143,8 @@ def main() -> None:
             print(f"{r['impl']:6} {r['num_envs']:>7} ERROR {r['error'][-300:]!r}")
         else:
             print(f"{r['impl']:6} {r['num_envs']:>7} {r['control_steps_per_s']:>14,.0f} "
-                  f"{r['compile_s']:>10.1f} {r['gpu_bytes_per_scene'] / 2**20:>10.3f} {','.join(r['warnings'])}")
+                  f"{r['compile_s']:>10.1f} {r['gpu_bytes_per_scene'] / 2**20:>10.3f} {','.join(r['warnings'])}"
+                  f" {overflow_str(r.get('warp_overflow_flags'))}")
     print(f"native MuJoCo, one core: {ref['control_steps_per_s']:,.0f} control steps/s "
           f"({ref['physics_steps_per_s']:,.0f} physics steps/s)")
 
