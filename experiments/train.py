@@ -4,6 +4,7 @@
     python experiments/train.py                                 # no GPU: a small CPU run
     python experiments/train.py --algorithm ppo_lag --seed 3 --out runs/lag3
     python experiments/train.py --out runs/x --resume           # continue a killed run
+    python experiments/train.py --algorithm ppo --action-projection optlayer   # OptLayer baseline
 
 Writes to --out: metrics.jsonl, TensorBoard events (tb/), checkpoints (ckpt/), policy.npz,
 curves.png, evaluation.json, and summary.json.
@@ -58,6 +59,9 @@ def parse_args(argv=None):
                    help="physics: MJX (rollout fused into the compiled iteration) or plain MuJoCo "
                         "stepped on the host (default without a GPU)")
     p.add_argument("--impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
+    p.add_argument("--action-projection", choices=("none", "optlayer"), default="none",
+                   help="optlayer: project every action onto the joint-limit and linearised "
+                        "obstacle/table-distance constraints by a QP (the OptLayer baseline)")
     p.add_argument("--out", default=None, help="output directory (default runs/<algorithm>_s<seed>)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     p.add_argument("--checkpoint-every", type=int, default=20, help="iterations between checkpoints")
@@ -107,9 +111,15 @@ def main(argv=None) -> dict:
         env = NativeGraspEnv(EnvConfig(num_envs=cfg.num_envs), seed=cfg.seed)
     else:
         env = GraspEnv(EnvConfig(num_envs=cfg.num_envs, impl=args.impl))
+    project = args.action_projection == "optlayer"
+    if project:
+        from mjx_grasp import optlayer
+
+        env = optlayer.wrap(env)
     trainer = make_train(env, cfg)
     meta = {"train_config": dataclasses.asdict(cfg), "env_config": dataclasses.asdict(env.config),
-            "backend": args.backend, "command": " ".join(sys.argv),
+            "backend": args.backend, "action_projection": args.action_projection,
+            "command": " ".join(sys.argv),
             "device": jax.devices()[0].device_kind}
 
     t_start = time.perf_counter()
@@ -118,7 +128,8 @@ def main(argv=None) -> dict:
     metrics_path = out / "metrics.jsonl"
     if args.resume and checkpoint.latest_step(ckpt_dir) is not None:
         saved = checkpoint.read_meta(ckpt_dir)
-        if saved.get("train_config") != json.loads(json.dumps(meta["train_config"])):
+        if saved.get("train_config") != json.loads(json.dumps(meta["train_config"])) \
+                or saved.get("action_projection", "none") != args.action_projection:
             raise checkpoint.CheckpointError(
                 f"{ckpt_dir} was written by a different training configuration; "
                 "pass the same flags as the original run or a new --out")
@@ -184,6 +195,7 @@ def main(argv=None) -> dict:
         bar.close()
     writer.close()
     train_s = time.perf_counter() - t_start
+    projection_train = env.summary() if project and args.backend == "native" else None
 
     export.export_policy(out / "policy.npz", state.params["actor"], state.normalizer,
                          cfg.normalize_obs, meta)
@@ -197,11 +209,13 @@ def main(argv=None) -> dict:
         from mjx_grasp.numpy_policy import NumpyPolicy
 
         eval_env = NativeGraspEnv(EnvConfig(num_envs=n_eval), seed=10_000 + cfg.seed)
+        eval_env = optlayer.wrap(eval_env) if project else eval_env
         result = evaluation.evaluate_native(eval_env, NumpyPolicy.load(out / "policy.npz"),
                                             seed=10_000 + cfg.seed)
         eval_env.close()
     else:
         eval_env = GraspEnv(EnvConfig(num_envs=n_eval, impl=args.impl))
+        eval_env = optlayer.wrap(eval_env) if project else eval_env
         policy = jax.jit(lambda obs: trainer.policy(state.params, state.normalizer, obs))
         result = evaluation.evaluate_mjx(eval_env, policy, jax.random.PRNGKey(10_000 + cfg.seed))
     summary = evaluation.summarize(result)
@@ -213,8 +227,11 @@ def main(argv=None) -> dict:
         "steady_steps_per_s": steady_steps / steady_time if steady_time else None,
         "env_steps": int(state.env_steps), "num_envs": cfg.num_envs, "backend": args.backend,
         "impl": args.impl if args.backend == "mjx" else None,
-        "algorithm": cfg.algorithm, "card": jax.devices()[0].device_kind, "command": meta["command"],
+        "algorithm": cfg.algorithm, "action_projection": args.action_projection,
+        "card": jax.devices()[0].device_kind, "command": meta["command"],
     }
+    if project and args.backend == "native":  # per scene step, training and evaluation
+        report["projection_train"], report["projection_eval"] = projection_train, eval_env.summary()
     (out / "summary.json").write_text(json.dumps(report, indent=2))
     print(f"[mjx_grasp] trained {report['env_steps']:,} env steps in {train_s:.1f} s "
           f"(first iteration, compile included: {compile_s or 0:.1f} s); outputs in {out}", flush=True)

@@ -164,15 +164,26 @@ def kinematic_chain(m: mujoco.MjModel) -> KinematicChain:
     )
 
 
-def tcp_pose(arm_q, chain: KinematicChain):
-    """TCP position and rotation for joint angles arm_q (NumPy or JAX, unbatched)."""
+def link_frames(arm_q, chain: KinematicChain):
+    """World positions (6, 3) and rotations (6, 3, 3) of the arm bodies j1..j6 at joint angles
+    arm_q (NumPy or JAX, unbatched): each body frame after its joint's rotation."""
     xp = np if isinstance(arm_q, np.ndarray) else arm_q.__array_namespace__()
     pos = xp.zeros(3, dtype=arm_q.dtype)
     r = xp.eye(3, dtype=arm_q.dtype)
+    positions, rotations = [], []
     for i in range(6):
         pos = pos + r @ chain.body_pos[i].astype(arm_q.dtype)
         c, s = xp.cos(arm_q[i]), xp.sin(arm_q[i])
         zero, one = xp.zeros_like(c), xp.ones_like(c)
         rz = xp.stack([xp.stack([c, -s, zero]), xp.stack([s, c, zero]), xp.stack([zero, zero, one])])
         r = r @ chain.body_rot[i].astype(arm_q.dtype) @ rz
+        positions.append(pos)
+        rotations.append(r)
+    return xp.stack(positions), xp.stack(rotations)
+
+
+def tcp_pose(arm_q, chain: KinematicChain):
+    """TCP position and rotation for joint angles arm_q (NumPy or JAX, unbatched)."""
+    positions, rotations = link_frames(arm_q, chain)
+    pos, r = positions[-1], rotations[-1]
     return pos + r @ chain.tool_pos.astype(arm_q.dtype), r @ chain.tool_rot.astype(arm_q.dtype)
