@@ -306,7 +306,8 @@ def project(layer: Layer, actions, joint_targets, arm_q, obstacle_pos):
 
     Scenes whose box-clipped action already satisfies every distance row keep it (it is the
     projection); the others are gathered into compact_fraction of the batch for the solver
-    (or the whole batch is solved when more need it): same result, less work.
+    (or the whole batch is solved when more need it, none when none does): same result, less
+    work.
     """
     cfg = layer.config
     actions = jnp.clip(jnp.nan_to_num(jnp.asarray(actions, jnp.float32)), -1.0, 1.0)
@@ -335,7 +336,9 @@ def project(layer: Layer, actions, joint_targets, arm_q, obstacle_pos):
         return (jnp.where(needs_qp[:, None], a, clipped),
                 jnp.where(needs_qp[:, None], y, box_duals))
 
-    projected, duals = jax.lax.cond(jnp.sum(needs_qp) <= k, solve_some, solve_all)
+    count = jnp.sum(needs_qp)
+    branch = jnp.where(count == 0, 0, jnp.where(count <= k, 1, 2))
+    projected, duals = jax.lax.switch(branch, [lambda: (clipped, box_duals), solve_some, solve_all])
     # the obstacle rows of the last linearisation point: the measured angles if used
     n_obstacle = len(layer.obstacle_capsules.names)
     first = d.shape[1] - layer.num_rows
