@@ -1,0 +1,258 @@
+"""Train the paper's off-policy baselines (TD3, DDPG, SAC) on the FR5 grasping task.
+
+    python experiments/train_offpolicy.py --algorithm td3                  # no GPU: native MuJoCo
+    python experiments/train_offpolicy.py --algorithm sac --backend mjx --num-envs 128   # GPU
+    python experiments/train_offpolicy.py --algorithm ddpg --out runs/x --resume
+
+They learn from the reward alone (which holds R_danger); the cost is only recorded. Writes to
+--out the same files as experiments/train.py: metrics.jsonl, tb/, ckpt/, policy.npz,
+curves.png, evaluation.json and summary.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import jax  # noqa: E402
+
+from mjx_grasp import checkpoint, evaluation, export, plots  # noqa: E402
+from mjx_grasp import networks as nets_lib  # noqa: E402
+from mjx_grasp.env import EnvConfig  # noqa: E402
+from mjx_grasp.offpolicy import ALGORITHMS, OffPolicyConfig, export_params, make_offpolicy  # noqa: E402
+
+LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "constraint_violation_rate",
+            "collision_table_rate", "collision_obstacle_rate", "collision_self_rate",
+            "collision_target_rate", "target_knocked_rate", "grasp_failed_rate", "episode_length",
+            "lambda", "weight", "critic_loss", "actor_loss", "q_mean", "alpha", "episodes",
+            "diverged")
+
+
+def _positive(kind):
+    def parse(text):
+        v = kind(text)
+        if v <= 0:
+            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+        return v
+    return parse
+
+
+def _hidden(text):
+    try:
+        sizes = tuple(int(h) for h in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"hidden sizes are comma-separated integers, got {text!r}")
+    if not sizes or min(sizes) <= 0:
+        raise argparse.ArgumentTypeError(f"hidden sizes must be positive, got {text!r}")
+    return sizes
+
+
+def parse_args(argv=None):
+    gpu = jax.default_backend() == "gpu"
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--algorithm", choices=ALGORITHMS, default="td3")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--total-steps", type=_positive(int), default=2_000_000, help="env steps to train for")
+    p.add_argument("--num-envs", type=_positive(int), default=None,
+                   help="parallel scenes (default 16; mjx on a GPU: 128)")
+    p.add_argument("--num-steps", type=_positive(int), default=16,
+                   help="env steps per env between updates")
+    p.add_argument("--grad-steps-per-env-step", type=_positive(float), default=0.25)
+    p.add_argument("--batch-size", type=_positive(int), default=256)
+    p.add_argument("--buffer-size", type=_positive(int), default=1_000_000)
+    p.add_argument("--learning-starts", type=int, default=10_000,
+                   help="uniform random env steps before learning")
+    p.add_argument("--learning-rate", type=_positive(float), default=3e-4, help="actor, critic (and alpha)")
+    p.add_argument("--hidden", type=_hidden, default=(64, 64), help="hidden layer sizes, e.g. 256,256")
+    p.add_argument("--reward-scale", type=_positive(float), default=0.01,
+                   help="reward factor inside the critic targets")
+    p.add_argument("--backend", choices=("mjx", "native"), default="mjx" if gpu else "native",
+                   help="physics: MJX (rollout fused into the compiled iteration) or plain MuJoCo "
+                        "stepped on the host (default without a GPU)")
+    p.add_argument("--impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
+    p.add_argument("--out", default=None, help="output directory (default runs/<algorithm>_s<seed>)")
+    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    p.add_argument("--checkpoint-every", type=_positive(int), default=200,
+                   help="iterations between checkpoints (the replay buffer is saved too)")
+    p.add_argument("--eval-episodes", type=_positive(int), default=None,
+                   help="(default 1000; 16 for MJX on a CPU)")
+    p.add_argument("--no-progress", action="store_true", help="plain log lines instead of a progress bar")
+    p.add_argument("--print-every", type=_positive(int), default=10,
+                   help="iterations between log lines with --no-progress")
+    p.add_argument("--compile-cache", default=str(Path.home() / ".cache" / "mjx_grasp" / "jax"),
+                   help="JAX persistent compilation cache directory ('' turns it off)")
+    args = p.parse_args(argv)
+    if args.learning_starts < 0:
+        p.error(f"--learning-starts must be non-negative, got {args.learning_starts}")
+    return args, gpu
+
+
+def enable_compile_cache(directory: str) -> None:
+    if not directory:
+        return
+    Path(directory).mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", directory)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def make_config(args, gpu: bool) -> OffPolicyConfig:
+    num_envs, num_steps, total = args.num_envs, args.num_steps, args.total_steps
+    if args.backend == "mjx" and not gpu:
+        # MJX on a CPU steps ~70 env steps/s: a smoke run only.
+        num_envs = num_envs or 4
+        total = min(total, 256)
+    num_envs = num_envs or (128 if args.backend == "mjx" else 16)
+    buffer_size = max(args.buffer_size, num_envs * num_steps)
+    lr = args.learning_rate
+    return OffPolicyConfig(
+        algorithm=args.algorithm, num_envs=num_envs, num_steps=num_steps, total_env_steps=total,
+        buffer_size=buffer_size, batch_size=args.batch_size,
+        grad_steps_per_env_step=args.grad_steps_per_env_step, learning_starts=args.learning_starts,
+        actor_lr=lr, critic_lr=lr, alpha_lr=lr, hidden=tuple(args.hidden),
+        reward_scale=args.reward_scale, seed=args.seed)
+
+
+def main(argv=None) -> dict:
+    args, gpu = parse_args(argv)
+    enable_compile_cache(args.compile_cache)
+    cfg = make_config(args, gpu)
+    out = Path(args.out or f"runs/{args.algorithm}_s{args.seed}")
+    out.mkdir(parents=True, exist_ok=True)
+    if not gpu:
+        print(f"[mjx_grasp] no GPU found: {cfg.algorithm} on the CPU ({cfg.num_envs} envs, "
+              f"{cfg.total_env_steps:,} env steps, backend={args.backend})", flush=True)
+
+    if args.backend == "native":
+        from mjx_grasp.native_env import NativeGraspEnv
+
+        env = NativeGraspEnv(EnvConfig(num_envs=cfg.num_envs), seed=cfg.seed)
+    else:
+        from mjx_grasp.env import GraspEnv
+
+        env = GraspEnv(EnvConfig(num_envs=cfg.num_envs, impl=args.impl))
+    algo = make_offpolicy(env, cfg)
+    meta = {"train_config": dataclasses.asdict(cfg), "env_config": dataclasses.asdict(env.config),
+            "backend": args.backend, "command": " ".join(sys.argv),
+            "device": jax.devices()[0].device_kind}
+
+    t_start = time.perf_counter()
+    state = jax.jit(algo.init)(jax.random.PRNGKey(cfg.seed))
+    ckpt_dir = out / "ckpt"
+    metrics_path = out / "metrics.jsonl"
+    if args.resume and checkpoint.latest_step(ckpt_dir) is not None:
+        saved = checkpoint.read_meta(ckpt_dir)
+        if saved.get("train_config") != json.loads(json.dumps(meta["train_config"])):
+            raise checkpoint.CheckpointError(
+                f"{ckpt_dir} was written by a different training configuration; "
+                "pass the same flags as the original run or a new --out")
+        step, state = checkpoint.restore(ckpt_dir, state)
+        print(f"[mjx_grasp] resumed from {ckpt_dir}/{step} (iteration {int(state.iteration)})", flush=True)
+        rows = plots.read_jsonl(metrics_path) if metrics_path.exists() else []
+        rows = [r for r in rows if r["iteration"] < int(state.iteration)]
+        metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    elif not args.resume and metrics_path.exists():
+        metrics_path.unlink()
+
+    from tensorboardX import SummaryWriter
+
+    writer = SummaryWriter(str(out / "tb"))
+    if args.backend == "native":
+        from mjx_grasp.offpolicy import HostCollector
+
+        collector = HostCollector(algo, env, seed=cfg.seed)
+        update = jax.jit(algo.update, donate_argnums=0)
+
+        def iterate(state):
+            traj, rng = collector.collect(state)
+            return update(state.replace(rng=rng), traj)
+    else:
+        iterate = jax.jit(algo.iteration, donate_argnums=0)
+    start = int(state.iteration)
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+        bar = tqdm(total=cfg.num_iterations, initial=start, unit="it", dynamic_ncols=True)
+    compile_s = None
+    steady_steps, steady_time = 0, 0.0
+    with open(metrics_path, "a") as log:
+        for i in range(start, cfg.num_iterations):
+            t0 = time.perf_counter()
+            state, m = iterate(state)
+            m = {k: float(v) for k, v in jax.device_get(m).items()}
+            dt = time.perf_counter() - t0
+            if compile_s is None:
+                compile_s = dt
+            else:
+                steady_steps += cfg.batch_transitions
+                steady_time += dt
+            m.update(iteration=i, wall_s=time.perf_counter() - t_start,
+                     steps_per_s=cfg.batch_transitions / dt)
+            log.write(json.dumps(m) + "\n")
+            log.flush()
+            for k in LOG_KEYS + ("steps_per_s",):
+                writer.add_scalar(k, m[k], int(m["env_steps"]))
+            line = (f"steps {int(m['env_steps']):>10,d} | {m['steps_per_s']:>9,.0f}/s | R {m['episode_return']:8.1f}"
+                    f" | C {m['episode_cost']:6.1f} | succ {m['success_rate']:.2f} | coll {m['constraint_violation_rate']:.2f}"
+                    f" | Q {m['q_mean']:6.2f} | Lq {m['critic_loss']:.3f}")
+            if bar is not None:
+                bar.set_description_str(line, refresh=False)
+                bar.update(1)
+            elif (i + 1) % args.print_every == 0 or i + 1 == cfg.num_iterations:
+                print(f"it {i + 1}/{cfg.num_iterations} | {line}", flush=True)
+            if (i + 1) % args.checkpoint_every == 0 or i + 1 == cfg.num_iterations:
+                checkpoint.save(ckpt_dir, i + 1, state, meta)
+    if bar is not None:
+        bar.close()
+    writer.close()
+    train_s = time.perf_counter() - t_start
+
+    # Deterministic actor, no observation normaliser (the observations already lie in [0, 1]).
+    export.export_policy(out / "policy.npz", export_params(algo, state.params),
+                         nets_lib.normalizer_init(env.observation_size), False, meta)
+    rows = plots.read_jsonl(metrics_path)
+    plots.training_curves(rows, out / "curves.png", None,
+                          title=f"{cfg.algorithm}, {cfg.num_envs} envs, seed {cfg.seed}")
+
+    n_eval = args.eval_episodes or (1000 if gpu or args.backend == "native" else 16)
+    if args.backend == "native":
+        from mjx_grasp.native_env import NativeGraspEnv
+        from mjx_grasp.numpy_policy import NumpyPolicy
+
+        eval_env = NativeGraspEnv(EnvConfig(num_envs=n_eval), seed=10_000 + cfg.seed)
+        result = evaluation.evaluate_native(eval_env, NumpyPolicy.load(out / "policy.npz"),
+                                            seed=10_000 + cfg.seed)
+        eval_env.close()
+    else:
+        from mjx_grasp.env import GraspEnv
+
+        eval_env = GraspEnv(EnvConfig(num_envs=n_eval, impl=args.impl))
+        params = state.params
+        policy = jax.jit(lambda obs: algo.policy(params, obs))
+        result = evaluation.evaluate_mjx(eval_env, policy, jax.random.PRNGKey(10_000 + cfg.seed))
+    summary = evaluation.summarize(result)
+    (out / "evaluation.json").write_text(json.dumps(summary, indent=2))
+    print(evaluation.format_summary(
+        summary, f"evaluation over {n_eval} episodes ({args.backend}, deterministic policy):"))
+    report = {
+        **summary, "wall_clock_s": train_s, "first_iteration_s": compile_s,
+        "steady_steps_per_s": steady_steps / steady_time if steady_time else None,
+        "env_steps": int(state.env_steps), "num_envs": cfg.num_envs, "backend": args.backend,
+        "impl": args.impl if args.backend == "mjx" else None,
+        "algorithm": cfg.algorithm, "card": jax.devices()[0].device_kind, "command": meta["command"],
+    }
+    (out / "summary.json").write_text(json.dumps(report, indent=2))
+    print(f"[mjx_grasp] trained {report['env_steps']:,} env steps in {train_s:.1f} s "
+          f"(first iteration, compile included: {compile_s or 0:.1f} s); outputs in {out}", flush=True)
+    return report
+
+
+if __name__ == "__main__":
+    main()
