@@ -199,6 +199,7 @@ def test_warm_up_actions_are_uniform_and_learning_waits(bandit):
     assert int(state.grad_steps) == 0 and int(state.buffer.size) == 32
     state, _ = b.iteration(state)
     assert int(state.grad_steps) == cfg.grad_steps
+    assert b.iteration._cache_size() == 1  # no retrace from weak types in the returned state
 
 
 # ---- learning -------------------------------------------------------------------------------
