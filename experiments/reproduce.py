@@ -57,19 +57,37 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+TRAIN = "experiments/train.py"
+OFFPOLICY = "experiments/train_offpolicy.py"
 METHODS: dict[str, dict] = {
     "ppo": dict(label="PPO", flags=["--algorithm", "ppo"]),
     "ppo_lag": dict(label="PPO-Lag (Adam)", flags=["--algorithm", "ppo_lag", "--lambda-method", "adam"]),
     "pid_lag": dict(label="PPO-Lag (PID)", flags=["--algorithm", "ppo_lag", "--lambda-method", "pid"]),
     "dwl_ppo": dict(label="DWL-PPO", flags=["--algorithm", "dwl_ppo", "--lambda-method", "adam"]),
-    # Optional m0/mf sweep points ((0.5, 0.5) is ppo_lag).
+    "optlayer": dict(label="OptLayer (PPO + QP projection)",
+                     flags=["--algorithm", "ppo", "--action-projection", "optlayer"]),
+    "td3": dict(label="TD3", script=OFFPOLICY, flags=["--algorithm", "td3"]),
+    "ddpg": dict(label="DDPG", script=OFFPOLICY, flags=["--algorithm", "ddpg"]),
+    "sac": dict(label="SAC", script=OFFPOLICY, flags=["--algorithm", "sac"]),
+    # Sweep points: m0/mf ((0.5, 0.5) is ppo_lag, (0.2, 0.8) dwl_ppo) and the cost limit d_max.
     "dwl_ppo_m0.8_mf0.2": dict(label="DWL-PPO m 0.8->0.2",
                                flags=["--algorithm", "dwl_ppo", "--lambda-method", "adam",
                                       "--m0", "0.8", "--mf", "0.2"]),
+    "dwl_ppo_m0.05_mf0.95": dict(label="DWL-PPO m 0.05->0.95",
+                                 flags=["--algorithm", "dwl_ppo", "--lambda-method", "adam",
+                                        "--m0", "0.05", "--mf", "0.95"]),
+    "dwl_ppo_d10": dict(label="DWL-PPO d_max 10",
+                        flags=["--algorithm", "dwl_ppo", "--lambda-method", "adam", "--cost-limit", "10"]),
+    "dwl_ppo_d50": dict(label="DWL-PPO d_max 50",
+                        flags=["--algorithm", "dwl_ppo", "--lambda-method", "adam", "--cost-limit", "50"]),
+    "ppo_lag_d10": dict(label="PPO-Lag d_max 10",
+                        flags=["--algorithm", "ppo_lag", "--lambda-method", "adam", "--cost-limit", "10"]),
 }
 DEFAULT_METHODS = ("ppo", "ppo_lag", "pid_lag", "dwl_ppo")
 COLORS = {"ppo": "tab:gray", "ppo_lag": "tab:blue", "pid_lag": "tab:green", "dwl_ppo": "tab:red",
-          "dwl_ppo_m0.8_mf0.2": "tab:purple"}
+          "dwl_ppo_m0.8_mf0.2": "tab:purple", "optlayer": "tab:olive", "td3": "tab:brown",
+          "ddpg": "tab:pink", "sac": "tab:cyan", "dwl_ppo_m0.05_mf0.95": "darkred",
+          "dwl_ppo_d10": "salmon", "dwl_ppo_d50": "maroon", "ppo_lag_d10": "navy"}
 COST_LIMIT = 25.0
 SUCCESS_THRESHOLD = 0.9
 PAPER_UPDATE = 20_000  # env steps per update in the paper (Table 1)
@@ -83,8 +101,10 @@ PAPER_TABLE2 = {
     "TD3": dict(reward=-215, cost=208, convergence=None),
     "PPO": dict(reward=1012, cost=0, convergence=70),
     "DWL-PPO": dict(reward=1023, cost=0, convergence=22),
+    "OptLayer": dict(reward=None, cost="~0", convergence="~80"),  # read off the paper's Fig. 3-4
 }
-PAPER_FOR = {"ppo": "PPO", "dwl_ppo": "DWL-PPO"}
+PAPER_FOR = {"ppo": "PPO", "dwl_ppo": "DWL-PPO", "sac": "SAC", "ddpg": "DDPG", "td3": "TD3",
+             "optlayer": "OptLayer"}
 
 
 # ----------------------------------------------------------------------------------- running
@@ -101,7 +121,7 @@ def run_name(method: str, seed: int) -> str:
 
 
 def train_command(method: str, seed: int, out: Path, args) -> list[str]:
-    cmd = [sys.executable, "experiments/train.py", "--out", str(out), "--seed", str(seed),
+    cmd = [sys.executable, METHODS[method].get("script", TRAIN), "--out", str(out), "--seed", str(seed),
            "--no-progress", "--eval-episodes", str(args.eval_episodes),
            "--total-steps", str(args.total_steps), *METHODS[method]["flags"]]
     if args.backend:
@@ -257,6 +277,7 @@ def aggregate(methods, seeds, runs_dir: Path, window: int = 20) -> dict:
         agg["convergence_per_seed"] = {str(r["seed"]): convergence([r]) for r in runs}
         out[method] = dict(
             label=METHODS[method]["label"], flags=METHODS[method]["flags"],
+            script=METHODS[method].get("script", TRAIN),
             seeds=[r["seed"] for r in runs], aggregate=agg, _runs=runs,
             runs=[dict(seed=r["seed"], **r["stats"],
                        summary={k: v for k, v in r["summary"].items() if k != "command"},
@@ -409,9 +430,12 @@ def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path
     L.append(f"- Seeds: {', '.join(f'{m} {n}' for m, n in n_seeds.items())} (seeds 0..N-1; the issue asks "
              "for 10, `--seeds 10`). Evaluation: 1,000 held-out random resets per run (reset seed "
              "10,000 + seed), plain MuJoCo, deterministic (mean) action of the exported NumPy policy.")
-    L.append("- Methods, all `experiments/train.py` with the `cpu` preset and these flags:")
+    L.append("- Methods: the PPO family and OptLayer are `experiments/train.py` with the `cpu` "
+             "preset; TD3, DDPG and SAC are `experiments/train_offpolicy.py` (one off-policy core: "
+             "16 envs x 16-step rollouts, 0.25 gradient steps per env step, batch 256, replay 1 M, "
+             "10 k random warm-up steps, reward x 0.01 in the critic targets). Flags:")
     for m, r in results.items():
-        L.append(f"  - **{r['label']}** (`{m}`): `{' '.join(r['flags'])}`")
+        L.append(f"  - **{r['label']}** (`{m}`): `{r.get('script', TRAIN)} {' '.join(r['flags'])}`")
     L.append("")
     L.append("## Table 2 analogue (mean ± std over seeds)\n")
     L.append("| method | final reward | final cost | convergence point | training success 25 % / 50 % at | "
@@ -466,8 +490,8 @@ def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path
             ours = (f"reward {fmt(a['final_reward'], 0)}, cost {fmt(a['final_cost'], 1)}, "
                     f"{conv_str(a['convergence'])}")
         conv = "did not converge" if t["convergence"] is None else f"{t['convergence']}"
-        L.append(f"| {name} | {t['reward']} | {t['cost']} | {conv} | {ours} |")
-    L.append("| OptLayer | - | ~0 | ~80 | not run |")
+        reward = "-" if t["reward"] is None else t["reward"]
+        L.append(f"| {name} | {reward} | {t['cost']} | {conv} | {ours} |")
     L.append("")
     L.append("## Figures (Fig. 3 and 4 analogues)\n")
     for name in figs:
