@@ -579,12 +579,13 @@ def comparisons(results: dict) -> list[str]:
 
 
 def notes(results: dict) -> str:
-    sweep = [m for m in results if m.startswith("dwl_ppo_m")]
-    sweep_line = ("a sweep of m0/mf beyond " + ", ".join(results[m]["label"] for m in sweep) +
-                  " and the cost-limit sweep" if sweep else
+    sweep = [m for m in results if m.startswith(("dwl_ppo_m", "dwl_ppo_d", "ppo_lag_d"))]
+    sweep_line = ("sweep points run: " + ", ".join(results[m]["label"] for m in sweep) +
+                  "; a denser m0/mf x d_max grid is not" if sweep else
                   "the m0/mf sweep (only (0.2, 0.8) = DWL-PPO and (0.5, 0.5) = PPO-Lag are in the "
                   "grid; `--methods dwl_ppo_m0.8_mf0.2` adds the reversed schedule) and the "
                   "cost-limit sweep")
+    seed_counts = ", ".join(f"{r['label']} {len(r['runs'])}" for r in results.values())
     counts = sorted({len(r["runs"]) for r in results.values()})
     nseeds = str(counts[0]) if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
     ppo_line = ""
@@ -645,15 +646,15 @@ the previous section; with {nseeds} seeds, differences within the seed spread ar
 
 ## Not done from the issue
 
-- SAC, TD3, DDPG and OptLayer baselines (Table 2's other rows): not implemented; this
-  repository has the on-policy PPO family only. Their paper numbers are listed above for
-  reference, not reproduced.
-- 10 seeds: {nseeds} here (`--seeds 10 --skip-existing` adds the rest; a run takes about 5
-  minutes two at a time on this 2-core machine, so 4 methods x 10 seeds take about 1.8 h).
+- Seeds: {seed_counts}; the issue asks for 10 (`--seeds 10 --skip-existing` adds the rest; a
+  PPO-family run takes about 5 minutes two at a time on this 2-core machine, an off-policy run
+  25-35 minutes alone, so 6 PPO-family methods and 3 off-policy ones x 10 seeds are about
+  21 run-hours, 11 hours of wall clock two at a time).
 - {sweep_line}.
 - The grid on MJX / a GPU with a larger budget (the GPU DWL-PPO run in the README needed about
   20 M env steps before its success rate rose with 2,048 envs); everything here is 2 M env
-  steps per run on the CPU.
+  steps per run on the CPU. brax's own SAC through `mjx_grasp.brax_env` is not in the grid
+  (it needs MJX, i.e. a GPU); the SAC row is the repository's off-policy core.
 """
 
 
