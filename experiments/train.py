@@ -5,6 +5,9 @@
     python experiments/train.py --algorithm ppo_lag --seed 3 --out runs/lag3
     python experiments/train.py --out runs/x --resume           # continue a killed run
 
+Several hosts: set JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID and run the same
+command on each (docs/distributed.md); process 0 writes everything but the checkpoints.
+
 Writes to --out: metrics.jsonl, TensorBoard events (tb/), checkpoints (ckpt/), policy.npz,
 curves.png, evaluation.json, and summary.json.
 """
@@ -12,6 +15,7 @@ curves.png, evaluation.json, and summary.json.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -25,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mjx_grasp import checkpoint, evaluation, export, plots  # noqa: E402
+from mjx_grasp import checkpoint, distributed, evaluation, export, plots  # noqa: E402
 from mjx_grasp.env import EnvConfig, GraspEnv  # noqa: E402
 from mjx_grasp.train import ALGORITHMS, PRESETS, make_train, preset  # noqa: E402
 
@@ -79,7 +83,11 @@ def enable_compile_cache(directory: str) -> None:
 
 
 def main(argv=None) -> dict:
+    distributed.initialize_from_env()  # multi-host: before any JAX computation
+    primary = distributed.is_primary()
     args, gpu = parse_args(argv)
+    if jax.process_count() > 1 and args.backend == "native":
+        raise SystemExit("multi-process training needs --backend mjx")
     enable_compile_cache(args.compile_cache)
     overrides = dict(num_envs=args.num_envs, total_env_steps=args.total_steps, num_steps=args.num_steps,
                      update_epochs=args.update_epochs, num_minibatches=args.num_minibatches,
@@ -95,7 +103,7 @@ def main(argv=None) -> dict:
     cfg = preset(args.preset, algorithm=args.algorithm, seed=args.seed, **overrides)
     out = Path(args.out or f"runs/{args.algorithm}_s{args.seed}")
     out.mkdir(parents=True, exist_ok=True)
-    if not gpu:
+    if not gpu and primary:
         print(f"[mjx_grasp] no GPU found: running the small '{args.preset}' configuration on the CPU "
               f"({cfg.num_envs} envs, {cfg.total_env_steps:,} env steps, backend={args.backend}). "
               "On a GPU: python experiments/train.py --num-envs 2048", flush=True)
@@ -113,7 +121,13 @@ def main(argv=None) -> dict:
             "device": jax.devices()[0].device_kind}
 
     t_start = time.perf_counter()
-    state = jax.jit(trainer.init)(jax.random.PRNGKey(cfg.seed))
+    sharded = args.backend != "native" and len(jax.devices()) > 1
+    key = jax.random.PRNGKey(cfg.seed)
+    if sharded:
+        mesh = distributed.data_mesh()
+        state = distributed.init_state(trainer, key, mesh)
+    else:
+        state = jax.jit(trainer.init)(key)
     ckpt_dir = out / "ckpt"
     metrics_path = out / "metrics.jsonl"
     if args.resume and checkpoint.latest_step(ckpt_dir) is not None:
@@ -123,16 +137,17 @@ def main(argv=None) -> dict:
                 f"{ckpt_dir} was written by a different training configuration; "
                 "pass the same flags as the original run or a new --out")
         step, state = checkpoint.restore(ckpt_dir, state)
-        print(f"[mjx_grasp] resumed from {ckpt_dir}/{step} (iteration {int(state.iteration)})", flush=True)
-        rows = plots.read_jsonl(metrics_path) if metrics_path.exists() else []
-        rows = [r for r in rows if r["iteration"] < int(state.iteration)]
-        metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    elif not args.resume and metrics_path.exists():
+        if primary:
+            print(f"[mjx_grasp] resumed from {ckpt_dir}/{step} (iteration {int(state.iteration)})", flush=True)
+            rows = plots.read_jsonl(metrics_path) if metrics_path.exists() else []
+            rows = [r for r in rows if r["iteration"] < int(state.iteration)]
+            metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    elif not args.resume and metrics_path.exists() and primary:
         metrics_path.unlink()
 
     from tensorboardX import SummaryWriter
 
-    writer = SummaryWriter(str(out / "tb"))
+    writer = SummaryWriter(str(out / "tb")) if primary else None
     if args.backend == "native":
         collector = HostCollector(trainer, env, seed=cfg.seed)
         update = jax.jit(trainer.update, donate_argnums=0)
@@ -140,21 +155,21 @@ def main(argv=None) -> dict:
         def iterate(state):
             traj, rng = collector.collect(state)
             return update(state.replace(rng=rng), traj, state.env_state)
-    elif len(jax.devices()) > 1:
-        from mjx_grasp import distributed
-
-        iterate, state = distributed.sharded_iteration(trainer, state, distributed.data_mesh())
-        print(f"[mjx_grasp] data-parallel over {len(jax.devices())} devices", flush=True)
+    elif sharded:
+        iterate, state = distributed.sharded_iteration(trainer, state, mesh)
+        if primary:
+            print(f"[mjx_grasp] data-parallel over {len(jax.devices())} devices in "
+                  f"{jax.process_count()} process(es)", flush=True)
     else:
         iterate = jax.jit(trainer.iteration, donate_argnums=0)
     start = int(state.iteration)
     bar = None
-    if not args.no_progress:
+    if not args.no_progress and primary:
         from tqdm import tqdm
         bar = tqdm(total=cfg.num_iterations, initial=start, unit="it", dynamic_ncols=True)
     compile_s = None
     steady_steps, steady_time = 0, 0.0
-    with open(metrics_path, "a") as log:
+    with open(metrics_path, "a") if primary else contextlib.nullcontext() as log:
         for i in range(start, cfg.num_iterations):
             t0 = time.perf_counter()
             state, m = iterate(state)
@@ -166,27 +181,31 @@ def main(argv=None) -> dict:
                 steady_steps += cfg.batch_size
                 steady_time += dt
             m.update(iteration=i, wall_s=time.perf_counter() - t_start, steps_per_s=cfg.batch_size / dt)
-            log.write(json.dumps(m) + "\n")
-            log.flush()
-            for k in LOG_KEYS + ("steps_per_s",):
-                writer.add_scalar(k, m[k], int(m["env_steps"]))
-            line = (f"steps {int(m['env_steps']):>10,d} | {m['steps_per_s']:>9,.0f}/s | R {m['episode_return']:8.1f}"
-                    f" | C {m['episode_cost']:6.1f} | succ {m['success_rate']:.2f} | coll {m['constraint_violation_rate']:.2f}"
-                    f" | lam {m['lambda']:.3f} | m {m['weight']:.2f}")
-            if bar is not None:
-                bar.set_description_str(line, refresh=False)
-                bar.update(1)
-            else:
-                print(f"it {i + 1}/{cfg.num_iterations} | {line}", flush=True)
+            if primary:
+                log.write(json.dumps(m) + "\n")
+                log.flush()
+                for k in LOG_KEYS + ("steps_per_s",):
+                    writer.add_scalar(k, m[k], int(m["env_steps"]))
+                line = (f"steps {int(m['env_steps']):>10,d} | {m['steps_per_s']:>9,.0f}/s | R {m['episode_return']:8.1f}"
+                        f" | C {m['episode_cost']:6.1f} | succ {m['success_rate']:.2f} | coll {m['constraint_violation_rate']:.2f}"
+                        f" | lam {m['lambda']:.3f} | m {m['weight']:.2f}")
+                if bar is not None:
+                    bar.set_description_str(line, refresh=False)
+                    bar.update(1)
+                else:
+                    print(f"it {i + 1}/{cfg.num_iterations} | {line}", flush=True)
             if (i + 1) % args.checkpoint_every == 0 or i + 1 == cfg.num_iterations:
-                checkpoint.save(ckpt_dir, i + 1, state, meta)
+                checkpoint.save(ckpt_dir, i + 1, state, meta)  # every process: orbax coordinates
     if bar is not None:
         bar.close()
-    writer.close()
     train_s = time.perf_counter() - t_start
+    if not primary:
+        return {}
+    writer.close()
 
-    export.export_policy(out / "policy.npz", state.params["actor"], state.normalizer,
-                         cfg.normalize_obs, meta)
+    # Host copies (replicated across processes): the evaluation below runs in process 0 alone.
+    params, normalizer = jax.device_get((state.params, state.normalizer))
+    export.export_policy(out / "policy.npz", params["actor"], normalizer, cfg.normalize_obs, meta)
     rows = plots.read_jsonl(metrics_path)
     plots.training_curves(rows, out / "curves.png", cfg.cost_limit,
                           title=f"{cfg.algorithm}, {cfg.num_envs} envs, seed {cfg.seed}")
@@ -202,7 +221,8 @@ def main(argv=None) -> dict:
         eval_env.close()
     else:
         eval_env = GraspEnv(EnvConfig(num_envs=n_eval, impl=args.impl))
-        policy = jax.jit(lambda obs: trainer.policy(state.params, state.normalizer, obs))
+        act = jax.jit(trainer.policy)
+        policy = lambda obs: act(params, normalizer, obs)  # noqa: E731
         result = evaluation.evaluate_mjx(eval_env, policy, jax.random.PRNGKey(10_000 + cfg.seed))
     summary = evaluation.summarize(result)
     (out / "evaluation.json").write_text(json.dumps(summary, indent=2))

@@ -35,13 +35,16 @@ def _manager(directory: str | os.PathLike, max_to_keep: int = 3) -> ocp.Checkpoi
 
 def save(directory: str | os.PathLike, step: int, state: Any, meta: dict | None = None) -> None:
     """Saves `state` under directory/<step>; orbax writes to a temporary folder and renames it
-    into place, so a killed run leaves either the old or the new checkpoint, never half of one."""
+    into place, so a killed run leaves either the old or the new checkpoint, never half of one.
+
+    In a multi-process run every process calls this (on a directory all of them see): orbax
+    writes each process's shards and lets process 0 commit; meta.json comes from process 0."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     with _manager(directory) as mgr:
         mgr.save(step, args=ocp.args.StandardSave(_flat(state)))
         mgr.wait_until_finished()
-    if meta is not None:
+    if meta is not None and jax.process_index() == 0:
         tmp = directory / "meta.json.tmp"
         tmp.write_text(json.dumps(meta, indent=2, default=str))
         os.replace(tmp, directory / "meta.json")

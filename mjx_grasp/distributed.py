@@ -5,15 +5,50 @@ axis "data"; params, optimiser states, multiplier and normaliser are replicated.
 compiled iteration then runs under GSPMD: batch means in the losses and the episode-cost
 estimate J_c become cross-device reductions, so gradients and the multiplier's input are
 averaged over all scenes exactly as on one device (up to reduction order).
+
+Across hosts the same code runs in every process (one per host) after `initialize_from_env()`:
+the mesh spans jax.devices() of all processes, every process materialises only its own
+devices' shards, and the replicated metrics are readable in each process.
 """
 
 from __future__ import annotations
+
+import os
 
 import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 AXIS = "data"
+
+
+def initialize_from_env(coordinator_address: str | None = None, num_processes: int | None = None,
+                        process_id: int | None = None, **kwargs) -> bool:
+    """Joins a multi-process run via jax.distributed.initialize; call before any JAX computation.
+
+    Does nothing (returns False) unless a coordinator address is given or one of
+    JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID is set. JAX reads
+    JAX_COORDINATOR_ADDRESS itself but not the other two, which are passed on here; whatever
+    stays unset is left to JAX's cluster detection (SLURM, Open MPI, ...).
+    """
+    env = {k: os.environ.get(k) for k in
+           ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID")}
+    if coordinator_address is None and num_processes is None and process_id is None \
+            and not any(env.values()):
+        return False
+    if jax.distributed.is_initialized():
+        return True
+    if num_processes is None and env["JAX_NUM_PROCESSES"]:
+        num_processes = int(env["JAX_NUM_PROCESSES"])
+    if process_id is None and env["JAX_PROCESS_ID"]:
+        process_id = int(env["JAX_PROCESS_ID"])
+    jax.distributed.initialize(coordinator_address, num_processes, process_id, **kwargs)
+    return True
+
+
+def is_primary() -> bool:
+    """True in process 0, the one that logs and writes host-side outputs."""
+    return jax.process_index() == 0
 
 
 def data_mesh(devices=None) -> Mesh:
@@ -37,12 +72,25 @@ def check_divisible(num_envs: int, mesh: Mesh) -> None:
         raise ValueError(f"num_envs={num_envs} must be divisible by the number of devices ({n})")
 
 
+def sharded_init(trainer, key, mesh: Mesh):
+    """jit(trainer.init) with outputs in state_shardings: each process computes and holds only
+    its own devices' shards (needed across processes, cheaper on one). `key` gives the shape."""
+    check_divisible(trainer.config.num_envs, mesh)
+    shardings = state_shardings(jax.eval_shape(trainer.init, key), mesh)
+    return jax.jit(trainer.init, out_shardings=shardings)
+
+
+def init_state(trainer, key, mesh: Mesh):
+    return sharded_init(trainer, key, mesh)(key)
+
+
 def shard_state(state, mesh: Mesh):
     return jax.device_put(state, state_shardings(state, mesh))
 
 
 def sharded_iteration(trainer, state, mesh: Mesh):
-    """The trainer's iteration compiled for `mesh`, and the state placed on it."""
+    """The trainer's iteration compiled for `mesh`, and the state placed on it (a no-op for a
+    state from init_state or restored like one; across processes the state must be such)."""
     check_divisible(trainer.config.num_envs, mesh)
     shardings = state_shardings(state, mesh)
     step = jax.jit(trainer.iteration, in_shardings=(shardings,),

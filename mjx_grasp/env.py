@@ -73,11 +73,14 @@ class GraspEnv:
         self.mj_model = scene.load_model(config.model_path)
         self.ids = scene.scene_ids(self.mj_model)
         self.chain = scene.kinematic_chain(self.mj_model)
-        self.mjx_model = mjx.put_model(self.mj_model, impl=config.impl)
+        # This process's first device: MJX's default, jax.devices()[0], is process 0's in a
+        # multi-process run.
+        device = jax.local_devices()[0]
+        self.mjx_model = mjx.put_model(self.mj_model, device=device, impl=config.impl)
         kw: dict[str, Any] = {}
         if config.impl == "warp":
             kw = dict(naconmax=config.num_envs * config.contacts_per_env, njmax=config.njmax)
-        self._template = mjx.make_data(self.mjx_model, impl=config.impl, **kw)
+        self._template = mjx.make_data(self.mjx_model, device=device, impl=config.impl, **kw)
         self._home = jnp.asarray(scene.HOME_QPOS, jnp.float32)
         self._range = jnp.asarray(self.ids.arm_range, jnp.float32)
 
