@@ -83,7 +83,9 @@ def enable_compile_cache(directory: str) -> None:
 
 
 def main(argv=None) -> dict:
-    distributed.initialize_from_env()  # multi-host: before any JAX computation
+    # Multi-host: before any JAX computation. Process 0 evaluates alone after training; the
+    # others wait for it at exit (JAX's default shutdown timeout is 5 min).
+    distributed.initialize_from_env(shutdown_timeout_seconds=3600)
     primary = distributed.is_primary()
     args, gpu = parse_args(argv)
     if jax.process_count() > 1 and args.backend == "native":

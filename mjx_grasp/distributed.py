@@ -13,13 +13,16 @@ devices' shards, and the replicated metrics are readable in each process.
 
 from __future__ import annotations
 
+import itertools
 import os
 
 import jax
 import numpy as np
+import orbax.checkpoint as ocp
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 AXIS = "data"
+_barrier_ids = itertools.count()
 
 
 def initialize_from_env(coordinator_address: str | None = None, num_processes: int | None = None,
@@ -51,6 +54,25 @@ def is_primary() -> bool:
     return jax.process_index() == 0
 
 
+def synced(jitted):
+    """`jitted` itself in one process. Across processes: compiled ahead of its first call, which
+    runs once every process has compiled it (otherwise one process waits at the first collective
+    while another still compiles, and gloo, JAX's CPU collectives, gives up after 30 s)."""
+    if jax.process_count() == 1:
+        return jitted
+    compiled = {}
+
+    def call(*args):
+        if "exe" not in compiled:
+            compiled["exe"] = jitted.lower(*args).compile()
+            ocp.multihost.sync_global_processes(
+                f"mjx_grasp compiled {next(_barrier_ids)}", timeout=3600,
+                processes=set(range(jax.process_count())))
+        return compiled["exe"](*args)
+
+    return call
+
+
 def data_mesh(devices=None) -> Mesh:
     devices = list(devices if devices is not None else jax.devices())
     return Mesh(np.array(devices), (AXIS,))
@@ -77,7 +99,7 @@ def sharded_init(trainer, key, mesh: Mesh):
     its own devices' shards (needed across processes, cheaper on one). `key` gives the shape."""
     check_divisible(trainer.config.num_envs, mesh)
     shardings = state_shardings(jax.eval_shape(trainer.init, key), mesh)
-    return jax.jit(trainer.init, out_shardings=shardings)
+    return synced(jax.jit(trainer.init, out_shardings=shardings))
 
 
 def init_state(trainer, key, mesh: Mesh):
@@ -93,6 +115,6 @@ def sharded_iteration(trainer, state, mesh: Mesh):
     state from init_state or restored like one; across processes the state must be such)."""
     check_divisible(trainer.config.num_envs, mesh)
     shardings = state_shardings(state, mesh)
-    step = jax.jit(trainer.iteration, in_shardings=(shardings,),
-                   out_shardings=(shardings, NamedSharding(mesh, PartitionSpec())))
+    step = synced(jax.jit(trainer.iteration, in_shardings=(shardings,),
+                          out_shardings=(shardings, NamedSharding(mesh, PartitionSpec()))))
     return step, jax.device_put(state, shardings)

@@ -43,25 +43,16 @@ key = jax.random.PRNGKey(0)
 
 WORKER = COMMON + r"""
 assert distributed.initialize_from_env()  # JAX_COORDINATOR_ADDRESS / _NUM_PROCESSES / _PROCESS_ID
-import orbax.checkpoint as ocp
 from jax.experimental import multihost_utils
 """ + SETUP + r"""
 assert jax.process_count() == 2 and len(jax.devices()) == 4 and len(jax.local_devices()) == 2
 mesh = distributed.data_mesh()
 
-def synced(jitted, *args):
-    # Compile ahead, then wait for the other process: compile times differ by more than the
-    # 30 s within which gloo wants both processes at a collective.
-    compiled = jitted.lower(*args).compile()
-    ocp.multihost.sync_global_processes(f"compiled {{jitted.__name__}}", timeout=1200,
-                                        processes={{0, 1}})
-    return compiled(*args)
-
-state = synced(distributed.sharded_init(trainer, key, mesh), key)
+state = distributed.init_state(trainer, key, mesh)  # compiled, synced, then run
 assert not state.env_state.obs.is_fully_addressable
 assert len(state.env_state.obs.addressable_shards) == 2
 step, state = distributed.sharded_iteration(trainer, state, mesh)
-new, m = synced(step, state)
+new, m = step(state)
 m = jax.device_get(m)  # replicated: every process reads the global values
 checkpoint.save({ckpt!r}, 1, new, meta={{"processes": 2}})
 obs = multihost_utils.process_allgather(new.env_state.obs, tiled=True)
