@@ -367,6 +367,8 @@ def fmt(ms: dict, digits: int = 1, pct: bool = False) -> str:
     if ms is None or ms.get("mean") is None:
         return "n/a"
     m, s = ms["mean"], ms["std"]
+    if ms.get("n") == 1:  # one seed: no spread to show
+        return f"{100 * m:.{digits}f} % (1 seed)" if pct else f"{m:,.{digits}f} (1 seed)"
     if pct:
         return f"{100 * m:.{digits}f} ± {100 * s:.{digits}f} %"
     return f"{m:,.{digits}f} ± {s:,.{digits}f}"
@@ -570,6 +572,37 @@ def comparisons(results: dict) -> list[str]:
     L.append("- Evaluation success per seed (min-max): " + ", ".join(
         f"{lab[m]} {100 * A[m]['eval_success_range'][0]:.1f}-{100 * A[m]['eval_success_range'][1]:.1f} %"
         for m in results) + ".")
+    if "optlayer" in A:
+        a = A["optlayer"]
+        proj = [r["summary"].get("projection_train") or {} for r in results["optlayer"]["runs"]]
+        changed = mean_std([p.get("projection_changed") for p in proj])
+        line = (f"- OptLayer (PPO, no multiplier, every action projected onto the linearised "
+                f"distance constraints): eval success {fmt(a['eval_success_rate'], 1, True)}, eval "
+                f"cost {fmt(a['eval_mean_cost'], 2)}, training cost {fmt(a['training_cost'], 0)}; "
+                f"the projection changed {fmt(changed, 1, True)} of the training actions.")
+        if "dwl_ppo" in A:
+            d = A["dwl_ppo"]
+            line += (f" Against DWL-PPO: eval success {fmt(a['eval_success_rate'], 1, True)} vs "
+                     f"{fmt(d['eval_success_rate'], 1, True)} "
+                     f"({differ(a['eval_success_rate'], d['eval_success_rate'])}), "
+                     f"training cost x{a['training_cost']['mean'] / d['training_cost']['mean']:.2f}. "
+                     "OptLayer knows the obstacle's and the table's geometry and the arm's kinematics; "
+                     "DWL-PPO learns from the cost signal alone.")
+        L.append(line)
+    off = [m for m in ("td3", "ddpg", "sac") if m in A]
+    if off:
+        L.append("- Off-policy baselines (reward only, as in the paper): " + "; ".join(
+            f"{lab[m]} eval success {fmt(A[m]['eval_success_rate'], 1, True)}, eval cost "
+            f"{fmt(A[m]['eval_mean_cost'], 1)}, final training cost {fmt(A[m]['final_cost'])}, "
+            f"successful training episodes {fmt(A[m]['training_successes'], 0)}" for m in off) + ".")
+    sweep = [m for m in A if m.startswith(("dwl_ppo_m", "dwl_ppo_d", "ppo_lag_d"))]
+    if sweep and "dwl_ppo" in A:
+        rows = ["dwl_ppo"] + (["ppo_lag"] if "ppo_lag" in A else []) + sweep
+        L.append("- m0/mf and cost-limit sweep (eval success / eval cost / training cost / "
+                 "final-10% training cost / seeds): " + "; ".join(
+                     f"{lab[m]} {fmt(A[m]['eval_success_rate'], 1, True)} / "
+                     f"{fmt(A[m]['eval_mean_cost'], 2)} / {fmt(A[m]['training_cost'], 0)} / "
+                     f"{fmt(A[m]['final_cost'])} / {len(results[m]['runs'])}" for m in rows) + ".")
     if "ppo" in A:
         a = A["ppo"]
         L.append(f"- PPO without a multiplier: final training cost {fmt(a['final_cost'])}, eval success "
