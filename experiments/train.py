@@ -19,7 +19,6 @@ import argparse
 import contextlib
 import dataclasses
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -28,9 +27,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
-import numpy as np  # noqa: E402
 
-from mjx_grasp import checkpoint, distributed, evaluation, export, plots  # noqa: E402
+from mjx_grasp import checkpoint, distributed, export, plots, run_files  # noqa: E402
 from mjx_grasp.env import EnvConfig, GraspEnv  # noqa: E402
 from mjx_grasp.train import ALGORITHMS, PRESETS, make_train, preset  # noqa: E402
 
@@ -142,21 +140,9 @@ def main(argv=None) -> dict:
         state = jax.jit(trainer.init)(key)
     ckpt_dir = out / "ckpt"
     metrics_path = out / "metrics.jsonl"
-    if args.resume and checkpoint.latest_step(ckpt_dir) is not None:
-        saved = checkpoint.read_meta(ckpt_dir)
-        if saved.get("train_config") != json.loads(json.dumps(meta["train_config"])) \
-                or saved.get("action_projection", "none") != args.action_projection:
-            raise checkpoint.CheckpointError(
-                f"{ckpt_dir} was written by a different training configuration; "
-                "pass the same flags as the original run or a new --out")
-        step, state = checkpoint.restore(ckpt_dir, state)
-        if primary:
-            print(f"[mjx_grasp] resumed from {ckpt_dir}/{step} (iteration {int(state.iteration)})", flush=True)
-            rows = plots.read_jsonl(metrics_path) if metrics_path.exists() else []
-            rows = [r for r in rows if r["iteration"] < int(state.iteration)]
-            metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    elif not args.resume and metrics_path.exists() and primary:
-        metrics_path.unlink()
+    state = run_files.resume_or_start(
+        ckpt_dir, metrics_path, state, meta, args.resume,
+        match={"train_config": None, "action_projection": "none"}, primary=primary)
 
     from tensorboardX import SummaryWriter
 
@@ -225,25 +211,10 @@ def main(argv=None) -> dict:
                           title=f"{cfg.algorithm}, {cfg.num_envs} envs, seed {cfg.seed}")
 
     n_eval = args.eval_episodes or (1000 if gpu or args.backend == "native" else 16)
-    if args.backend == "native":
-        from mjx_grasp.native_env import NativeGraspEnv
-        from mjx_grasp.numpy_policy import NumpyPolicy
-
-        eval_env = NativeGraspEnv(EnvConfig(num_envs=n_eval), seed=10_000 + cfg.seed)
-        eval_env = optlayer.wrap(eval_env) if project else eval_env
-        result = evaluation.evaluate_native(eval_env, NumpyPolicy.load(out / "policy.npz"),
-                                            seed=10_000 + cfg.seed)
-        eval_env.close()
-    else:
-        eval_env = GraspEnv(EnvConfig(num_envs=n_eval, impl=args.impl))
-        eval_env = optlayer.wrap(eval_env) if project else eval_env
-        act = jax.jit(trainer.policy)
-        policy = lambda obs: act(params, normalizer, obs)  # noqa: E731
-        result = evaluation.evaluate_mjx(eval_env, policy, jax.random.PRNGKey(10_000 + cfg.seed))
-    summary = evaluation.summarize(result)
-    (out / "evaluation.json").write_text(json.dumps(summary, indent=2))
-    print(evaluation.format_summary(
-        summary, f"evaluation over {n_eval} episodes ({args.backend}, deterministic policy):"))
+    act = jax.jit(trainer.policy)
+    summary, eval_env = run_files.evaluate_run(
+        out, args.backend, n_eval, cfg.seed, args.impl, lambda obs: act(params, normalizer, obs),
+        wrap=optlayer.wrap if project else None)
     report = {
         **summary, "wall_clock_s": train_s, "first_iteration_s": compile_s,
         "steady_steps_per_s": steady_steps / steady_time if steady_time else None,

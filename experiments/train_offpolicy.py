@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
 
-from mjx_grasp import checkpoint, evaluation, export, plots  # noqa: E402
+from mjx_grasp import checkpoint, export, plots, run_files  # noqa: E402
 from mjx_grasp import networks as nets_lib  # noqa: E402
 from mjx_grasp.env import EnvConfig  # noqa: E402
 from mjx_grasp.offpolicy import ALGORITHMS, OffPolicyConfig, export_params, make_offpolicy  # noqa: E402
@@ -147,19 +147,8 @@ def main(argv=None) -> dict:
     state = jax.jit(algo.init)(jax.random.PRNGKey(cfg.seed))
     ckpt_dir = out / "ckpt"
     metrics_path = out / "metrics.jsonl"
-    if args.resume and checkpoint.latest_step(ckpt_dir) is not None:
-        saved = checkpoint.read_meta(ckpt_dir)
-        if saved.get("train_config") != json.loads(json.dumps(meta["train_config"])):
-            raise checkpoint.CheckpointError(
-                f"{ckpt_dir} was written by a different training configuration; "
-                "pass the same flags as the original run or a new --out")
-        step, state = checkpoint.restore(ckpt_dir, state)
-        print(f"[mjx_grasp] resumed from {ckpt_dir}/{step} (iteration {int(state.iteration)})", flush=True)
-        rows = plots.read_jsonl(metrics_path) if metrics_path.exists() else []
-        rows = [r for r in rows if r["iteration"] < int(state.iteration)]
-        metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    elif not args.resume and metrics_path.exists():
-        metrics_path.unlink()
+    state = run_files.resume_or_start(ckpt_dir, metrics_path, state, meta, args.resume,
+                                      match={"train_config": None})
 
     from tensorboardX import SummaryWriter
 
@@ -222,25 +211,9 @@ def main(argv=None) -> dict:
                           title=f"{cfg.algorithm}, {cfg.num_envs} envs, seed {cfg.seed}")
 
     n_eval = args.eval_episodes or (1000 if gpu or args.backend == "native" else 16)
-    if args.backend == "native":
-        from mjx_grasp.native_env import NativeGraspEnv
-        from mjx_grasp.numpy_policy import NumpyPolicy
-
-        eval_env = NativeGraspEnv(EnvConfig(num_envs=n_eval), seed=10_000 + cfg.seed)
-        result = evaluation.evaluate_native(eval_env, NumpyPolicy.load(out / "policy.npz"),
-                                            seed=10_000 + cfg.seed)
-        eval_env.close()
-    else:
-        from mjx_grasp.env import GraspEnv
-
-        eval_env = GraspEnv(EnvConfig(num_envs=n_eval, impl=args.impl))
-        params = state.params
-        policy = jax.jit(lambda obs: algo.policy(params, obs))
-        result = evaluation.evaluate_mjx(eval_env, policy, jax.random.PRNGKey(10_000 + cfg.seed))
-    summary = evaluation.summarize(result)
-    (out / "evaluation.json").write_text(json.dumps(summary, indent=2))
-    print(evaluation.format_summary(
-        summary, f"evaluation over {n_eval} episodes ({args.backend}, deterministic policy):"))
+    params = state.params
+    summary, _ = run_files.evaluate_run(out, args.backend, n_eval, cfg.seed, args.impl,
+                                        jax.jit(lambda obs: algo.policy(params, obs)))
     report = {
         **summary, "wall_clock_s": train_s, "first_iteration_s": compile_s,
         "steady_steps_per_s": steady_steps / steady_time if steady_time else None,

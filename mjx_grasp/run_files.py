@@ -1,0 +1,65 @@
+"""What the training scripts share around a run: resuming its checkpoint and metrics.jsonl, and
+evaluating its exported policy on the backend it trained on."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from mjx_grasp import checkpoint, evaluation, plots
+from mjx_grasp.config import EnvConfig
+
+
+def resume_or_start(ckpt_dir: Path, metrics_path: Path, state, meta: dict, resume: bool,
+                    match: dict, primary: bool = True):
+    """The restored state when `resume` and a checkpoint exist, else `state` (and a fresh log).
+
+    `match` maps meta keys to the value a checkpoint written before that key existed stands for
+    (None: the key must be present); a checkpoint whose meta differs on them is refused, since it
+    was written by another configuration. Rows of metrics.jsonl past the checkpoint are dropped.
+    """
+    if resume and checkpoint.latest_step(ckpt_dir) is not None:
+        saved = checkpoint.read_meta(ckpt_dir)
+        for key, default in match.items():
+            if saved.get(key, default) != json.loads(json.dumps(meta.get(key))):
+                raise checkpoint.CheckpointError(
+                    f"{ckpt_dir} was written by a different training configuration ({key}); "
+                    "pass the same flags as the original run or a new --out")
+        step, state = checkpoint.restore(ckpt_dir, state)
+        if primary:
+            print(f"[mjx_grasp] resumed from {ckpt_dir}/{step} (iteration {int(state.iteration)})",
+                  flush=True)
+            rows = plots.read_jsonl(metrics_path) if metrics_path.exists() else []
+            rows = [r for r in rows if r["iteration"] < int(state.iteration)]
+            metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    elif not resume and metrics_path.exists() and primary:
+        metrics_path.unlink()
+    return state
+
+
+def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: str, mjx_policy,
+                 wrap=None):
+    """Evaluates a finished run: the exported policy.npz with NumPy on plain MuJoCo (backend
+    "native"), or `mjx_policy(obs) -> action` in MJX. `wrap` (e.g. optlayer.wrap) is applied to
+    the evaluation env. Returns (summary, eval env)."""
+    import jax
+
+    wrap = wrap or (lambda env: env)
+    if backend == "native":
+        from mjx_grasp.native_env import NativeGraspEnv
+        from mjx_grasp.numpy_policy import NumpyPolicy
+
+        env = wrap(NativeGraspEnv(EnvConfig(num_envs=num_episodes), seed=10_000 + seed))
+        result = evaluation.evaluate_native(env, NumpyPolicy.load(out / "policy.npz"),
+                                            seed=10_000 + seed)
+        env.close()
+    else:
+        from mjx_grasp.env import GraspEnv
+
+        env = wrap(GraspEnv(EnvConfig(num_envs=num_episodes, impl=impl)))
+        result = evaluation.evaluate_mjx(env, mjx_policy, jax.random.PRNGKey(10_000 + seed))
+    summary = evaluation.summarize(result)
+    (out / "evaluation.json").write_text(json.dumps(summary, indent=2))
+    print(evaluation.format_summary(
+        summary, f"evaluation over {num_episodes} episodes ({backend}, deterministic policy):"))
+    return summary, env
