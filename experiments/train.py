@@ -16,7 +16,6 @@ curves.png, evaluation.json, and summary.json.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import sys
@@ -161,42 +160,12 @@ def main(argv=None) -> dict:
                   f"{jax.process_count()} process(es)", flush=True)
     else:
         iterate = jax.jit(trainer.iteration, donate_argnums=0)
-    start = int(state.iteration)
-    bar = None
-    if not args.no_progress and primary:
-        from tqdm import tqdm
-        bar = tqdm(total=cfg.num_iterations, initial=start, unit="it", dynamic_ncols=True)
-    compile_s = None
-    steady_steps, steady_time = 0, 0.0
-    with open(metrics_path, "a") if primary else contextlib.nullcontext() as log:
-        for i in range(start, cfg.num_iterations):
-            t0 = time.perf_counter()
-            state, m = iterate(state)
-            m = {k: float(v) for k, v in jax.device_get(m).items()}
-            dt = time.perf_counter() - t0
-            if compile_s is None:
-                compile_s = dt
-            else:
-                steady_steps += cfg.batch_size
-                steady_time += dt
-            m.update(iteration=i, wall_s=time.perf_counter() - t_start, steps_per_s=cfg.batch_size / dt)
-            if primary:
-                log.write(json.dumps(m) + "\n")
-                log.flush()
-                for k in LOG_KEYS + ("steps_per_s",):
-                    writer.add_scalar(k, m[k], int(m["env_steps"]))
-                line = (f"steps {int(m['env_steps']):>10,d} | {m['steps_per_s']:>9,.0f}/s | R {m['episode_return']:8.1f}"
-                        f" | C {m['episode_cost']:6.1f} | succ {m['success_rate']:.2f} | coll {m['constraint_violation_rate']:.2f}"
-                        f" | lam {m['lambda']:.3f} | m {m['weight']:.2f}")
-                if bar is not None:
-                    bar.set_description_str(line, refresh=False)
-                    bar.update(1)
-                else:
-                    print(f"it {i + 1}/{cfg.num_iterations} | {line}", flush=True)
-            if (i + 1) % args.checkpoint_every == 0 or i + 1 == cfg.num_iterations:
-                checkpoint.save(ckpt_dir, i + 1, state, meta)  # every process: orbax coordinates
-    if bar is not None:
-        bar.close()
+    state, compile_s, steady_steps_per_s = run_files.training_loop(
+        iterate, state, num_iterations=cfg.num_iterations, batch_steps=cfg.batch_size, t_start=t_start,
+        metrics_path=metrics_path, writer=writer, log_keys=LOG_KEYS,
+        line_tail=lambda m: f"lam {m['lambda']:.3f} | m {m['weight']:.2f}",
+        save=lambda i, s: checkpoint.save(ckpt_dir, i, s, meta),  # every process: orbax coordinates
+        checkpoint_every=args.checkpoint_every, progress=not args.no_progress, primary=primary)
     train_s = time.perf_counter() - t_start
     projection_train = env.summary() if project and args.backend == "native" else None
     if not primary:
@@ -217,7 +186,7 @@ def main(argv=None) -> dict:
         wrap=optlayer.wrap if project else None)
     report = {
         **summary, "wall_clock_s": train_s, "first_iteration_s": compile_s,
-        "steady_steps_per_s": steady_steps / steady_time if steady_time else None,
+        "steady_steps_per_s": steady_steps_per_s,
         "env_steps": int(state.env_steps), "num_envs": cfg.num_envs, "backend": args.backend,
         "impl": args.impl if args.backend == "mjx" else None,
         "algorithm": cfg.algorithm, "action_projection": args.action_projection,

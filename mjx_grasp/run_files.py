@@ -63,3 +63,58 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
     print(evaluation.format_summary(
         summary, f"evaluation over {num_episodes} episodes ({backend}, deterministic policy):"))
     return summary, env
+
+
+def progress_line(m: dict, tail: str) -> str:
+    return (f"steps {int(m['env_steps']):>10,d} | {m['steps_per_s']:>9,.0f}/s | R {m['episode_return']:8.1f}"
+            f" | C {m['episode_cost']:6.1f} | succ {m['success_rate']:.2f}"
+            f" | coll {m['constraint_violation_rate']:.2f} | {tail}")
+
+
+def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_start: float,
+                  metrics_path: Path, writer, log_keys, line_tail, save, checkpoint_every: int,
+                  progress: bool = True, print_every: int = 1, primary: bool = True):
+    """Runs `state, metrics = iterate(state)` from state.iteration to num_iterations: one JSONL
+    row and TensorBoard scalars per iteration, a progress bar (or a log line every
+    `print_every`), `save(iteration, state)` every `checkpoint_every` iterations and at the end.
+    Only the primary process logs; every process saves. Returns (state, first iteration's time
+    (compile included), steady-state env steps/s or None)."""
+    import contextlib
+    import time
+
+    import jax
+
+    start = int(state.iteration)
+    bar = None
+    if progress and primary:
+        from tqdm import tqdm
+        bar = tqdm(total=num_iterations, initial=start, unit="it", dynamic_ncols=True)
+    compile_s, steady_steps, steady_time = None, 0, 0.0
+    with open(metrics_path, "a") if primary else contextlib.nullcontext() as log:
+        for i in range(start, num_iterations):
+            t0 = time.perf_counter()
+            state, m = iterate(state)
+            m = {k: float(v) for k, v in jax.device_get(m).items()}
+            dt = time.perf_counter() - t0
+            if compile_s is None:
+                compile_s = dt
+            else:
+                steady_steps += batch_steps
+                steady_time += dt
+            m.update(iteration=i, wall_s=time.perf_counter() - t_start, steps_per_s=batch_steps / dt)
+            if primary:
+                log.write(json.dumps(m) + "\n")
+                log.flush()
+                for k in tuple(log_keys) + ("steps_per_s",):
+                    writer.add_scalar(k, m[k], int(m["env_steps"]))
+                line = progress_line(m, line_tail(m))
+                if bar is not None:
+                    bar.set_description_str(line, refresh=False)
+                    bar.update(1)
+                elif (i + 1) % print_every == 0 or i + 1 == num_iterations:
+                    print(f"it {i + 1}/{num_iterations} | {line}", flush=True)
+            if (i + 1) % checkpoint_every == 0 or i + 1 == num_iterations:
+                save(i + 1, state)
+    if bar is not None:
+        bar.close()
+    return state, compile_s, (steady_steps / steady_time if steady_time else None)
