@@ -1,26 +1,28 @@
 """Reproduce the paper's comparison (Table 2, Fig. 3-4) as a method x seed grid on one machine.
 
-    python experiments/reproduce.py                       # 4 methods x 3 seeds, 2 M env steps each
+    python experiments/reproduce.py                       # 8 methods x 3 seeds, 2 M env steps each
     python experiments/reproduce.py --seeds 10            # the issue's 10 seeds
     python experiments/reproduce.py --skip-existing       # resume: reuse finished runs
-    python experiments/reproduce.py --report-only         # only aggregate runs/reproduce/*
+    python experiments/reproduce.py --report-only --methods all   # aggregate runs/reproduce/*
 
-Every method is a configuration of the same trainer (experiments/train.py):
+Methods (the default grid is the first eight; `--methods all` adds the sweep points):
 
     ppo       PPO, no multiplier (m = 1)
     ppo_lag   PPO-Lagrangian, Adam-stepped multiplier, fixed m = 0.5
     pid_lag   PPO-Lagrangian, PID multiplier (--lambda-method pid), fixed m = 0.5
     dwl_ppo   DWL-PPO, Adam multiplier, m(t) rising linearly from m0 = 0.2 to mf = 0.8
-    dwl_ppo_m0.8_mf0.2   optional sweep point (m(t) falling); not in the default grid
+    optlayer  PPO whose actions pass through the OptLayer QP projection
+    td3, ddpg, sac   experiments/train_offpolicy.py (one off-policy core)
+    dwl_ppo_m<m0>_mf<mf>, dwl_ppo_d<d_max>, ppo_lag_d<d_max>   sweep points
 
 Each run is a subprocess
 
-    python experiments/train.py --out <runs-dir>/<method>_s<seed> --seed <seed> --no-progress
-        --eval-episodes 1000 --total-steps <total-steps> <method flags>
+    python experiments/train.py (or train_offpolicy.py) --out <runs-dir>/<method>_s<seed>
+        --seed <seed> --no-progress --eval-episodes 1000 --total-steps <total-steps> <flags>
 
-with --parallel of them at a time. On a machine without a GPU train.py uses the native MuJoCo
-backend (64 envs). The aggregate goes to docs/results.md, docs/results/reproduce.json and
-docs/figures/reproduce_{reward,cost,success,lambda}.png.
+with --parallel of them at a time. On a machine without a GPU the scripts use the native
+MuJoCo backend. The aggregate goes to docs/results.md, docs/results/reproduce.json and
+docs/figures/reproduce_*.png.
 
 Definitions used in the report:
   final reward / final cost  mean of the per-iteration mean episode return / cost over the last
@@ -83,7 +85,8 @@ METHODS: dict[str, dict] = {
     "ppo_lag_d10": dict(label="PPO-Lag d_max 10",
                         flags=["--algorithm", "ppo_lag", "--lambda-method", "adam", "--cost-limit", "10"]),
 }
-DEFAULT_METHODS = ("ppo", "ppo_lag", "pid_lag", "dwl_ppo")
+DEFAULT_METHODS = ("ppo", "ppo_lag", "pid_lag", "dwl_ppo", "optlayer", "td3", "ddpg", "sac")
+SWEEP_PREFIXES = ("dwl_ppo_m", "dwl_ppo_d", "ppo_lag_d")
 COLORS = {"ppo": "tab:gray", "ppo_lag": "tab:blue", "pid_lag": "tab:green", "dwl_ppo": "tab:red",
           "dwl_ppo_m0.8_mf0.2": "tab:purple", "optlayer": "tab:olive", "td3": "tab:brown",
           "ddpg": "tab:pink", "sac": "tab:cyan", "dwl_ppo_m0.05_mf0.95": "darkred",
@@ -363,15 +366,16 @@ def plot(results: dict, key: str, ylabel: str, path: Path, total_steps: int, win
 
 # ------------------------------------------------------------------------------------- report
 
-def fmt(ms: dict, digits: int = 1, pct: bool = False) -> str:
+def fmt(ms: dict, digits: int = 1, pct: bool = False, unit: str = "") -> str:
     if ms is None or ms.get("mean") is None:
         return "n/a"
     m, s = ms["mean"], ms["std"]
-    if ms.get("n") == 1:  # one seed: no spread to show
-        return f"{100 * m:.{digits}f} % (1 seed)" if pct else f"{m:,.{digits}f} (1 seed)"
+    unit = " %" if pct else unit
     if pct:
-        return f"{100 * m:.{digits}f} ± {100 * s:.{digits}f} %"
-    return f"{m:,.{digits}f} ± {s:,.{digits}f}"
+        m, s = 100 * m, 100 * s
+    if ms.get("n") == 1:  # one seed: no spread to show
+        return f"{m:,.{digits}f}{unit} (1 seed)"
+    return f"{m:,.{digits}f} ± {s:,.{digits}f}{unit}"
 
 
 def steps_str(x: float | None) -> str:
@@ -407,11 +411,19 @@ def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path
         "success": ("success_rate", "training success rate", None, "success rate"),
         "lambda": ("lambda", "Lagrange multiplier lambda (symlog)", None, "Lagrange multiplier"),
     }
-    for name, (key, ylabel, hline, title) in figs.items():
-        plot(results, key, ylabel, fig_dir / f"reproduce_{name}.png", total, w, hline,
+    main = {m: r for m, r in results.items() if not m.startswith(SWEEP_PREFIXES)}
+    sweep = {m: r for m, r in results.items() if m.startswith(SWEEP_PREFIXES) or m in ("dwl_ppo", "ppo_lag")}
+    if len(sweep) > 2:
+        figs.update({
+            "sweep_success": ("success_rate", "training success rate", None,
+                              "m0/mf and d_max sweep: success rate", sweep),
+            "sweep_cost": ("episode_cost", "training episode cost", COST_LIMIT,
+                           "m0/mf and d_max sweep: episode cost", sweep)})
+    for name, (key, ylabel, hline, title, *subset) in figs.items():
+        plot(subset[0] if subset else main, key, ylabel, fig_dir / f"reproduce_{name}.png", total, w, hline,
              title=f"{title} during training" + (" (stochastic policy)" if key != "lambda" else "")
                    + "\nmean ± std over seeds, moving "
-                   f"average of {w} iterations of 2,048 env steps", skip_empty=(key != "lambda"),
+                   f"average of {w} iterations (PPO family: 2,048 env steps each)", skip_empty=(key != "lambda"),
              logy=(key == "lambda"))
 
     any_run = next(iter(results.values()))["runs"][0]
@@ -420,7 +432,7 @@ def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path
     L = []
     L.append("# Reproduction of Table 2 and Fig. 3-4 on a CPU (method x seed grid)\n")
     L.append("Generated by `experiments/reproduce.py`; rerun or extend with\n")
-    L.append("```bash\npython experiments/reproduce.py                    # 4 methods x 3 seeds x 2 M env steps, 2 at a time")
+    L.append("```bash\npython experiments/reproduce.py                    # 8 methods x 3 seeds x 2 M env steps, 2 at a time")
     L.append("python experiments/reproduce.py --seeds 10 --skip-existing   # the issue's 10 seeds, reusing finished runs")
     L.append("python experiments/reproduce.py --report-only      # re-aggregate runs/reproduce/*\n```\n")
     L.append(f"- Machine: {machine()}. Runs went {args.parallel} at a time, so the wall-clock "
@@ -450,7 +462,7 @@ def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path
                  + " / ".join(steps_str(a["steps_to_success"][str(t)]) for t in SAMPLE_THRESHOLDS)
                  + f" | {fmt(a['eval_success_rate'], 1, True)} | "
                  f"{fmt(a['eval_mean_cost'], 2)} | {fmt(a['eval_collision_rate'], 1, True)} | "
-                 f"{fmt(a['wall_clock_s'], 0)} s |")
+                 f"{fmt(a['wall_clock_s'], 0, unit=' s')} |")
     L.append("")
     L.append("- *final reward / cost*: mean episode return / cost of the episodes that finished in the "
              "last 10 % of training iterations (stochastic training policy; iterations with no "
@@ -595,7 +607,7 @@ def comparisons(results: dict) -> list[str]:
             f"{lab[m]} eval success {fmt(A[m]['eval_success_rate'], 1, True)}, eval cost "
             f"{fmt(A[m]['eval_mean_cost'], 1)}, final training cost {fmt(A[m]['final_cost'])}, "
             f"successful training episodes {fmt(A[m]['training_successes'], 0)}" for m in off) + ".")
-    sweep = [m for m in A if m.startswith(("dwl_ppo_m", "dwl_ppo_d", "ppo_lag_d"))]
+    sweep = [m for m in A if m.startswith(SWEEP_PREFIXES)]
     if sweep and "dwl_ppo" in A:
         rows = ["dwl_ppo"] + (["ppo_lag"] if "ppo_lag" in A else []) + sweep
         L.append("- m0/mf and cost-limit sweep (eval success / eval cost / training cost / "
@@ -612,7 +624,7 @@ def comparisons(results: dict) -> list[str]:
 
 
 def notes(results: dict) -> str:
-    sweep = [m for m in results if m.startswith(("dwl_ppo_m", "dwl_ppo_d", "ppo_lag_d"))]
+    sweep = [m for m in results if m.startswith(SWEEP_PREFIXES)]
     sweep_line = ("sweep points run: " + ", ".join(results[m]["label"] for m in sweep) +
                   "; a denser m0/mf x d_max grid is not" if sweep else
                   "the m0/mf sweep (only (0.2, 0.8) = DWL-PPO and (0.5, 0.5) = PPO-Lag are in the "
@@ -694,7 +706,7 @@ the previous section; with {nseeds} seeds, differences within the seed spread ar
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--methods", default=",".join(DEFAULT_METHODS),
-                   help=f"comma-separated, from {', '.join(METHODS)}")
+                   help=f"comma-separated, from {', '.join(METHODS)}; or 'all'")
     p.add_argument("--seeds", type=int, default=3,
                    help="seeds 0..N-1 per method (the issue asks for 10; 3 fit this machine's budget)")
     p.add_argument("--total-steps", type=int, default=2_000_000, help="env steps per run")
@@ -711,7 +723,8 @@ def parse_args(argv=None):
     p.add_argument("--figures-dir", default="docs/figures")
     p.add_argument("--smooth", type=int, default=20, help="moving-average window (iterations) of the figures")
     args = p.parse_args(argv)
-    args.method_list = [m.strip() for m in args.methods.split(",") if m.strip()]
+    args.method_list = (list(METHODS) if args.methods.strip() == "all" else
+                        [m.strip() for m in args.methods.split(",") if m.strip()])
     unknown = [m for m in args.method_list if m not in METHODS]
     if unknown:
         p.error(f"unknown methods {unknown}; choose from {list(METHODS)}")
