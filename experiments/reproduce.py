@@ -600,6 +600,17 @@ def comparisons(results: dict) -> list[str]:
                      f"training cost x{a['training_cost']['mean'] / d['training_cost']['mean']:.2f}. "
                      "OptLayer knows the obstacle's and the table's geometry and the arm's kinematics; "
                      "DWL-PPO learns from the cost signal alone.")
+        failed = [r for r in results["optlayer"]["runs"] if r["summary"]["success_rate"] < 0.5]
+        if failed:
+            kinds = ("collision_self_rate", "collision_table_rate", "collision_obstacle_rate",
+                     "collision_target_rate", "target_knocked_rate")
+            line += (" Seeds that failed: " + ", ".join(
+                f"seed {r['seed']} (eval success {100 * r['summary']['success_rate']:.1f} %; "
+                + ", ".join(f"{k.replace('_rate', '').replace('_', ' ')} {100 * r['summary'][k]:.0f} %"
+                            for k in kinds if r['summary'].get(k)) + ")" for r in failed)
+                     + ": the projection constrains distances to the obstacle and the table, not "
+                       "self-collision, and plain PPO's degenerate optimum (end the episode early "
+                       "by colliding) stays open through it.")
         L.append(line)
     off = [m for m in ("td3", "ddpg", "sac") if m in A]
     if off:
