@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -184,16 +183,10 @@ def main(argv=None) -> dict:
     params = state.params
     summary, _ = run_files.evaluate_run(out, args.backend, n_eval, cfg.seed, args.impl,
                                         jax.jit(lambda obs: algo.policy(params, obs)))
-    report = {
-        **summary, "wall_clock_s": train_s, "first_iteration_s": compile_s,
-        "steady_steps_per_s": steady_steps_per_s,
-        "env_steps": int(state.env_steps), "num_envs": cfg.num_envs, "backend": args.backend,
-        "impl": args.impl if args.backend == "mjx" else None,
-        "algorithm": cfg.algorithm, "card": jax.devices()[0].device_kind, "command": meta["command"],
-    }
-    (out / "summary.json").write_text(json.dumps(report, indent=2))
-    print(f"[mjx_grasp] trained {report['env_steps']:,} env steps in {train_s:.1f} s "
-          f"(first iteration, compile included: {compile_s or 0:.1f} s); outputs in {out}", flush=True)
+    report = run_files.write_summary(
+        out, summary, train_s=train_s, first_iteration_s=compile_s,
+        steady_steps_per_s=steady_steps_per_s, env_steps=state.env_steps, num_envs=cfg.num_envs,
+        backend=args.backend, impl=args.impl, algorithm=cfg.algorithm, command=meta["command"])
     return report
 
 

@@ -118,3 +118,22 @@ def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_st
     if bar is not None:
         bar.close()
     return state, compile_s, (steady_steps / steady_time if steady_time else None)
+
+
+def write_summary(out: Path, summary: dict, *, train_s: float, first_iteration_s, steady_steps_per_s,
+                  env_steps: int, num_envs: int, backend: str, impl: str, algorithm: str,
+                  command: str, **extra) -> dict:
+    """summary.json: the evaluation summary plus how the run went (the keys reproduce.py reads)."""
+    import jax
+
+    report = {
+        **summary, "wall_clock_s": train_s, "first_iteration_s": first_iteration_s,
+        "steady_steps_per_s": steady_steps_per_s, "env_steps": int(env_steps),
+        "num_envs": num_envs, "backend": backend, "impl": impl if backend == "mjx" else None,
+        "algorithm": algorithm, **extra, "card": jax.devices()[0].device_kind, "command": command,
+    }
+    (out / "summary.json").write_text(json.dumps(report, indent=2))
+    print(f"[mjx_grasp] trained {report['env_steps']:,} env steps in {train_s:.1f} s "
+          f"(first iteration, compile included: {first_iteration_s or 0:.1f} s); outputs in {out}",
+          flush=True)
+    return report
