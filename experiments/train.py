@@ -72,16 +72,6 @@ def parse_args(argv=None):
     return p.parse_args(argv), gpu
 
 
-def enable_compile_cache(directory: str) -> None:
-    """JAX's persistent compilation cache: a second run with the same shapes skips XLA compiles."""
-    if not directory:
-        return
-    Path(directory).mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", directory)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-
-
 def main(argv=None) -> dict:
     # Multi-host: before any JAX computation. Process 0 evaluates alone after training; the
     # others wait for it at exit (JAX's default shutdown timeout is 5 min).
@@ -90,7 +80,7 @@ def main(argv=None) -> dict:
     args, gpu = parse_args(argv)
     if jax.process_count() > 1 and args.backend == "native":
         raise SystemExit("multi-process training needs --backend mjx")
-    enable_compile_cache(args.compile_cache)
+    run_files.enable_compile_cache(args.compile_cache)
     overrides = dict(num_envs=args.num_envs, total_env_steps=args.total_steps, num_steps=args.num_steps,
                      update_epochs=args.update_epochs, num_minibatches=args.num_minibatches,
                      learning_rate=args.learning_rate, cost_limit=args.cost_limit,

@@ -93,15 +93,6 @@ def parse_args(argv=None):
     return args, gpu
 
 
-def enable_compile_cache(directory: str) -> None:
-    if not directory:
-        return
-    Path(directory).mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", directory)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-
-
 def make_config(args, gpu: bool) -> OffPolicyConfig:
     num_envs, num_steps, total = args.num_envs, args.num_steps, args.total_steps
     if args.backend == "mjx" and not gpu:
@@ -121,7 +112,7 @@ def make_config(args, gpu: bool) -> OffPolicyConfig:
 
 def main(argv=None) -> dict:
     args, gpu = parse_args(argv)
-    enable_compile_cache(args.compile_cache)
+    run_files.enable_compile_cache(args.compile_cache)
     cfg = make_config(args, gpu)
     out = Path(args.out or f"runs/{args.algorithm}_s{args.seed}")
     out.mkdir(parents=True, exist_ok=True)

@@ -137,3 +137,16 @@ def write_summary(out: Path, summary: dict, *, train_s: float, first_iteration_s
           f"(first iteration, compile included: {first_iteration_s or 0:.1f} s); outputs in {out}",
           flush=True)
     return report
+
+
+def enable_compile_cache(directory: str) -> None:
+    """JAX's persistent compilation cache: a second run with the same shapes skips XLA compiles
+    ('' leaves it off)."""
+    if not directory:
+        return
+    import jax
+
+    Path(directory).mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", directory)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
