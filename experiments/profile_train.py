@@ -90,8 +90,11 @@ def profile(args) -> dict:
     jax.block_until_ready(state)
     res: dict = {"parts": {}, "errors": {}}
 
+    def wanted(name):
+        return ("physics_iters" if name.startswith("physics_iters") else name) in args.parts
+
     def record(name, fn, fn_args):
-        if name.split("_iters")[0] not in args.parts and name not in args.parts:
+        if not wanted(name):
             return
         _log(f"{name}: start")
         try:
@@ -120,7 +123,7 @@ def profile(args) -> dict:
     for k in args.solver_iterations:
         variants[f"physics_iters_{k}"] = dict(iterations=k)
     for name, change in variants.items():
-        if name.split("_iters")[0] not in args.parts and name not in args.parts:
+        if not wanted(name):
             continue
         m = scene.load_model(env.config.model_path)
         if "disable" in change:

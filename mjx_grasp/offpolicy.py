@@ -32,13 +32,11 @@ import optax
 from flax import struct
 
 from mjx_grasp import networks as nets_lib
+from mjx_grasp.train import ROLLOUT_METRICS, episode_stats, strip_weak
 
 ALGORITHMS = ("td3", "ddpg", "sac")
 SAC_LOG_STD_MIN, SAC_LOG_STD_MAX = -5.0, 2.0
-EPISODE_METRICS = ("success", "grasp_failed", "collision_table", "collision_obstacle",
-                   "collision_self", "collision_target", "target_knocked",
-                   "constraint_violation", "diverged", "episode_done", "episode_return",
-                   "episode_cost", "episode_length")
+EPISODE_METRICS = ROLLOUT_METRICS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -244,26 +242,6 @@ class OffPolicy:
     q_values: Callable  # (critic_params, obs, action) -> [critics, B]
 
 
-def _strip_weak(tree):
-    return jax.tree.map(lambda x: jnp.asarray(x, dtype=x.dtype) if hasattr(x, "dtype") else x, tree)
-
-
-def episode_stats(m: dict) -> dict:
-    """Per-episode means over the episodes that finished in a [T, N] batch of step metrics."""
-    d = m["episode_done"]
-    n = jnp.sum(d)
-    safe = jnp.maximum(n, 1.0)
-    out = {"episodes": n,
-           "episode_return": jnp.sum(m["episode_return"] * d) / safe,
-           "episode_cost": jnp.sum(m["episode_cost"] * d) / safe,
-           "episode_length": jnp.sum(m["episode_length"] * d) / safe}
-    for k in ("success", "grasp_failed", "collision_table", "collision_obstacle",
-              "collision_self", "collision_target", "target_knocked", "constraint_violation"):
-        out[k + "_rate"] = jnp.sum(m[k]) / safe
-    out["diverged"] = jnp.sum(m["diverged"])
-    return out
-
-
 def make_offpolicy(env, config: OffPolicyConfig) -> OffPolicy:
     config.validate()
     if env.config.num_envs != config.num_envs:
@@ -328,7 +306,7 @@ def make_offpolicy(env, config: OffPolicyConfig) -> OffPolicy:
             env_state=env.reset(k_env) if fused else jnp.zeros(()), rng=rng,
             iteration=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32),
             grad_steps=jnp.zeros((), jnp.int32))
-        return _strip_weak(state)
+        return strip_weak(state)
 
     def apply_grads(name, params, opt_state, grads):
         updates, new_opt = optimizers[name].update(grads, opt_state[name], params[name])

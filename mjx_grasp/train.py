@@ -148,8 +148,26 @@ ROLLOUT_METRICS = ("success", "grasp_failed", "collision_table", "collision_obst
                    "episode_cost", "episode_length")
 
 
-def _strip_weak(tree):
+def strip_weak(tree):
+    """Strongly typed leaves: a weak-typed state would make the next jitted call retrace."""
     return jax.tree.map(lambda x: jnp.asarray(x, dtype=x.dtype) if hasattr(x, "dtype") else x, tree)
+
+
+def episode_stats(m: dict) -> dict:
+    """Per-episode means over the episodes that finished in a [T, N] batch of step metrics
+    (ROLLOUT_METRICS); "episodes" is how many finished."""
+    d = m["episode_done"]
+    n = jnp.sum(d)
+    safe = jnp.maximum(n, 1.0)
+    out = {"episodes": n,
+           "episode_return": jnp.sum(m["episode_return"] * d) / safe,
+           "episode_cost": jnp.sum(m["episode_cost"] * d) / safe,
+           "episode_length": jnp.sum(m["episode_length"] * d) / safe}
+    for k in ("success", "grasp_failed", "collision_table", "collision_obstacle",
+              "collision_self", "collision_target", "target_knocked", "constraint_violation"):
+        out[k + "_rate"] = jnp.sum(m[k]) / safe
+    out["diverged"] = jnp.sum(m["diverged"])
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -202,7 +220,7 @@ def make_train(env, config: TrainConfig) -> Trainer:
             env_state=env.reset(k_env) if fused else jnp.zeros(()), rng=rng,
             iteration=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32),
             cost_estimate=jnp.zeros(()))
-        return _strip_weak(state)
+        return strip_weak(state)
 
     def rollout(state: TrainState):
         def one_step(carry, _):
@@ -224,22 +242,6 @@ def make_train(env, config: TrainConfig) -> Trainer:
         (env_state, rng), traj = jax.lax.scan(one_step, (state.env_state, state.rng), None,
                                               length=cfg.num_steps)
         return env_state, rng, traj
-
-    def episode_stats(m):
-        n = jnp.sum(m["episode_done"])
-        safe = jnp.maximum(n, 1.0)
-        d = m["episode_done"]
-        out = {
-            "episodes": n,
-            "episode_return": jnp.sum(m["episode_return"] * d) / safe,
-            "episode_cost": jnp.sum(m["episode_cost"] * d) / safe,
-            "episode_length": jnp.sum(m["episode_length"] * d) / safe,
-        }
-        for k in ("success", "grasp_failed", "collision_table", "collision_obstacle",
-                  "collision_self", "collision_target", "target_knocked", "constraint_violation"):
-            out[k + "_rate"] = jnp.sum(m[k]) / safe
-        out["diverged"] = jnp.sum(m["diverged"])
-        return out, n
 
     def act(params, normalizer, obs, key):
         """Samples (pre-squash action u, its log-probability, action tanh(u))."""
@@ -270,7 +272,8 @@ def make_train(env, config: TrainConfig) -> Trainer:
                                       traj["done"], cfg.gamma, cfg.gae_lambda)
         cost_adv, cost_ret = losses.compute_gae(traj["cost"], v_c, v_c_next, traj["terminated"],
                                                 traj["done"], cfg.gamma, cfg.gae_lambda)
-        stats, n_done = episode_stats(traj["metrics"])
+        stats = episode_stats(traj["metrics"])
+        n_done = stats["episodes"]
 
         # Multiplier step (Eq. 12) on J_c, the mean cost of the episodes finished in this batch.
         cost_estimate = jnp.where(n_done > 0, stats["episode_cost"], state.cost_estimate)
