@@ -21,25 +21,35 @@ sys.path.insert(0, ROOT)
 
 def measure(impl: str, num_envs: int, steps: int, repeats: int) -> dict:
     import jax
+    import jax.numpy as jnp
 
     from mjx_grasp.env import EnvConfig, GraspEnv, random_rollout
 
     env = GraspEnv(EnvConfig(num_envs=num_envs, impl=impl))
     reset = jax.jit(env.reset)
-    run = jax.jit(random_rollout(env, steps))
+
+    def observe(s):
+        return s.done.sum(), overflow_bits(s.data, num_envs)
+
+    def rollout(state, key):  # overflow bits OR-ed over the rollout's steps
+        state, (dones, flags) = random_rollout(env, steps, observe)(state, key)
+        return state, dones, jax.lax.reduce(flags, jnp.int32(0), jax.lax.bitwise_or, (0,))
+
+    run = jax.jit(rollout)
     t0 = time.perf_counter()
     state = reset(jax.random.PRNGKey(0))
-    state, dones = run(state, jax.random.PRNGKey(1))
+    state, dones, seen = run(state, jax.random.PRNGKey(1))
     jax.block_until_ready(dones)
     compile_s = time.perf_counter() - t0
     times = []
     for r in range(repeats):
         t0 = time.perf_counter()
-        state, dones = run(state, jax.random.PRNGKey(2 + r))
+        state, dones, flags = run(state, jax.random.PRNGKey(2 + r))
         jax.block_until_ready(dones)
         times.append(time.perf_counter() - t0)
+        seen = seen | flags
     best = sorted(times)[len(times) // 2]
-    overflow = warp_overflow(state.data)
+    overflow = overflow_counts(seen) if has_overflow_flags(state.data) else None
     stats = jax.devices()[0].memory_stats() or {}
     peak = stats.get("peak_bytes_in_use", 0)
     return {
@@ -52,14 +62,26 @@ def measure(impl: str, num_envs: int, steps: int, repeats: int) -> dict:
     }
 
 
-def warp_overflow(data) -> dict | None:
-    """impl="warp": per-scene overflow bitmask of the last step (broadphase, narrowphase,
-    njmax, solver iterations, ...) as {flag name: scenes with it set}; None for impl="jax"."""
+def has_overflow_flags(data) -> bool:
+    return getattr(getattr(data, "_impl", None), "overflow", None) is not None
+
+
+def overflow_bits(data, num_envs: int):
+    """MuJoCo Warp's per-scene overflow bitmask (broadphase, narrowphase, njmax, solver
+    iterations, ...) after this step; zeros for impl="jax", which has none."""
+    import jax
+    import jax.numpy as jnp
+
+    if not has_overflow_flags(data):
+        return jnp.zeros((num_envs,), jnp.int32)
+    bits = data._impl.overflow.astype(jnp.int32).reshape(num_envs, -1)
+    return jax.lax.reduce(bits, jnp.int32(0), jax.lax.bitwise_or, (1,))
+
+
+def overflow_counts(flags) -> dict:
+    """{flag name: scenes that had it set at any timed or compile-run step}."""
     import numpy as np
 
-    flags = getattr(getattr(data, "_impl", None), "overflow", None)
-    if flags is None:
-        return None
     flags = np.asarray(flags).astype(np.int64).ravel()
     try:
         from mujoco_warp import OverflowType
@@ -67,7 +89,6 @@ def warp_overflow(data) -> dict | None:
     except Exception:  # an older mujoco_warp: report the raw bits
         names = {f"bit{b}": 1 << b for b in range(16)}
     return {name: int(np.count_nonzero(flags & bit)) for name, bit in names.items()}
-
 
 
 def overflow_str(flags: dict | None) -> str:

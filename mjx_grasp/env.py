@@ -216,15 +216,17 @@ class GraspEnv:
         return nxt.replace(data=data, info=info, obs=pick(obs0, nxt.obs))
 
 
-def random_rollout(env: GraspEnv, steps: int):
-    """(state, key) -> (state, finished episodes per step): `steps` control steps with uniform
-    random actions in one lax.scan; the benchmarks' raw-stepping baseline."""
+def random_rollout(env: GraspEnv, steps: int, observe=None):
+    """(state, key) -> (state, per-step outputs): `steps` control steps with uniform random
+    actions in one lax.scan; the benchmarks' raw-stepping baseline. The per-step output is
+    `observe(state)` (default: episodes finished at that step)."""
+    observe = observe or (lambda s: s.done.sum())
 
     def rollout(state, key):
         def one(s, k):
             a = jax.random.uniform(k, (env.config.num_envs, env.action_size), minval=-1.0, maxval=1.0)
             s = env.step(s, a)
-            return s, s.done.sum()
+            return s, observe(s)
 
         return jax.lax.scan(one, state, jax.random.split(key, steps))
 
