@@ -13,6 +13,8 @@ Methods (the default grid is the first eight; `--methods all` adds the sweep poi
     dwl_ppo   DWL-PPO, Adam multiplier, m(t) rising linearly from m0 = 0.2 to mf = 0.8
     optlayer  PPO whose actions pass through the OptLayer QP projection
     td3, ddpg, sac   experiments/train_offpolicy.py (one off-policy core)
+    brax_sac  brax's SAC, unchanged, through mjx_grasp.brax_env (experiments/train_brax_sac.py;
+              GPU only: skipped on a machine without one, aggregated when its runs exist)
     dwl_ppo_m<m0>_mf<mf>, dwl_ppo_d<d_max>, ppo_lag_d<d_max>   sweep points
 
 Each run is a subprocess
@@ -61,6 +63,7 @@ sys.path.insert(0, str(ROOT))
 
 TRAIN = "experiments/train.py"
 OFFPOLICY = "experiments/train_offpolicy.py"
+BRAX_SAC = "experiments/train_brax_sac.py"
 METHODS: dict[str, dict] = {
     "ppo": dict(label="PPO", flags=["--algorithm", "ppo"]),
     "ppo_lag": dict(label="PPO-Lag (Adam)", flags=["--algorithm", "ppo_lag", "--lambda-method", "adam"]),
@@ -71,6 +74,9 @@ METHODS: dict[str, dict] = {
     "td3": dict(label="TD3", script=OFFPOLICY, flags=["--algorithm", "td3"]),
     "ddpg": dict(label="DDPG", script=OFFPOLICY, flags=["--algorithm", "ddpg"]),
     "sac": dict(label="SAC", script=OFFPOLICY, flags=["--algorithm", "sac"]),
+    # brax's own SAC through the brax adapter: MJX, so a GPU; brax logs evaluations only.
+    "brax_sac": dict(label="SAC (brax, MJX on a GPU)", script=BRAX_SAC, flags=[], gpu_only=True,
+                     eval_curves=True),
     # Sweep points: m0/mf ((0.5, 0.5) is ppo_lag, (0.2, 0.8) dwl_ppo) and the cost limit d_max.
     "dwl_ppo_m0.8_mf0.2": dict(label="DWL-PPO m 0.8->0.2",
                                flags=["--algorithm", "dwl_ppo", "--lambda-method", "adam",
@@ -154,6 +160,14 @@ def launch(method: str, seed: int, args) -> dict:
 
 
 def run_grid(methods, seeds, args) -> list[dict]:
+    gpu_only = [m for m in methods if METHODS[m].get("gpu_only")]
+    if gpu_only:
+        import jax
+
+        if jax.default_backend() != "gpu":
+            say(f"no GPU: skipping {', '.join(gpu_only)} (MJX-only methods); their existing runs "
+                "are still aggregated")
+            methods = [m for m in methods if m not in gpu_only]
     # Seed-major order: if the grid is cut short, every method has the same seeds done.
     jobs = [(m, s) for s in seeds for m in methods]
     with ThreadPoolExecutor(max_workers=max(1, args.parallel)) as pool:
@@ -169,6 +183,10 @@ def read_run(run_dir: Path) -> dict | None:
 
     rows = sorted(read_jsonl(run_dir / "metrics.jsonl"), key=lambda r: r["iteration"])
     return dict(summary=json.loads((run_dir / "summary.json").read_text()), rows=rows)
+
+
+TRAINING_TALLY = ("training_cost", "training_episodes", "training_violating_episodes",
+                  "training_successes")
 
 
 def per_run_stats(rows: list[dict]) -> dict:
@@ -242,6 +260,11 @@ def steps_to_success(runs: list[dict], threshold: float, window: int) -> float |
     return float(steps[hit[0]]) if hit.size else None
 
 
+def curve_window(method: str, window: int) -> int:
+    """Moving-average window in rows: evaluation-curve methods log a few rows per run, unsmoothed."""
+    return 1 if METHODS.get(method, {}).get("eval_curves") else window
+
+
 def mean_std(values) -> dict:
     v = np.array([x for x in values if x is not None], dtype=float)
     if v.size == 0:
@@ -258,6 +281,9 @@ def aggregate(methods, seeds, runs_dir: Path, window: int = 20) -> dict:
             if run is not None:
                 run["seed"] = seed
                 run["stats"] = per_run_stats(run["rows"])
+                if METHODS[method].get("eval_curves"):
+                    # its rows are evaluator episodes, not training episodes: no training tally
+                    run["stats"].update({k: None for k in TRAINING_TALLY})
                 runs.append(run)
         if not runs:
             continue
@@ -274,7 +300,8 @@ def aggregate(methods, seeds, runs_dir: Path, window: int = 20) -> dict:
         agg["wall_clock_s"] = mean_std([s["wall_clock_s"] for s in sm])
         agg["steady_steps_per_s"] = mean_std([s["steady_steps_per_s"] for s in sm])
         agg["convergence"] = convergence(runs)
-        agg["steps_to_success"] = {str(t): steps_to_success(runs, t, window) for t in SAMPLE_THRESHOLDS}
+        agg["steps_to_success"] = {str(t): steps_to_success(runs, t, curve_window(method, window))
+                                   for t in SAMPLE_THRESHOLDS}
         agg["eval_success_range"] = [min(s["success_rate"] for s in sm), max(s["success_rate"] for s in sm)]
         # The same criterion on each seed's own (noisier) curve.
         agg["convergence_per_seed"] = {str(r["seed"]): convergence([r]) for r in runs}
@@ -312,7 +339,7 @@ def curves(results: dict, key: str, grid: np.ndarray, window: int, skip_empty: b
             y = np.array([r[key] if r["episodes"] > 0 or not skip_empty else np.nan for r in rows],
                          dtype=float)
             x = np.array([r["env_steps"] for r in rows], dtype=float)
-            y = smooth(y, window)
+            y = smooth(y, curve_window(method, window))
             ok = ~np.isnan(y)
             if ok.sum() < 2:
                 continue
@@ -450,6 +477,19 @@ def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path
              "10 k random warm-up steps, reward x 0.01 in the critic targets). Flags:")
     for m, r in results.items():
         L.append(f"  - **{r['label']}** (`{m}`): `{r.get('script', TRAIN)} {' '.join(r['flags'])}`")
+    if "brax_sac" in results:
+        s0 = results["brax_sac"]["runs"][0]["summary"]
+        c = s0.get("brax_config", {})
+        L.append(f"- brax's SAC ran with MJX impl=\"{s0.get('impl')}\" on an {s0.get('card')} "
+                 f"({s0.get('num_envs')} envs, {c.get('grad_updates_per_step')} gradient steps per "
+                 f"batched env step, batch {c.get('batch_size')}, hidden {c.get('hidden')}, reward x "
+                 f"{c.get('reward_scaling')} in the critic targets, {c.get('min_replay_size'):,} "
+                 "warm-up transitions), so its wall-clock is a GPU's. brax reports only its "
+                 f"evaluator ({c.get('num_eval_envs')} fresh episodes, deterministic policy, "
+                 f"{c.get('num_evals')} times per run): its curves, final reward / cost and "
+                 "convergence come from those episodes, its training-time tally is n/a, and its "
+                 "1,000-reset evaluation ran in MJX (reset key 10,000 + seed) rather than in plain "
+                 "MuJoCo.")
     L.append("")
     L.append("## Table 2 analogue (mean ± std over seeds)\n")
     L.append("| method | final reward | final cost | convergence point | training success 25 % / 50 % at | "
@@ -612,7 +652,7 @@ def comparisons(results: dict) -> list[str]:
                        "self-collision, and plain PPO's degenerate optimum (end the episode early "
                        "by colliding) stays open through it.")
         L.append(line)
-    off = [m for m in ("td3", "ddpg", "sac") if m in A]
+    off = [m for m in ("td3", "ddpg", "sac", "brax_sac") if m in A]
     if off:
         L.append("- Off-policy baselines (reward only, as in the paper): " + "; ".join(
             f"{lab[m]} eval success {fmt(A[m]['eval_success_rate'], 1, True)}, eval cost "

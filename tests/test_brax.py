@@ -94,3 +94,30 @@ def test_brax_ppo_trains_on_adapter(env):
     assert np.isfinite(metrics["eval/episode_reward"])
     act, _ = make_policy(params, deterministic=True)(jnp.zeros(12), jax.random.PRNGKey(0))
     assert act.shape == (6,) and np.all(np.abs(np.asarray(act)) <= 1.0)
+
+
+def test_brax_sac_script_trains_and_evaluates(tmp_path):
+    """experiments/train_brax_sac.py: brax's SAC, unchanged, end to end on the adapter, with the
+    files reproduce.py reads."""
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
+    import train_brax_sac
+
+    out = tmp_path / "brax_sac"
+    report = train_brax_sac.main([
+        "--out", str(out), "--total-steps", "48", "--num-envs", "2", "--min-replay-size", "8",
+        "--grad-updates-per-step", "1", "--batch-size", "4", "--hidden", "8", "--num-evals", "2",
+        "--num-eval-envs", "2", "--eval-episodes", "2", "--compile-cache", ""])
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [0, 1] and rows[-1]["env_steps"] >= 48
+    for key in ("episode_return", "episode_cost", "success_rate", "episodes", "lambda", "weight"):
+        assert np.isfinite(rows[-1][key]), key
+    assert 0.0 <= rows[-1]["success_rate"] <= 1.0 and rows[-1]["episode_cost"] >= 0.0
+    assert report["algorithm"] == "brax_sac" and report["episodes"] == 2
+    assert json.loads((out / "summary.json").read_text())["brax_config"]["batch_size"] == 4
+    params = np.load(out / "brax_sac_params.npz")
+    assert params.files and all(np.all(np.isfinite(params[k])) for k in params.files)
+    assert (out / "curves.png").exists() and (out / "evaluation.json").exists()

@@ -1,0 +1,91 @@
+"""experiments/reproduce.py's aggregation and report over hand-made run directories (no
+training): the statistics it reports, brax's evaluation-curve runs kept out of the training
+tally, and GPU-only methods skipped on a CPU."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "experiments"))
+
+import reproduce  # noqa: E402
+
+
+def _write_run(runs_dir: Path, method: str, seed: int, success: list[float], cost: list[float],
+               episodes: int = 10, steps_per_row: int = 2048) -> None:
+    out = runs_dir / reproduce.run_name(method, seed)
+    out.mkdir(parents=True)
+    with open(out / "metrics.jsonl", "w") as f:
+        for i, (s, c) in enumerate(zip(success, cost)):
+            f.write(json.dumps(dict(
+                iteration=i, env_steps=(i + 1) * steps_per_row, episodes=episodes,
+                episode_return=1000 * s - 100, episode_cost=c, success_rate=s,
+                constraint_violation_rate=c / 100, episode_length=50.0, collision_table_rate=0.0,
+                **{"lambda": 0.1, "weight": 0.5})) + "\n")
+    summary = dict(success_rate=success[-1], mean_cost=cost[-1], collision_rate=cost[-1] / 100,
+                   mean_return=900.0, mean_steps_to_success=40.0, wall_clock_s=100.0,
+                   steady_steps_per_s=1000.0, card="cpu", command="x")
+    (out / "summary.json").write_text(json.dumps(summary))
+
+
+@pytest.fixture
+def runs(tmp_path):
+    rising = [0.0] * 5 + [0.95] * 15
+    costs = [100.0] * 5 + [5.0] * 15
+    for seed in (0, 1):
+        _write_run(tmp_path, "dwl_ppo", seed, rising, costs)
+        _write_run(tmp_path, "brax_sac", seed, [0.0, 0.5, 1.0], [100.0, 50.0, 0.0],
+                   episodes=128, steps_per_row=100_000)
+    return tmp_path
+
+
+def test_aggregate_statistics_and_convergence(runs):
+    res = reproduce.aggregate(["dwl_ppo", "ppo"], [0, 1], runs)
+    assert set(res) == {"dwl_ppo"}  # no ppo runs: no row
+    a = res["dwl_ppo"]["aggregate"]
+    assert a["final_success"]["mean"] == pytest.approx(0.95) and a["final_success"]["n"] == 2
+    assert a["final_cost"]["mean"] == pytest.approx(5.0)
+    # 5 rows of 10 episodes at cost 100, 15 at cost 5
+    assert a["training_cost"]["mean"] == pytest.approx(5 * 10 * 100 + 15 * 10 * 5)
+    assert a["convergence"]["converged"] and a["convergence"]["env_steps"] == 6 * 2048
+
+
+def test_evaluation_curve_runs_have_no_training_tally(runs):
+    res = reproduce.aggregate(["brax_sac"], [0, 1], runs)
+    a = res["brax_sac"]["aggregate"]
+    assert a["training_cost"]["mean"] is None and a["training_episodes"]["n"] == 0
+    assert a["final_reward"]["mean"] == pytest.approx(900.0)  # last row of 3: 1000 * 1 - 100
+    # unsmoothed: 25 % success is first reached by the second evaluation (0.5)
+    assert a["steps_to_success"]["0.25"] == 200_000
+
+
+def test_report_names_brax_runs_and_marks_missing_numbers(runs, tmp_path):
+    args = reproduce.parse_args(["--report-only", "--methods", "dwl_ppo,brax_sac", "--seeds", "2",
+                                 "--runs-dir", str(runs)])
+    res = reproduce.aggregate(args.method_list, [0, 1], runs)
+    for run in res["brax_sac"]["runs"]:
+        run["summary"].update(impl="jax", num_envs=256, brax_config=dict(
+            grad_updates_per_step=32, batch_size=256, hidden=[256, 256], reward_scaling=0.01,
+            min_replay_size=10_000, num_eval_envs=128, num_evals=20))
+    report = tmp_path / "results.md"
+    reproduce.write_report(res, args, report, tmp_path / "r.json", tmp_path / "figs")
+    text = report.read_text()
+    assert "SAC (brax, MJX on a GPU)" in text and "training-time tally is n/a" in text
+    assert (tmp_path / "figs" / "reproduce_success.png").exists()
+    data = json.loads((tmp_path / "r.json").read_text())
+    assert data["methods"]["brax_sac"]["aggregate"]["training_cost"]["mean"] is None
+
+
+def test_gpu_only_methods_are_skipped_without_a_gpu(runs, capsys):
+    import jax
+
+    if jax.default_backend() == "gpu":
+        pytest.skip("this machine has a GPU")
+    args = reproduce.parse_args(["--methods", "brax_sac", "--seeds", "1", "--runs-dir", str(runs)])
+    assert reproduce.run_grid(args.method_list, [0], args) == []
+    assert "skipping brax_sac" in capsys.readouterr().out
