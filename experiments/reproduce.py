@@ -15,7 +15,7 @@ Methods (the default grid is the first eight; `--methods all` adds the sweep poi
     td3, ddpg, sac   experiments/train_offpolicy.py (one off-policy core)
     brax_sac  brax's SAC, unchanged, through mjx_grasp.brax_env (experiments/train_brax_sac.py;
               GPU only: skipped on a machine without one, aggregated when its runs exist)
-    dwl_ppo_m<m0>_mf<mf>, dwl_ppo_d<d_max>, ppo_lag_d<d_max>   sweep points
+    dwl_ppo_m<m0>_mf<mf>, dwl_ppo_d<d_max>, ppo_lag_d<d_max>, pid_lag_x<gain scale>   sweep points
 
 Each run is a subprocess
 
@@ -90,13 +90,28 @@ METHODS: dict[str, dict] = {
                         flags=["--algorithm", "dwl_ppo", "--lambda-method", "adam", "--cost-limit", "50"]),
     "ppo_lag_d10": dict(label="PPO-Lag d_max 10",
                         flags=["--algorithm", "ppo_lag", "--lambda-method", "adam", "--cost-limit", "10"]),
+    "dwl_ppo_m0.35_mf0.65": dict(label="DWL-PPO m 0.35->0.65",
+                                 flags=["--algorithm", "dwl_ppo", "--lambda-method", "adam",
+                                        "--m0", "0.35", "--mf", "0.65"]),
+    "ppo_lag_d50": dict(label="PPO-Lag d_max 50",
+                        flags=["--algorithm", "ppo_lag", "--lambda-method", "adam", "--cost-limit", "50"]),
+    # PID gains scaled from the default (0.1, 0.01, 0.01), which overshoots to lambda ~11 here;
+    # x0.03 keeps lambda in the range Adam's multiplier reaches (~0.3).
+    "pid_lag_x0.03": dict(label="PPO-Lag (PID, gains x0.03)",
+                          flags=["--algorithm", "ppo_lag", "--lambda-method", "pid",
+                                 "--pid-gains", "0.003,0.0003,0.0003"]),
+    "pid_lag_x0.1": dict(label="PPO-Lag (PID, gains x0.1)",
+                         flags=["--algorithm", "ppo_lag", "--lambda-method", "pid",
+                                "--pid-gains", "0.01,0.001,0.001"]),
 }
 DEFAULT_METHODS = ("ppo", "ppo_lag", "pid_lag", "dwl_ppo", "optlayer", "td3", "ddpg", "sac")
-SWEEP_PREFIXES = ("dwl_ppo_m", "dwl_ppo_d", "ppo_lag_d")
+SWEEP_PREFIXES = ("dwl_ppo_m", "dwl_ppo_d", "ppo_lag_d", "pid_lag_x")
 COLORS = {"ppo": "tab:gray", "ppo_lag": "tab:blue", "pid_lag": "tab:green", "dwl_ppo": "tab:red",
           "dwl_ppo_m0.8_mf0.2": "tab:purple", "optlayer": "tab:olive", "td3": "tab:brown",
           "ddpg": "tab:pink", "sac": "tab:cyan", "dwl_ppo_m0.05_mf0.95": "darkred",
-          "dwl_ppo_d10": "salmon", "dwl_ppo_d50": "maroon", "ppo_lag_d10": "navy"}
+          "dwl_ppo_d10": "salmon", "dwl_ppo_d50": "maroon", "ppo_lag_d10": "navy",
+          "dwl_ppo_m0.35_mf0.65": "orangered", "ppo_lag_d50": "steelblue", "pid_lag_x0.03": "limegreen",
+          "pid_lag_x0.1": "darkgreen"}
 COST_LIMIT = 25.0
 SUCCESS_THRESHOLD = 0.9
 PAPER_UPDATE = 20_000  # env steps per update in the paper (Table 1)
@@ -439,7 +454,8 @@ def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path
         "lambda": ("lambda", "Lagrange multiplier lambda (symlog)", None, "Lagrange multiplier"),
     }
     main = {m: r for m, r in results.items() if not m.startswith(SWEEP_PREFIXES)}
-    sweep = {m: r for m, r in results.items() if m.startswith(SWEEP_PREFIXES) or m in ("dwl_ppo", "ppo_lag")}
+    sweep = {m: r for m, r in results.items()
+             if m.startswith(SWEEP_PREFIXES) or m in ("dwl_ppo", "ppo_lag", "pid_lag")}
     if len(sweep) > 2:
         figs.update({
             "sweep_success": ("success_rate", "training success rate", None,
@@ -615,6 +631,13 @@ def comparisons(results: dict) -> list[str]:
                      f"({differ(d['training_cost'], p['training_cost'])}); max lambda "
                      f"{fmt(d['max_lambda'], 3)} vs {fmt(p['max_lambda'], 3)}; eval success "
                      f"{fmt(d['eval_success_rate'], 1, True)} vs {fmt(p['eval_success_rate'], 1, True)}.")
+    scaled = [m for m in A if m.startswith("pid_lag_x")]
+    if scaled:
+        L.append("- PID gains scaled down (max lambda / eval success / eval cost / training cost / "
+                 "seeds): " + "; ".join(
+                     f"{lab[m]} {fmt(A[m]['max_lambda'], 3)} / {fmt(A[m]['eval_success_rate'], 1, True)} / "
+                     f"{fmt(A[m]['eval_mean_cost'], 2)} / {fmt(A[m]['training_cost'], 0)} / "
+                     f"{len(results[m]['runs'])}" for m in ["pid_lag"] * ("pid_lag" in A) + scaled) + ".")
     if not any(A[m]["convergence"]["converged"] for m in results):
         best = max(results, key=lambda m: A[m]["final_success"]["mean"] or 0.0)
         L.append(f"- No method meets the convergence criterion within the budget: the best final-10% "

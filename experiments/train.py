@@ -37,6 +37,16 @@ LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "cons
             "cost_value_loss", "episodes", "diverged")
 
 
+def _gains(text):
+    try:
+        gains = tuple(float(g) for g in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected Kp,Ki,Kd, got {text!r}")
+    if len(gains) != 3 or min(gains) < 0:
+        raise argparse.ArgumentTypeError(f"expected three non-negative numbers Kp,Ki,Kd, got {text!r}")
+    return gains
+
+
 def parse_args(argv=None):
     gpu = jax.default_backend() == "gpu"
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -51,6 +61,8 @@ def parse_args(argv=None):
     p.add_argument("--cost-limit", type=float, default=None)
     p.add_argument("--lambda-method", choices=("dual_ascent", "adam", "pid"), default=None)
     p.add_argument("--lambda-lr", type=float, default=None)
+    p.add_argument("--pid-gains", type=_gains, default=None,
+                   help="Kp,Ki,Kd of --lambda-method pid (default 0.1,0.01,0.01)")
     p.add_argument("--m0", type=float, default=None)
     p.add_argument("--mf", type=float, default=None)
     p.add_argument("--entropy-coef", type=float, default=None)
@@ -85,7 +97,7 @@ def main(argv=None) -> dict:
                      update_epochs=args.update_epochs, num_minibatches=args.num_minibatches,
                      learning_rate=args.learning_rate, cost_limit=args.cost_limit,
                      lambda_method=args.lambda_method, lambda_lr=args.lambda_lr, m0=args.m0,
-                     mf=args.mf, entropy_coef=args.entropy_coef)
+                     mf=args.mf, entropy_coef=args.entropy_coef, pid_gains=args.pid_gains)
     if args.preset == "cpu" and args.backend == "mjx":
         # MJX on a CPU steps ~70 env steps/s: a smoke run only.
         overrides["num_envs"] = overrides["num_envs"] or 8

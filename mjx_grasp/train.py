@@ -46,6 +46,7 @@ class TrainConfig:
     lambda_init: float = 0.001
     lambda_lr: float = 0.035
     lambda_method: str = "adam"
+    pid_gains: tuple[float, float, float] = (0.1, 0.01, 0.01)  # Kp, Ki, Kd (lambda_method "pid")
     # The paper steps lambda once per 20,000 env steps; an iteration of B steps takes
     # max(1, round(B / lambda_update_every)) multiplier steps, so the multiplier moves at the
     # paper's rate per env step whatever the batch.
@@ -82,6 +83,9 @@ class TrainConfig:
         if self.lambda_method not in lagrange.METHODS:
             raise ValueError(f"unknown lambda_method {self.lambda_method!r}; "
                              f"choose one of {lagrange.METHODS}")
+        if len(self.pid_gains) != 3 or min(self.pid_gains) < 0:
+            raise ValueError(f"pid_gains must be three non-negative numbers (Kp, Ki, Kd), got "
+                             f"{self.pid_gains!r}")
         for name in ("num_envs", "num_steps", "total_env_steps", "update_epochs", "num_minibatches"):
             v = getattr(self, name)
             if not isinstance(v, int) or v <= 0:
@@ -282,7 +286,7 @@ def make_train(env, config: TrainConfig) -> Trainer:
             stepped = jax.lax.fori_loop(
                 0, cfg.lambda_steps_per_iteration,
                 lambda _, s: lagrange.update(s, cost_estimate, cfg.cost_limit, cfg.lambda_lr,
-                                             cfg.lambda_method), lam_state)
+                                             cfg.lambda_method, cfg.pid_gains), lam_state)
             due = (n_done > 0) & (state.iteration % cfg.lambda_update_period == 0)
             lam_state = jax.tree.map(lambda a, b: jnp.where(due, a, b), stepped, lam_state)
         progress = state.iteration.astype(jnp.float32) / cfg.num_iterations

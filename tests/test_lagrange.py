@@ -109,3 +109,15 @@ def test_dynamic_weight_endpoints_linear_and_clipped(m0, mf):
     np.testing.assert_allclose(np.diff(w, 2), 0.0, atol=1e-6)  # linear
     outside = np.asarray(lagrange.dynamic_weight(jnp.array([-3.0, -0.1, 1.1, 7.0]), m0, mf))
     np.testing.assert_allclose(outside, [m0, m0, mf, mf], atol=1e-7)
+
+
+def test_pid_gains_scale_the_multiplier():
+    """PID: one step from rest over a gap e gives Kp e + Ki e + Kd (cost - 0); scaling the gains
+    scales lambda."""
+    s0 = lagrange.init(0.0)
+    cost, limit = 100.0, 25.0
+    for gains in ((0.1, 0.01, 0.01), (0.003, 0.0003, 0.0003)):
+        lam = float(lagrange.update(s0, cost, limit, 0.0, "pid", gains).value)
+        kp, ki, kd = gains
+        assert lam == pytest.approx(kp * 75.0 + ki * 75.0 + kd * 100.0, rel=1e-6)
+    assert float(lagrange.update(s0, cost, limit, 0.0, "pid", (0.0, 0.0, 0.0)).value) == 0.0

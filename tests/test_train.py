@@ -267,6 +267,8 @@ def test_restore_into_other_architecture_raises(tmp_path, shared_env, dwl_initia
     (dict(num_steps=-1), "num_steps"),
     (dict(update_epochs=0), "update_epochs"),
     (dict(num_envs=3, num_steps=1, num_minibatches=2), "num_minibatches"),
+    (dict(pid_gains=(0.1, 0.01)), "pid_gains"),
+    (dict(pid_gains=(0.1, -0.01, 0.0)), "pid_gains"),
 ])
 def test_config_validation_names_the_field(env, overrides, field):
     cfg = dataclasses.replace(DWL, **overrides)
