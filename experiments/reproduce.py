@@ -248,12 +248,18 @@ def seed_mean_curve(runs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]
         return steps, np.nanmean(vals, axis=0)
 
 
-def convergence(runs: list[dict]) -> dict:
+def cost_limit(method: str) -> float:
+    """The method's d_max: its --cost-limit flag, else the default 25."""
+    flags = METHODS.get(method, {}).get("flags", [])
+    return float(flags[flags.index("--cost-limit") + 1]) if "--cost-limit" in flags else COST_LIMIT
+
+
+def convergence(runs: list[dict], limit: float = COST_LIMIT) -> dict:
     """First iteration after which seed-mean success >= 0.9 and seed-mean cost <= d_max hold
     for the rest of training (iterations where no seed finished an episode carry no evidence)."""
     steps, succ = seed_mean_curve(runs, "success_rate")
     _, cost = seed_mean_curve(runs, "episode_cost")
-    ok = np.where(np.isnan(succ), True, (succ >= SUCCESS_THRESHOLD) & (cost <= COST_LIMIT))
+    ok = np.where(np.isnan(succ), True, (succ >= SUCCESS_THRESHOLD) & (cost <= limit))
     bad = np.flatnonzero(~ok)
     first = 0 if bad.size == 0 else int(bad[-1]) + 1
     # Require the condition to be met on at least one real (non-empty) iteration at the end.
@@ -314,12 +320,13 @@ def aggregate(methods, seeds, runs_dir: Path, window: int = 20) -> dict:
                      "mean_steps_to_success")})
         agg["wall_clock_s"] = mean_std([s["wall_clock_s"] for s in sm])
         agg["steady_steps_per_s"] = mean_std([s["steady_steps_per_s"] for s in sm])
-        agg["convergence"] = convergence(runs)
+        agg["cost_limit"] = cost_limit(method)
+        agg["convergence"] = convergence(runs, agg["cost_limit"])
         agg["steps_to_success"] = {str(t): steps_to_success(runs, t, curve_window(method, window))
                                    for t in SAMPLE_THRESHOLDS}
         agg["eval_success_range"] = [min(s["success_rate"] for s in sm), max(s["success_rate"] for s in sm)]
         # The same criterion on each seed's own (noisier) curve.
-        agg["convergence_per_seed"] = {str(r["seed"]): convergence([r]) for r in runs}
+        agg["convergence_per_seed"] = {str(r["seed"]): convergence([r], agg["cost_limit"]) for r in runs}
         out[method] = dict(
             label=METHODS[method]["label"], flags=METHODS[method]["flags"],
             script=METHODS[method].get("script", TRAIN),
@@ -525,7 +532,8 @@ def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path
              "finished episode skipped), per seed, then mean ± std over seeds.")
     L.append("- *convergence point*: the first iteration after which the **seed-mean** training "
              f"success rate stays >= {SUCCESS_THRESHOLD} and the seed-mean episode cost stays <= "
-             f"{COST_LIMIT:g} (d_max) for the rest of training, as env steps and as the paper's "
+             f"{COST_LIMIT:g} (d_max; a sweep point's own d_max for the d_max sweep) for the rest "
+             "of training, as env steps and as the paper's "
              f"updates of {PAPER_UPDATE:,} env steps. Per seed, the same criterion on each seed's own curve:")
     for m, r in results.items():
         per = r["aggregate"]["convergence_per_seed"]
@@ -535,6 +543,15 @@ def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path
              f"{w} iterations, reaches 25 % / 50 %.")
     L.append("- *eval*: 1,000 held-out resets per seed, deterministic policy; *wall-clock*: training "
              "(compile included, evaluation excluded) while sharing the machine.")
+    L.append("")
+    L.append("### Evaluation episodes by outcome (mean ± std over seeds; an episode ends at its first cost event)\n")
+    kinds = ("collision_table", "collision_obstacle", "collision_self", "collision_target", "target_knocked")
+    L.append("| method | success | " + " | ".join(k.replace("_", " ") for k in kinds) + " |")
+    L.append("|---|---:|" + "---:|" * len(kinds))
+    for m, r in results.items():
+        sm = [run["summary"] for run in r["runs"]]
+        L.append(f"| {r['label']} | {fmt(r['aggregate']['eval_success_rate'], 1, True)} | " + " | ".join(
+            fmt(mean_std([s.get(k + "_rate") for s in sm]), 1, True) for k in kinds) + " |")
     L.append("")
     L.append("### Training-time safety and the multiplier\n")
     L.append("| method | cost during training (sum of episode costs) | constraint-violating episodes | "

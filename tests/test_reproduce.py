@@ -89,3 +89,13 @@ def test_gpu_only_methods_are_skipped_without_a_gpu(runs, capsys):
     args = reproduce.parse_args(["--methods", "brax_sac", "--seeds", "1", "--runs-dir", str(runs)])
     assert reproduce.run_grid(args.method_list, [0], args) == []
     assert "skipping brax_sac" in capsys.readouterr().out
+
+
+def test_convergence_uses_the_sweep_points_own_cost_limit(tmp_path):
+    success, cost = [0.95] * 10, [15.0] * 10  # within d_max 25, above d_max 10
+    for method in ("dwl_ppo", "dwl_ppo_d10"):
+        _write_run(tmp_path, method, 0, success, cost)
+    res = reproduce.aggregate(["dwl_ppo", "dwl_ppo_d10"], [0], tmp_path)
+    assert reproduce.cost_limit("dwl_ppo_d10") == 10.0 and reproduce.cost_limit("dwl_ppo") == 25.0
+    assert res["dwl_ppo"]["aggregate"]["convergence"]["converged"]
+    assert not res["dwl_ppo_d10"]["aggregate"]["convergence"]["converged"]
