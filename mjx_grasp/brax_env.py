@@ -131,6 +131,8 @@ class FreshAutoResetWrapper(Wrapper):
         fresh_pipeline, fresh_obs = jax.vmap(self.env.unwrapped.initial_state)(keys)
 
         def where_done(new, old):
+            if old.ndim == 0 or old.shape[0] != state.done.shape[0]:
+                return old  # not per scene (e.g. MuJoCo Warp's empty buffers): nothing to reset
             done = state.done.reshape(state.done.shape + (1,) * (old.ndim - state.done.ndim))
             return jnp.where(done > 0, new, old)
 

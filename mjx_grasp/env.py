@@ -78,9 +78,11 @@ class GraspEnv:
         device = jax.local_devices()[0]
         self.mjx_model = mjx.put_model(self.mj_model, device=device, impl=config.impl)
         kw: dict[str, Any] = {}
-        if config.impl == "warp":
+        source: Any = self.mjx_model
+        if config.impl == "warp":  # MJX's warp make_data takes the MjModel itself
             kw = dict(naconmax=config.num_envs * config.contacts_per_env, njmax=config.njmax)
-        self._template = mjx.make_data(self.mjx_model, device=device, impl=config.impl, **kw)
+            source = self.mj_model
+        self._template = mjx.make_data(source, device=device, impl=config.impl, **kw)
         self._home = jnp.asarray(scene.HOME_QPOS, jnp.float32)
         self._range = jnp.asarray(self.ids.arm_range, jnp.float32)
 
