@@ -49,47 +49,33 @@ EVAL_KEYS = {
 }
 
 
-def _positive(kind):
-    def parse(text):
-        v = kind(text)
-        if v <= 0:
-            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
-        return v
-    return parse
-
-
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--total-steps", type=_positive(int), default=2_000_000, help="env steps to train for")
-    p.add_argument("--num-envs", type=_positive(int), default=256, help="parallel scenes")
-    p.add_argument("--grad-updates-per-step", type=_positive(int), default=32,
+    p.add_argument("--total-steps", type=run_files.positive(int), default=2_000_000, help="env steps to train for")
+    p.add_argument("--num-envs", type=run_files.positive(int), default=256, help="parallel scenes")
+    p.add_argument("--grad-updates-per-step", type=run_files.positive(int), default=32,
                    help="gradient steps per batched env step (32 of 256 envs: 1 per 8 env steps)")
-    p.add_argument("--batch-size", type=_positive(int), default=256)
-    p.add_argument("--learning-rate", type=_positive(float), default=3e-4)
-    p.add_argument("--discounting", type=_positive(float), default=0.99)
-    p.add_argument("--reward-scaling", type=_positive(float), default=0.01,
+    p.add_argument("--batch-size", type=run_files.positive(int), default=256)
+    p.add_argument("--learning-rate", type=run_files.positive(float), default=3e-4)
+    p.add_argument("--discounting", type=run_files.positive(float), default=0.99)
+    p.add_argument("--reward-scaling", type=run_files.positive(float), default=0.01,
                    help="reward factor inside the critic targets (rewards reach ~1000)")
     p.add_argument("--min-replay-size", type=int, default=10_000)
-    p.add_argument("--max-replay-size", type=_positive(int), default=1_000_000)
-    p.add_argument("--hidden", default="256,256", help="hidden layer sizes of actor and critics")
-    p.add_argument("--num-evals", type=_positive(int), default=20, help="brax evaluations (log rows)")
-    p.add_argument("--num-eval-envs", type=_positive(int), default=128, help="episodes per brax evaluation")
+    p.add_argument("--max-replay-size", type=run_files.positive(int), default=1_000_000)
+    p.add_argument("--hidden", type=run_files.hidden_sizes, default=(256, 256),
+                   help="hidden layer sizes of actor and critics, e.g. 256,256")
+    p.add_argument("--num-evals", type=run_files.positive(int), default=20, help="brax evaluations (log rows)")
+    p.add_argument("--num-eval-envs", type=run_files.positive(int), default=128, help="episodes per brax evaluation")
     p.add_argument("--impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
     p.add_argument("--out", default=None, help="output directory (default runs/brax_sac_s<seed>)")
-    p.add_argument("--eval-episodes", type=_positive(int), default=1000,
+    p.add_argument("--eval-episodes", type=run_files.positive(int), default=1000,
                    help="held-out resets of the final evaluation")
     p.add_argument("--no-progress", action="store_true", help="accepted for reproduce.py; brax logs per evaluation")
     p.add_argument("--compile-cache", default=str(Path.home() / ".cache" / "mjx_grasp" / "jax"),
                    help="JAX persistent compilation cache directory ('' turns it off)")
     p.add_argument("--backend", choices=("mjx",), default="mjx", help="brax's trainers need MJX")
     args = p.parse_args(argv)
-    try:
-        args.hidden = tuple(int(h) for h in args.hidden.split(","))
-    except ValueError:
-        p.error(f"--hidden takes comma-separated integers, got {args.hidden!r}")
-    if not args.hidden or min(args.hidden) <= 0:
-        p.error(f"--hidden sizes must be positive, got {args.hidden}")
     if args.min_replay_size < 0 or args.min_replay_size >= args.total_steps:
         p.error(f"--min-replay-size must lie in [0, --total-steps), got {args.min_replay_size}")
     return args

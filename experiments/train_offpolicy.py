@@ -34,43 +34,24 @@ LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "cons
             "diverged")
 
 
-def _positive(kind):
-    def parse(text):
-        v = kind(text)
-        if v <= 0:
-            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
-        return v
-    return parse
-
-
-def _hidden(text):
-    try:
-        sizes = tuple(int(h) for h in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"hidden sizes are comma-separated integers, got {text!r}")
-    if not sizes or min(sizes) <= 0:
-        raise argparse.ArgumentTypeError(f"hidden sizes must be positive, got {text!r}")
-    return sizes
-
-
 def parse_args(argv=None):
     gpu = jax.default_backend() == "gpu"
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--algorithm", choices=ALGORITHMS, default="td3")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--total-steps", type=_positive(int), default=2_000_000, help="env steps to train for")
-    p.add_argument("--num-envs", type=_positive(int), default=None,
+    p.add_argument("--total-steps", type=run_files.positive(int), default=2_000_000, help="env steps to train for")
+    p.add_argument("--num-envs", type=run_files.positive(int), default=None,
                    help="parallel scenes (default 16; mjx on a GPU: 128)")
-    p.add_argument("--num-steps", type=_positive(int), default=16,
+    p.add_argument("--num-steps", type=run_files.positive(int), default=16,
                    help="env steps per env between updates")
-    p.add_argument("--grad-steps-per-env-step", type=_positive(float), default=0.25)
-    p.add_argument("--batch-size", type=_positive(int), default=256)
-    p.add_argument("--buffer-size", type=_positive(int), default=1_000_000)
+    p.add_argument("--grad-steps-per-env-step", type=run_files.positive(float), default=0.25)
+    p.add_argument("--batch-size", type=run_files.positive(int), default=256)
+    p.add_argument("--buffer-size", type=run_files.positive(int), default=1_000_000)
     p.add_argument("--learning-starts", type=int, default=10_000,
                    help="uniform random env steps before learning")
-    p.add_argument("--learning-rate", type=_positive(float), default=3e-4, help="actor, critic (and alpha)")
-    p.add_argument("--hidden", type=_hidden, default=(64, 64), help="hidden layer sizes, e.g. 256,256")
-    p.add_argument("--reward-scale", type=_positive(float), default=0.01,
+    p.add_argument("--learning-rate", type=run_files.positive(float), default=3e-4, help="actor, critic (and alpha)")
+    p.add_argument("--hidden", type=run_files.hidden_sizes, default=(64, 64), help="hidden layer sizes, e.g. 256,256")
+    p.add_argument("--reward-scale", type=run_files.positive(float), default=0.01,
                    help="reward factor inside the critic targets")
     p.add_argument("--backend", choices=("mjx", "native"), default="mjx" if gpu else "native",
                    help="physics: MJX (rollout fused into the compiled iteration) or plain MuJoCo "
@@ -78,12 +59,12 @@ def parse_args(argv=None):
     p.add_argument("--impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
     p.add_argument("--out", default=None, help="output directory (default runs/<algorithm>_s<seed>)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
-    p.add_argument("--checkpoint-every", type=_positive(int), default=200,
+    p.add_argument("--checkpoint-every", type=run_files.positive(int), default=200,
                    help="iterations between checkpoints (the replay buffer is saved too)")
-    p.add_argument("--eval-episodes", type=_positive(int), default=None,
+    p.add_argument("--eval-episodes", type=run_files.positive(int), default=None,
                    help="(default 1000; 16 for MJX on a CPU)")
     p.add_argument("--no-progress", action="store_true", help="plain log lines instead of a progress bar")
-    p.add_argument("--print-every", type=_positive(int), default=10,
+    p.add_argument("--print-every", type=run_files.positive(int), default=10,
                    help="iterations between log lines with --no-progress")
     p.add_argument("--compile-cache", default=str(Path.home() / ".cache" / "mjx_grasp" / "jax"),
                    help="JAX persistent compilation cache directory ('' turns it off)")

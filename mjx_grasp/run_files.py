@@ -1,8 +1,9 @@
-"""What the training scripts share around a run: resuming its checkpoint and metrics.jsonl, and
-evaluating its exported policy on the backend it trained on."""
+"""What the training scripts share around a run: resuming its checkpoint and metrics.jsonl,
+evaluating its exported policy on the backend it trained on, and argument types."""
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -150,3 +151,24 @@ def enable_compile_cache(directory: str) -> None:
     jax.config.update("jax_compilation_cache_dir", directory)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def positive(kind):
+    """argparse type: a number of `kind` (int, float) that must be > 0."""
+    def parse(text):
+        v = kind(text)
+        if v <= 0:
+            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+        return v
+    return parse
+
+
+def hidden_sizes(text: str) -> tuple[int, ...]:
+    """argparse type: comma-separated positive layer widths, e.g. "256,256"."""
+    try:
+        sizes = tuple(int(h) for h in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"hidden sizes are comma-separated integers, got {text!r}")
+    if not sizes or min(sizes) <= 0:
+        raise argparse.ArgumentTypeError(f"hidden sizes must be positive, got {text!r}")
+    return sizes
