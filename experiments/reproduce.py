@@ -744,6 +744,13 @@ def notes(results: dict) -> str:
   grasping (about -560 in our logs).{rest_line} The paper's PPO reached 1012 with zero cost;
   its PyBullet reward or termination must differ in a way the paper does not state. A cost term
   (the multiplier) is what removes this optimum here."""
+    brax_line = ("- brax's own SAC (`brax_sac`, `experiments/train_brax_sac.py`) ran on a GPU; its "
+                 "row is above." if "brax_sac" in results else
+                 "- brax's own SAC through `mjx_grasp.brax_env` (`--methods brax_sac`, "
+                 "experiments/train_brax_sac.py) needs MJX, so a GPU. Its one GPU attempt (NVIDIA "
+                 "H100, 2 M steps, 256 envs) had a 250 s share of the session's device time and "
+                 "was stopped after brax's first evaluation (at 115 s, compiles included), "
+                 "before its first training epoch ended, so it is not in the table. The SAC row is the repository's off-policy core.")
     return f"""## Where and why these numbers differ from the paper's
 
 - **Simulator and model.** Plain MuJoCo (the native backend of this repository) instead of
@@ -782,15 +789,15 @@ the previous section; with {nseeds} seeds, differences within the seed spread ar
 
 ## Not done from the issue
 
-- Seeds: {seed_counts}; the issue asks for 10 (`--seeds 10 --skip-existing` adds the rest; a
-  PPO-family run takes about 5 minutes two at a time on this 2-core machine, an off-policy run
-  25-35 minutes alone, so 6 PPO-family methods and 3 off-policy ones x 10 seeds are about
-  21 run-hours, 11 hours of wall clock two at a time).
+- Seeds: {seed_counts}; the issue asks for 10 for every method (`--seeds 10 --skip-existing`
+  adds the rest). A PPO-family run takes 3.5-5 minutes two at a time on this 2-core machine
+  (OptLayer about 7), an off-policy run 15-35 minutes: the off-policy baselines' 10 seeds alone
+  are about 10 run-hours here.
 - {sweep_line}.
 - The grid on MJX / a GPU with a larger budget (the GPU DWL-PPO run in the README needed about
   20 M env steps before its success rate rose with 2,048 envs); everything here is 2 M env
-  steps per run on the CPU. brax's own SAC through `mjx_grasp.brax_env` is not in the grid
-  (it needs MJX, i.e. a GPU); the SAC row is the repository's off-policy core.
+  steps per run on the CPU.
+{brax_line}
 """
 
 
