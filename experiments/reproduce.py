@@ -444,9 +444,16 @@ def machine() -> str:
 
 
 def differ(a: dict, b: dict) -> str:
-    """'within the seed spread' when the means differ by less than the sum of the stds."""
+    """Welch's t-test on two seed means (mean, std, n); with fewer than 2 seeds on a side, whether
+    the means differ by more than the sum of the stds."""
     if a["mean"] is None or b["mean"] is None:
         return "n/a"
+    if min(a.get("n", 0), b.get("n", 0)) >= 2 and a["std"] + b["std"] > 0:
+        from scipy import stats
+
+        p = stats.ttest_ind_from_stats(a["mean"], a["std"], a["n"], b["mean"], b["std"], b["n"],
+                                       equal_var=False).pvalue
+        return f"Welch's t-test over seeds: p = {p:.2g}" + (", significant at 5 %" if p < 0.05 else "")
     return ("within the seed spread" if abs(a["mean"] - b["mean"]) <= a["std"] + b["std"]
             else "larger than the seed spread")
 
@@ -785,7 +792,8 @@ reward dominate once lambda has grown. Lambda itself grows only while the measur
 is above d_max = 25 (and shrinks towards 0 below it), stepped once per 20,000 env steps from
 lambda_0 = 0.001, and it reacts to the schedule: a cost term weighted 4x early lowers the cost
 and so slows lambda's growth. The net effect in these runs is in the "dynamic weight" line of
-the previous section; with {nseeds} seeds, differences within the seed spread are not evidence.
+the previous section; with {nseeds} seeds, a difference Welch's test does not find
+significant is not evidence.
 
 ## Not done from the issue
 

@@ -99,3 +99,12 @@ def test_convergence_uses_the_sweep_points_own_cost_limit(tmp_path):
     assert reproduce.cost_limit("dwl_ppo_d10") == 10.0 and reproduce.cost_limit("dwl_ppo") == 25.0
     assert res["dwl_ppo"]["aggregate"]["convergence"]["converged"]
     assert not res["dwl_ppo_d10"]["aggregate"]["convergence"]["converged"]
+
+
+def test_differ_reports_welch_p_value():
+    a = dict(mean=0.726, std=0.253, n=10)
+    b = dict(mean=0.542, std=0.265, n=10)
+    text = reproduce.differ(a, b)
+    assert text.startswith("Welch's t-test over seeds: p = 0.1") and "significant" not in text
+    assert "significant at 5 %" in reproduce.differ(dict(mean=1.0, std=0.1, n=10), b)
+    assert reproduce.differ(dict(mean=1.0, std=0.0, n=1), b) == "larger than the seed spread"
