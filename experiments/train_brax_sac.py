@@ -11,7 +11,8 @@ deterministic policy, every 1/num_evals of training), so metrics.jsonl holds one
 evaluation, and its curves are evaluation curves rather than training-episode curves. The
 final evaluation is this repository's protocol (evaluation.evaluate_mjx, --eval-episodes
 held-out resets). Writes to --out: metrics.jsonl, brax_sac_params.npz, curves.png,
-evaluation.json and summary.json (the files reproduce.py reads).
+evaluation.json and summary.json (the files reproduce.py reads). brax's trainer cannot resume
+a replay buffer, so a killed run starts again from scratch (reproduce.py reruns it).
 """
 
 from __future__ import annotations
