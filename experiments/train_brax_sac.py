@@ -12,7 +12,8 @@ evaluation, and its curves are evaluation curves rather than training-episode cu
 final evaluation is this repository's protocol (evaluation.evaluate_mjx, --eval-episodes
 held-out resets). Writes to --out: metrics.jsonl, brax_sac_params.npz, curves.png,
 evaluation.json and summary.json (the files reproduce.py reads). brax's trainer cannot resume
-a replay buffer, so a killed run starts again from scratch (reproduce.py reruns it).
+a replay buffer, so a killed run starts again from scratch (reproduce.py reruns it). Its
+steady_steps_per_s is measured between brax's progress calls, so it includes brax's evaluations.
 """
 
 from __future__ import annotations
