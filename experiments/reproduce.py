@@ -815,6 +815,9 @@ def parse_args(argv=None):
                    help=f"comma-separated, from {', '.join(METHODS)}; or 'all'")
     p.add_argument("--seeds", type=int, default=3,
                    help="seeds 0..N-1 per method (the issue asks for 10; 3 fit this machine's budget)")
+    p.add_argument("--first-seed", type=int, default=0,
+                   help="train seeds FIRST..N-1 only (another machine has the rest); the report "
+                        "still aggregates 0..N-1")
     p.add_argument("--total-steps", type=int, default=2_000_000, help="env steps per run")
     p.add_argument("--parallel", type=int, default=2, help="training subprocesses at a time")
     p.add_argument("--runs-dir", default="runs/reproduce")
@@ -834,6 +837,10 @@ def parse_args(argv=None):
     unknown = [m for m in args.method_list if m not in METHODS]
     if unknown:
         p.error(f"unknown methods {unknown}; choose from {list(METHODS)}")
+    if args.seeds <= 0:
+        p.error(f"--seeds must be positive, got {args.seeds}")
+    if not 0 <= args.first_seed < args.seeds:
+        p.error(f"--first-seed must lie in [0, --seeds), got {args.first_seed} with --seeds {args.seeds}")
     return args
 
 
@@ -842,7 +849,7 @@ def main(argv=None) -> dict:
     seeds = list(range(args.seeds))
     t0 = time.perf_counter()
     if not args.report_only:
-        status = run_grid(args.method_list, seeds, args)
+        status = run_grid(args.method_list, seeds[args.first_seed:], args)
         failed = [s for s in status if s["status"] not in ("ok", "reused")]
         print(f"[reproduce] grid done in {time.perf_counter() - t0:.0f} s; "
               f"{len(failed)} failed: {failed}", flush=True)

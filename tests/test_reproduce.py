@@ -108,3 +108,15 @@ def test_differ_reports_welch_p_value():
     assert text.startswith("Welch's t-test over seeds: p = 0.1") and "significant" not in text
     assert "significant at 5 %" in reproduce.differ(dict(mean=1.0, std=0.1, n=10), b)
     assert reproduce.differ(dict(mean=1.0, std=0.0, n=1), b) == "larger than the seed spread"
+
+
+def test_first_seed_trains_only_the_tail_and_reports_every_seed(runs, tmp_path, capsys):
+    out = reproduce.main(["--methods", "dwl_ppo", "--seeds", "2", "--first-seed", "1",
+                          "--skip-existing", "--runs-dir", str(runs),
+                          "--report", str(tmp_path / "r.md"), "--json", str(tmp_path / "r.json"),
+                          "--figures-dir", str(tmp_path / "fig")])
+    printed = capsys.readouterr().out
+    assert "dwl_ppo_s1: finished run reused" in printed and "dwl_ppo_s0" not in printed
+    assert json.loads((tmp_path / "r.json").read_text())["methods"]["dwl_ppo"]["seeds"] == [0, 1]
+    with pytest.raises(SystemExit):
+        reproduce.parse_args(["--seeds", "2", "--first-seed", "2"])
