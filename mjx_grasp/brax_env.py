@@ -91,11 +91,12 @@ class BraxGraspEnv(Env):
         metrics = {k: s.metrics[k].astype(jnp.float32) for k in BRAX_METRIC_KEYS if k != "cost"}
         return {"cost": s.cost.astype(jnp.float32), **metrics}
 
-    def initial_state(self, rng: jax.Array):
-        """(pipeline_state, obs) of a freshly sampled initial state, without a physics call
-        (the next step's physics recomputes everything from qpos / qvel), as GraspEnv.step does."""
-        fields, info, obs = self.env._initial(rng)
-        return (self.env._template.replace(**fields), info), obs
+    def restart_finished(self, pipeline_state, obs: jax.Array, done: jax.Array):
+        """Batched: (pipeline_state, obs) with the scenes where `done` > 0 restarted from fresh
+        random initial states (GraspEnv.restart_finished)."""
+        data, info = pipeline_state
+        data, info, obs = self.env.restart_finished(data, info, obs, done > 0)
+        return (data, info), obs
 
     def reset(self, rng: jax.Array) -> State:
         s = self.env.reset_one(rng)
@@ -127,17 +128,9 @@ class FreshAutoResetWrapper(Wrapper):
                                               state.info["steps"]))
         state = state.replace(done=jnp.zeros_like(state.done))
         state = self.env.step(state, action)
-        keys = jax.vmap(lambda k: jax.random.split(k)[1])(state.pipeline_state[1].rng)
-        fresh_pipeline, fresh_obs = jax.vmap(self.env.unwrapped.initial_state)(keys)
-
-        def where_done(new, old):
-            if old.ndim == 0 or old.shape[0] != state.done.shape[0]:
-                return old  # not per scene (e.g. MuJoCo Warp's empty buffers): nothing to reset
-            done = state.done.reshape(state.done.shape + (1,) * (old.ndim - state.done.ndim))
-            return jnp.where(done > 0, new, old)
-
-        pipeline_state = jax.tree.map(where_done, fresh_pipeline, state.pipeline_state)
-        return state.replace(pipeline_state=pipeline_state, obs=where_done(fresh_obs, state.obs))
+        pipeline_state, obs = self.env.unwrapped.restart_finished(state.pipeline_state, state.obs,
+                                                                  state.done)
+        return state.replace(pipeline_state=pipeline_state, obs=obs)
 
 
 def wrap_for_training(env: Env, episode_length: int = 100, action_repeat: int = 1,

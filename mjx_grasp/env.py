@@ -203,19 +203,25 @@ class GraspEnv:
         return EnvState(data=data, obs=obs, reward=reward, cost=cost, terminated=terminated,
                         truncated=truncated, final_obs=obs, info=info, metrics=metrics)
 
-    def step(self, state: EnvState, action) -> EnvState:
-        """Steps every scene and resets the finished ones to fresh random initial states."""
-        nxt = jax.vmap(self.step_one)(state, action)
-        fields, info0, obs0 = jax.vmap(self._initial)(nxt.info.rng)
-        done = nxt.done
+    def restart_finished(self, data, info: EpisodeInfo, obs, done):
+        """Batched over scenes: those with `done` set restart from a fresh initial state drawn
+        from their own info.rng. Only the Data fields an initial state sets are written (the next
+        physics step recomputes the rest), so buffers without a scene axis pass through."""
+        fields, fresh_info, fresh_obs = jax.vmap(self._initial)(info.rng)
+        done = done.astype(bool)
 
         def pick(fresh, old):
             mask = done.reshape(done.shape + (1,) * (old.ndim - done.ndim))
             return jnp.where(mask, fresh, old)
 
-        data = nxt.data.replace(**{k: pick(v, getattr(nxt.data, k)) for k, v in fields.items()})
-        info = jax.tree.map(pick, info0, nxt.info)
-        return nxt.replace(data=data, info=info, obs=pick(obs0, nxt.obs))
+        data = data.replace(**{k: pick(v, getattr(data, k)) for k, v in fields.items()})
+        return data, jax.tree.map(pick, fresh_info, info), pick(fresh_obs, obs)
+
+    def step(self, state: EnvState, action) -> EnvState:
+        """Steps every scene and resets the finished ones to fresh random initial states."""
+        nxt = jax.vmap(self.step_one)(state, action)
+        data, info, obs = self.restart_finished(nxt.data, nxt.info, nxt.obs, nxt.done)
+        return nxt.replace(data=data, info=info, obs=obs)
 
 
 def random_rollout(env: GraspEnv, steps: int, observe=None):

@@ -123,36 +123,20 @@ def test_brax_sac_script_trains_and_evaluates(tmp_path):
     assert (out / "curves.png").exists() and (out / "evaluation.json").exists()
 
 
-def test_fresh_reset_wrapper_keeps_buffers_without_a_scene_axis():
-    """MuJoCo Warp's data carries buffers with no per-scene axis (shape (0,)): the reset wrapper
-    resets the per-scene leaves of finished scenes and leaves such buffers alone."""
-    from brax.envs.base import Env, State
-    from flax import struct
-
-    @struct.dataclass
-    class Info:
-        rng: jax.Array
-
-    class Stub(Env):
-        observation_size, action_size, backend = 2, 1, "stub"
-
-        def initial_state(self, rng):
-            return ({"x": jnp.full((3,), 7.0), "buffer": jnp.zeros((0,))}, Info(rng=rng)), jnp.ones(2)
-
-        def reset(self, rng):
-            raise NotImplementedError
-
-        def step(self, state, action):  # batched: scene 0 finishes
-            data, info = state.pipeline_state
-            return state.replace(pipeline_state=({"x": data["x"] + 1.0, "buffer": data["buffer"]}, info),
-                                 done=jnp.array([1.0, 0.0]))
-
-    n = 2
-    state = State(pipeline_state=({"x": jnp.zeros((n, 3)), "buffer": jnp.zeros((0,))},
-                                  Info(rng=jax.random.split(jax.random.PRNGKey(0), n))),
-                  obs=jnp.zeros((n, 2)), reward=jnp.zeros(n), done=jnp.zeros(n), metrics={}, info={})
-    nxt = jax.jit(brax_env.FreshAutoResetWrapper(Stub()).step)(state, jnp.zeros((n, 1)))
-    data, _ = nxt.pipeline_state
-    np.testing.assert_array_equal(np.asarray(data["x"]), [[7.0] * 3, [1.0] * 3])
-    np.testing.assert_array_equal(np.asarray(nxt.obs), [[1.0, 1.0], [0.0, 0.0]])
-    assert data["buffer"].shape == (0,)
+def test_restart_finished_writes_only_the_initial_state_fields(env):
+    """The finished scene gets a fresh initial state, the other one keeps its own; Data buffers
+    with no scene axis (MuJoCo Warp has some) pass through untouched."""
+    benv = BraxGraspEnv(env=env)
+    state = jax.jit(jax.vmap(benv.reset))(jax.random.split(jax.random.PRNGKey(5), 2))
+    data, info = state.pipeline_state
+    data = data.replace(qvel=data.qvel + 1.0, qfrc_applied=jnp.zeros((0,)))
+    pipeline_state = (data, info.replace(step=info.step + 7))
+    (new_data, new_info), obs = jax.jit(benv.restart_finished)(pipeline_state, state.obs,
+                                                                jnp.array([1.0, 0.0]))
+    assert new_data.qfrc_applied.shape == (0,)
+    np.testing.assert_array_equal(np.asarray(new_data.qvel[0]), 0.0)
+    np.testing.assert_array_equal(np.asarray(new_data.qvel[1]), np.asarray(data.qvel[1]))
+    np.testing.assert_array_equal(np.asarray(new_info.step), [0, 7])
+    np.testing.assert_array_equal(np.asarray(obs[1]), np.asarray(state.obs[1]))
+    assert np.abs(np.asarray(obs[0]) - np.asarray(state.obs[0])).max() > 1e-3
+    assert not np.array_equal(np.asarray(new_info.rng[0]), np.asarray(info.rng[0]))
