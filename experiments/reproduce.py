@@ -197,7 +197,10 @@ def read_run(run_dir: Path) -> dict | None:
     from mjx_grasp.plots import read_jsonl
 
     rows = sorted(read_jsonl(run_dir / "metrics.jsonl"), key=lambda r: r["iteration"])
-    return dict(summary=json.loads((run_dir / "summary.json").read_text()), rows=rows)
+    meta_path = run_dir / "ckpt" / "meta.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    return dict(summary=json.loads((run_dir / "summary.json").read_text()), rows=rows,
+                train_config=meta.get("train_config"))
 
 
 TRAINING_TALLY = ("training_cost", "training_episodes", "training_violating_episodes",
@@ -331,6 +334,7 @@ def aggregate(methods, seeds, runs_dir: Path, window: int = 20) -> dict:
             label=METHODS[method]["label"], flags=METHODS[method]["flags"],
             script=METHODS[method].get("script", TRAIN),
             seeds=[r["seed"] for r in runs], aggregate=agg, _runs=runs,
+            train_config=runs[0]["train_config"],
             runs=[dict(seed=r["seed"], **r["stats"],
                        summary={k: v for k, v in r["summary"].items() if k != "command"},
                        command=r["summary"].get("command"))
@@ -483,7 +487,6 @@ def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path
                    f"average of {w} iterations (PPO family: 2,048 env steps each)", skip_empty=(key != "lambda"),
              logy=(key == "lambda"))
 
-    any_run = next(iter(results.values()))["runs"][0]
     n_seeds = {m: len(r["runs"]) for m, r in results.items()}
     rel = lambda p: os.path.relpath(p, path.parent)  # noqa: E731
     L = []
@@ -495,16 +498,32 @@ def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path
     L.append(f"- Machine: {machine()}. Runs went {args.parallel} at a time, so the wall-clock "
              "per run is that of a run sharing the 2 cores, not of a run alone (about 200 s alone).")
     L.append(f"- Budget per run: {total:,} env steps = {total / PAPER_UPDATE:.0f} of the paper's "
-             f"updates of {PAPER_UPDATE:,} steps; 64 envs x 32-step rollouts = 2,048 env steps per "
-             f"iteration ({any_run['iterations']} iterations), 4 epochs of 4 minibatches; the "
-             "multiplier is stepped once per ~20,000 env steps (every 10 iterations), the paper's rate.")
-    L.append(f"- Seeds: {', '.join(f'{m} {n}' for m, n in n_seeds.items())} (seeds 0..N-1; the issue asks "
-             "for 10, `--seeds 10`). Evaluation: 1,000 held-out random resets per run (reset seed "
+             f"updates of {PAPER_UPDATE:,} steps.")
+    ppo_cfg = next((r["train_config"] for m, r in results.items()
+                    if r["script"] == TRAIN and r.get("train_config")), None)
+    if ppo_cfg:
+        per_iteration = ppo_cfg["num_envs"] * ppo_cfg["num_steps"]
+        L.append(f"- PPO family: {ppo_cfg['num_envs']} envs x {ppo_cfg['num_steps']}-step rollouts "
+                 f"= {per_iteration:,} env steps per iteration "
+                 f"({math.ceil(ppo_cfg['total_env_steps'] / per_iteration)} iterations), "
+                 f"{ppo_cfg['update_epochs']} epochs of {ppo_cfg['num_minibatches']} minibatches, "
+                 f"hidden {ppo_cfg['hidden']}, learning rate {ppo_cfg['learning_rate']:g}; the "
+                 f"multiplier is stepped once per {ppo_cfg['lambda_update_every']:,} env steps, "
+                 "the paper's rate.")
+    L.append(f"- Seeds: {', '.join(f'{m} {n}' for m, n in n_seeds.items())} (seed numbers per run in "
+             "reproduce.json; the issue asks for 10, `--seeds 10`). Evaluation: 1,000 held-out random resets per run (reset seed "
              "10,000 + seed), plain MuJoCo, deterministic (mean) action of the exported NumPy policy.")
+    off_cfg = next((r["train_config"] for m, r in results.items()
+                    if r["script"] == OFFPOLICY and r.get("train_config")), None)
+    off_line = ""
+    if off_cfg:
+        off_line = (f" (one off-policy core: {off_cfg['num_envs']} envs x {off_cfg['num_steps']}-step "
+                    f"rollouts, {off_cfg['grad_steps_per_env_step']:g} gradient steps per env step, "
+                    f"batch {off_cfg['batch_size']}, replay {off_cfg['buffer_size']:,}, hidden "
+                    f"{off_cfg['hidden']}, {off_cfg['learning_starts']:,} random warm-up steps, "
+                    f"reward x {off_cfg['reward_scale']:g} in the critic targets)")
     L.append("- Methods: the PPO family and OptLayer are `experiments/train.py` with the `cpu` "
-             "preset; TD3, DDPG and SAC are `experiments/train_offpolicy.py` (one off-policy core: "
-             "16 envs x 16-step rollouts, 0.25 gradient steps per env step, batch 256, replay 1 M, "
-             "10 k random warm-up steps, reward x 0.01 in the critic targets). Flags:")
+             "preset; TD3, DDPG and SAC are `experiments/train_offpolicy.py`" + off_line + ". Flags:")
     for m, r in results.items():
         L.append(f"  - **{r['label']}** (`{m}`): `{r.get('script', TRAIN)} {' '.join(r['flags'])}`")
     if "brax_sac" in results:
