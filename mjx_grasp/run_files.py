@@ -131,13 +131,28 @@ def write_summary(out: Path, summary: dict, *, train_s: float, first_iteration_s
         **summary, "wall_clock_s": train_s, "first_iteration_s": first_iteration_s,
         "steady_steps_per_s": steady_steps_per_s, "env_steps": int(env_steps),
         "num_envs": num_envs, "backend": backend, "impl": impl if backend == "mjx" else None,
-        "algorithm": algorithm, **extra, "card": jax.devices()[0].device_kind, "command": command,
+        "algorithm": algorithm, **extra, "card": jax.devices()[0].device_kind, "host": host_cpu(),
+        "command": command,
     }
     (out / "summary.json").write_text(json.dumps(report, indent=2))
     print(f"[mjx_grasp] trained {report['env_steps']:,} env steps in {train_s:.1f} s "
           f"(first iteration, compile included: {first_iteration_s or 0:.1f} s); outputs in {out}",
           flush=True)
     return report
+
+
+def host_cpu() -> str:
+    """The host's core count and CPU model, e.g. '16-core AMD EPYC 7R13 Processor'."""
+    import os
+    import platform
+
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{os.cpu_count()}-core {model}"
 
 
 def enable_compile_cache(directory: str) -> None:

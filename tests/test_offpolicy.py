@@ -273,7 +273,7 @@ METRIC_KEYS = ("iteration", "env_steps", "episodes", "episode_return", "episode_
 SUMMARY_KEYS = ("success_rate", "mean_cost", "collision_rate", "mean_return",
                 "mean_steps_to_success", "wall_clock_s", "first_iteration_s",
                 "steady_steps_per_s", "env_steps", "num_envs", "backend", "impl", "algorithm",
-                "card", "command")
+                "card", "host", "command")
 
 
 def test_cli_native_run_writes_the_train_py_outputs_and_resumes(tmp_path):
