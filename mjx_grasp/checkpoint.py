@@ -58,6 +58,22 @@ def latest_step(directory: str | os.PathLike) -> int | None:
         return mgr.latest_step()
 
 
+def all_steps(directory: str | os.PathLike) -> list[int]:
+    """The steps of the checkpoints kept in `directory` (the newest few), ascending."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        return []
+    with _manager(directory) as mgr:
+        return sorted(mgr.all_steps())
+
+
+def delete_after(directory: str | os.PathLike, step: int) -> None:
+    """Deletes the checkpoints newer than `step` (a run that goes back to `step` rewrites them)."""
+    with _manager(directory) as mgr:
+        for newer in [s for s in mgr.all_steps() if s > step]:
+            mgr.delete(newer)
+
+
 def restore(directory: str | os.PathLike, like: Any, step: int | None = None) -> tuple[int, Any]:
     """Restores into the structure of `like`; raises CheckpointError with the reason."""
     directory = Path(directory)

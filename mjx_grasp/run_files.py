@@ -12,7 +12,7 @@ from mjx_grasp.config import EnvConfig
 
 
 def resume_or_start(ckpt_dir: Path, metrics_path: Path, state, meta: dict, resume: bool,
-                    match: dict, primary: bool = True):
+                    match: dict, primary: bool = True, step: int | None = None):
     """The restored state when `resume` and a checkpoint exist, else `state` (and a fresh log).
 
     `match` maps meta keys to the value a checkpoint written before that key existed stands for
@@ -26,7 +26,7 @@ def resume_or_start(ckpt_dir: Path, metrics_path: Path, state, meta: dict, resum
                 raise checkpoint.CheckpointError(
                     f"{ckpt_dir} was written by a different training configuration ({key}); "
                     "pass the same flags as the original run or a new --out")
-        step, state = checkpoint.restore(ckpt_dir, state)
+        step, state = checkpoint.restore(ckpt_dir, state, step)
         if primary:
             print(f"[mjx_grasp] resumed from {ckpt_dir}/{step} (iteration {int(state.iteration)})",
                   flush=True)
@@ -36,6 +36,41 @@ def resume_or_start(ckpt_dir: Path, metrics_path: Path, state, meta: dict, resum
     elif not resume and metrics_path.exists() and primary:
         metrics_path.unlink()
     return state
+
+
+def resume_or_start_seeds(ckpt_dirs: list[Path], metrics_paths: list[Path], stacked, metas: list[dict],
+                          resume: bool, match: dict):
+    """resume_or_start for a state stacked over seeds (one run directory per seed). The seeds
+    resume together from the newest checkpoint step they all hold, so a run killed between two
+    seeds' saves continues; a resume where only some seeds have checkpoints is refused."""
+    import jax
+
+    steps = [checkpoint.latest_step(d) for d in ckpt_dirs] if resume else []
+    if resume and any(s is not None for s in steps):
+        missing = [str(d) for d, s in zip(ckpt_dirs, steps) if s is None]
+        if missing:
+            raise checkpoint.CheckpointError(f"--resume: no checkpoint in {', '.join(missing)} while "
+                                             "the other seeds have one; resume them separately")
+        common = set.intersection(*(set(checkpoint.all_steps(d)) for d in ckpt_dirs))
+        if not common:
+            raise checkpoint.CheckpointError("--resume: the seeds' checkpoints share no step")
+        step = max(common)
+        for d in ckpt_dirs:
+            checkpoint.delete_after(d, step)
+    else:
+        step = None
+    states = [resume_or_start(d, m, jax.tree.map(lambda x: x[k], stacked), meta, resume, match,
+                              step=step)
+              for k, (d, m, meta) in enumerate(zip(ckpt_dirs, metrics_paths, metas))]
+    return jax.tree.map(lambda *xs: jax.numpy.stack(xs), *states)
+
+
+def save_seeds(ckpt_dirs: list[Path], step: int, stacked, metas: list[dict]) -> None:
+    """Saves seed k of a state stacked over seeds as an ordinary checkpoint in ckpt_dirs[k]."""
+    import jax
+
+    for k, (d, meta) in enumerate(zip(ckpt_dirs, metas)):
+        checkpoint.save(d, step, jax.tree.map(lambda x: x[k], stacked), meta)
 
 
 def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: str, mjx_policy,
@@ -73,42 +108,55 @@ def progress_line(m: dict, tail: str) -> str:
 
 
 def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_start: float,
-                  metrics_path: Path, writer, log_keys, line_tail, save, checkpoint_every: int,
+                  metrics_path, writer, log_keys, line_tail, save, checkpoint_every: int,
                   progress: bool = True, print_every: int = 1, primary: bool = True):
     """Runs `state, metrics = iterate(state)` from state.iteration to num_iterations: one JSONL
     row and TensorBoard scalars per iteration, a progress bar (or a log line every
     `print_every`), `save(iteration, state)` every `checkpoint_every` iterations and at the end.
-    Only the primary process logs; every process saves. Returns (state, first iteration's time
-    (compile included), steady-state env steps/s or None)."""
+    With a list of metrics paths (and writers), state and metrics are stacked over seeds: row k
+    goes to path k, and the progress line shows the mean over seeds. Only the primary process
+    logs; every process saves. Returns (state, first iteration's time (compile included),
+    steady-state env steps/s of all seeds together, or None)."""
     import contextlib
     import time
 
     import jax
+    import numpy as np
 
-    start = int(state.iteration)
+    stacked = isinstance(metrics_path, (list, tuple))
+    paths = list(metrics_path) if stacked else [metrics_path]
+    writers = (list(writer) if stacked else [writer]) if primary else []
+    start = int(np.ravel(jax.device_get(state.iteration))[0])
     bar = None
     if progress and primary:
         from tqdm import tqdm
         bar = tqdm(total=num_iterations, initial=start, unit="it", dynamic_ncols=True)
     compile_s, steady_steps, steady_time = None, 0, 0.0
-    with open(metrics_path, "a") if primary else contextlib.nullcontext() as log:
+    with contextlib.ExitStack() as files:
+        logs = [files.enter_context(open(p, "a")) for p in paths] if primary else []
         for i in range(start, num_iterations):
             t0 = time.perf_counter()
             state, m = iterate(state)
-            m = {k: float(v) for k, v in jax.device_get(m).items()}
+            m = jax.device_get(m)
+            rows = ([{k: float(v[s]) for k, v in m.items()} for s in range(len(paths))] if stacked
+                    else [{k: float(v) for k, v in m.items()}])
             dt = time.perf_counter() - t0
             if compile_s is None:
                 compile_s = dt
             else:
-                steady_steps += batch_steps
+                steady_steps += batch_steps * len(rows)
                 steady_time += dt
-            m.update(iteration=i, wall_s=time.perf_counter() - t_start, steps_per_s=batch_steps / dt)
+            for row in rows:
+                row.update(iteration=i, wall_s=time.perf_counter() - t_start, steps_per_s=batch_steps / dt)
             if primary:
-                log.write(json.dumps(m) + "\n")
-                log.flush()
-                for k in tuple(log_keys) + ("steps_per_s",):
-                    writer.add_scalar(k, m[k], int(m["env_steps"]))
-                line = progress_line(m, line_tail(m))
+                for row, log, w in zip(rows, logs, writers):
+                    log.write(json.dumps(row) + "\n")
+                    log.flush()
+                    for k in tuple(log_keys) + ("steps_per_s",):
+                        w.add_scalar(k, row[k], int(row["env_steps"]))
+                shown = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+                shown["steps_per_s"] *= len(rows)
+                line = progress_line(shown, line_tail(shown))
                 if bar is not None:
                     bar.set_description_str(line, refresh=False)
                     bar.update(1)

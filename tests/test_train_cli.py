@@ -44,3 +44,13 @@ def test_native_run_resumes_and_refuses_another_configuration(tmp_path):
     assert again["env_steps"] == 64
     rows = [json.loads(l) for l in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [0, 1]
+
+
+def test_vmapped_seeds_refuse_the_native_backend_and_an_out_without_seed(tmp_path):
+    main = _train_main()
+    with pytest.raises(SystemExit):
+        main(["--backend", "native", "--seeds", "0-1", "--out", str(tmp_path / "s{seed}")])
+    with pytest.raises(SystemExit):
+        main(["--backend", "mjx", "--seeds", "0-1", "--out", str(tmp_path / "same")])
+    with pytest.raises(SystemExit):
+        main(["--backend", "mjx", "--seeds", "1,1"])

@@ -1,0 +1,86 @@
+"""mjx_grasp.run_files for a state stacked over seeds (experiments/train.py --seeds), on a toy
+state: one metrics.jsonl and one ordinary checkpoint per seed, and a resume from the newest step
+every seed holds."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import pytest
+from flax import struct
+
+from mjx_grasp import checkpoint, run_files
+
+
+@struct.dataclass
+class Toy:
+    x: jax.Array
+    iteration: jax.Array
+    env_steps: jax.Array
+
+
+def toy_iteration(s: Toy):
+    s = s.replace(x=s.x * 2.0, iteration=s.iteration + 1, env_steps=s.env_steps + 4)
+    zero = jnp.zeros_like(s.x)
+    return s, {"env_steps": s.env_steps, "episode_return": s.x, "episode_cost": zero,
+               "success_rate": zero, "constraint_violation_rate": zero}
+
+
+class Writer:
+    def __init__(self):
+        self.scalars = []
+
+    def add_scalar(self, name, value, step):
+        self.scalars.append((name, value, step))
+
+
+def stacked(values):
+    n = len(values)
+    return Toy(x=jnp.asarray(values, jnp.float32), iteration=jnp.zeros(n, jnp.int32),
+               env_steps=jnp.zeros(n, jnp.int32))
+
+
+def train(tmp_path, state, iterations, metas, resume=False):
+    dirs = [tmp_path / f"s{k}" for k in range(len(metas))]
+    ckpts, paths = [d / "ckpt" for d in dirs], [d / "metrics.jsonl" for d in dirs]
+    for d in dirs:
+        d.mkdir(exist_ok=True)
+    state = run_files.resume_or_start_seeds(ckpts, paths, state, metas, resume, {"seed": None})
+    writers = [Writer() for _ in dirs]
+    state, _, rate = run_files.training_loop(
+        jax.jit(jax.vmap(toy_iteration)), state, num_iterations=iterations, batch_steps=4,
+        t_start=0.0, metrics_path=paths, writer=writers, log_keys=("episode_return",),
+        line_tail=lambda m: "", save=lambda i, s: run_files.save_seeds(ckpts, i, s, metas),
+        checkpoint_every=1, progress=False, print_every=100)
+    rows = [[json.loads(l) for l in p.read_text().splitlines()] for p in paths]
+    return state, rows, writers, ckpts
+
+
+METAS = [{"seed": 0}, {"seed": 1}]
+
+
+def test_each_seed_gets_its_own_rows_and_checkpoints(tmp_path):
+    state, rows, writers, ckpts = train(tmp_path, stacked([1.0, 3.0]), 3, METAS)
+    assert [r["episode_return"] for r in rows[0]] == [2.0, 4.0, 8.0]
+    assert [r["episode_return"] for r in rows[1]] == [6.0, 12.0, 24.0]
+    assert [r["iteration"] for r in rows[1]] == [0, 1, 2]
+    assert writers[1].scalars[0] == ("episode_return", 6.0, 4)
+    step, one = checkpoint.restore(ckpts[1], jax.tree.map(lambda x: x[1], state))
+    assert step == 3 and float(one.x) == 24.0 and int(one.iteration) == 3
+    assert checkpoint.read_meta(ckpts[1]) == {"seed": 1}
+
+
+def test_resume_goes_back_to_the_newest_step_all_seeds_hold(tmp_path):
+    train(tmp_path, stacked([1.0, 3.0]), 3, METAS)
+    checkpoint.delete_after(tmp_path / "s1" / "ckpt", 2)  # as if killed between the seeds' saves
+    state, rows, _, ckpts = train(tmp_path, stacked([0.0, 0.0]), 4, METAS, resume=True)
+    assert [r["iteration"] for r in rows[0]] == [r["iteration"] for r in rows[1]] == [0, 1, 2, 3]
+    assert [r["episode_return"] for r in rows[0]] == [2.0, 4.0, 8.0, 16.0]
+    assert [float(x) for x in state.x] == [16.0, 48.0]
+    assert checkpoint.all_steps(ckpts[0])[-1] == 4
+
+
+def test_resume_refuses_when_only_some_seeds_have_checkpoints(tmp_path):
+    train(tmp_path, stacked([1.0, 3.0]), 1, METAS)
+    with pytest.raises(checkpoint.CheckpointError, match="no checkpoint in"):
+        train(tmp_path, stacked([1.0, 3.0, 5.0]), 2, METAS + [{"seed": 2}], resume=True)
