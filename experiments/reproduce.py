@@ -23,7 +23,8 @@ Each run is a subprocess
         --seed <seed> --no-progress --eval-episodes 1000 --total-steps <total-steps> <flags>
 
 with --parallel of them at a time. On a machine without a GPU the scripts use the native
-MuJoCo backend. The aggregate goes to docs/results.md, docs/results/reproduce.json and
+MuJoCo backend. On a GPU, `--backend mjx --vmap-seeds` trains all seeds of a PPO-family method
+in one process, vmapped in one compiled iteration (train.py --seeds 0,1,...). The aggregate goes to docs/results.md, docs/results/reproduce.json and
 docs/figures/reproduce_*.png.
 
 Definitions used in the report:
@@ -174,6 +175,49 @@ def launch(method: str, seed: int, args) -> dict:
     return dict(method=method, seed=seed, status=status, process_s=dt)
 
 
+def vmapped_command(method: str, seeds: list[int], args) -> list[str]:
+    """One experiments/train.py process for several seeds of a PPO-family method: --seeds vmaps
+    them in one compiled MJX iteration, each into its own run directory."""
+    template = Path(args.runs_dir) / f"{method}_s{{seed}}"
+    cmd = train_command(method, seeds[0], template, args)
+    at = cmd.index("--seed")
+    cmd[at:at + 2] = ["--seeds", ",".join(map(str, seeds))]
+    return cmd
+
+
+def launch_vmapped(method: str, seeds: list[int], args) -> list[dict]:
+    runs_dir = Path(args.runs_dir)
+    outs = {s: runs_dir / run_name(method, s) for s in seeds}
+    done = [s for s in seeds if args.skip_existing and (outs[s] / "summary.json").exists()]
+    for s in done:
+        say(f"{outs[s].name}: finished run reused")
+    todo = [s for s in seeds if s not in done]
+    status = [dict(method=method, seed=s, status="reused") for s in done]
+    if not todo:
+        return status
+    cmd = vmapped_command(method, todo, args)
+    if args.skip_existing and all((outs[s] / "ckpt").exists() for s in todo):
+        cmd.append("--resume")  # the seeds continue together from their newest common checkpoint
+    else:
+        for s in todo:
+            if outs[s].exists():
+                shutil.rmtree(outs[s])
+    for s in todo:
+        outs[s].mkdir(parents=True, exist_ok=True)
+    log_path = runs_dir / f"{method}_vmapped_seeds.log"
+    t0 = time.perf_counter()
+    say(f"start {method} seeds {todo} vmapped: {' '.join(cmd[1:])} (log: {log_path.name})")
+    with open(log_path, "a") as log:
+        rc = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT).returncode
+    dt = time.perf_counter() - t0
+    for s in todo:
+        ok = rc == 0 and (outs[s] / "summary.json").exists()
+        status.append(dict(method=method, seed=s, status="ok" if ok else f"failed (rc {rc})",
+                           process_s=dt))
+    say(f"done  {method} seeds {todo}: rc {rc}, {dt:.0f} s")
+    return status
+
+
 def run_grid(methods, seeds, args) -> list[dict]:
     gpu_only = [m for m in methods if METHODS[m].get("gpu_only")]
     if gpu_only:
@@ -183,10 +227,13 @@ def run_grid(methods, seeds, args) -> list[dict]:
             say(f"no GPU: skipping {', '.join(gpu_only)} (MJX-only methods); their existing runs "
                 "are still aggregated")
             methods = [m for m in methods if m not in gpu_only]
+    vmapped = [m for m in methods if args.vmap_seeds and METHODS[m].get("script", TRAIN) == TRAIN]
     # Seed-major order: if the grid is cut short, every method has the same seeds done.
-    jobs = [(m, s) for s in seeds for m in methods]
+    jobs = [(launch_vmapped, (m, list(seeds), args)) for m in vmapped]
+    jobs += [(launch, (m, s, args)) for s in seeds for m in methods if m not in vmapped]
     with ThreadPoolExecutor(max_workers=max(1, args.parallel)) as pool:
-        return list(pool.map(lambda ms: launch(*ms, args), jobs))
+        results = list(pool.map(lambda job: job[0](*job[1]), jobs))
+    return [r for result in results for r in (result if isinstance(result, list) else [result])]
 
 
 # ------------------------------------------------------------------------------- aggregation
@@ -843,6 +890,10 @@ def parse_args(argv=None):
     p.add_argument("--eval-episodes", type=int, default=1000)
     p.add_argument("--backend", choices=("mjx", "native"), default=None,
                    help="passed to train.py (its default: native without a GPU)")
+    p.add_argument("--vmap-seeds", action="store_true",
+                   help="with --backend mjx: the PPO family's seeds of each method train vmapped in "
+                        "one process (experiments/train.py --seeds); the off-policy baselines and "
+                        "brax's SAC still run one process per seed")
     p.add_argument("--skip-existing", action="store_true",
                    help="reuse runs that have summary.json; resume interrupted ones")
     p.add_argument("--report-only", action="store_true", help="aggregate existing runs only")
@@ -856,6 +907,9 @@ def parse_args(argv=None):
     unknown = [m for m in args.method_list if m not in METHODS]
     if unknown:
         p.error(f"unknown methods {unknown}; choose from {list(METHODS)}")
+    if args.vmap_seeds and args.backend != "mjx":
+        p.error("--vmap-seeds needs --backend mjx (plain MuJoCo scenes are stepped on the host, "
+                "one process per seed)")
     if args.seeds <= 0:
         p.error(f"--seeds must be positive, got {args.seeds}")
     if not 0 <= args.first_seed < args.seeds:

@@ -120,3 +120,35 @@ def test_first_seed_trains_only_the_tail_and_reports_every_seed(runs, tmp_path, 
     assert json.loads((tmp_path / "r.json").read_text())["methods"]["dwl_ppo"]["seeds"] == [0, 1]
     with pytest.raises(SystemExit):
         reproduce.parse_args(["--seeds", "2", "--first-seed", "2"])
+
+
+def test_vmap_seeds_runs_the_ppo_family_in_one_process_per_method(runs, monkeypatch):
+    args = reproduce.parse_args(["--methods", "dwl_ppo,td3", "--seeds", "4", "--backend", "mjx",
+                                 "--vmap-seeds", "--skip-existing", "--runs-dir", str(runs)])
+    cmd = reproduce.vmapped_command("dwl_ppo", [2, 3], args)
+    assert cmd[cmd.index("--seeds") + 1] == "2,3" and "--seed" not in cmd
+    assert cmd[cmd.index("--out") + 1] == str(runs / "dwl_ppo_s{seed}")
+    launched = []
+    monkeypatch.setattr(reproduce, "launch_vmapped",
+                        lambda m, seeds, a: launched.append((m, seeds)) or [])
+    monkeypatch.setattr(reproduce, "launch", lambda m, s, a: launched.append((m, s)) or {})
+    reproduce.run_grid(args.method_list, [0, 1, 2, 3], args)
+    assert ("dwl_ppo", [0, 1, 2, 3]) in launched
+    assert [x for x in launched if x[0] == "td3"] == [("td3", s) for s in range(4)]
+    with pytest.raises(SystemExit):
+        reproduce.parse_args(["--vmap-seeds"])
+
+
+def test_vmapped_launch_reuses_finished_seeds_and_trains_the_rest(runs, monkeypatch):
+    args = reproduce.parse_args(["--methods", "dwl_ppo", "--seeds", "3", "--backend", "mjx",
+                                 "--vmap-seeds", "--skip-existing", "--runs-dir", str(runs)])
+    calls = []
+
+    class Done:
+        returncode = 0
+
+    monkeypatch.setattr(reproduce.subprocess, "run", lambda cmd, **kw: calls.append(cmd) or Done())
+    status = reproduce.launch_vmapped("dwl_ppo", [0, 1, 2], args)
+    assert [c[c.index("--seeds") + 1] for c in calls] == ["2"] and "--resume" not in calls[0]
+    assert [(s["seed"], s["status"]) for s in status] == [(0, "reused"), (1, "reused"),
+                                                         (2, "failed (rc 0)")]  # wrote no summary
