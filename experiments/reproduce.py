@@ -821,9 +821,11 @@ def notes(results: dict) -> str:
                  "row is above." if "brax_sac" in results else
                  "- brax's own SAC through `mjx_grasp.brax_env` (`--methods brax_sac`, "
                  "experiments/train_brax_sac.py) needs MJX, so a GPU. Its one GPU attempt (NVIDIA "
-                 "H100, 2 M steps, 256 envs) had a 250 s share of the session's device time and "
+                 "H100, 2 M steps, 256 envs) had a 250 s share of a session's device time and "
                  "was stopped after brax's first evaluation (at 115 s, compiles included), "
-                 "before its first training epoch ended, so it is not in the table. The SAC row is the repository's off-policy core.")
+                 "before its first training epoch ended; in the next session no GPU machine "
+                 "could be started (16 requests over 70 minutes). So it is not in the table; "
+                 "the SAC row is the repository's off-policy core.")
     return f"""## Where and why these numbers differ from the paper's
 
 - **Simulator and model.** Plain MuJoCo (the native backend of this repository) instead of
@@ -865,12 +867,14 @@ significant is not evidence.
 
 - Seeds: {seed_counts}; the issue asks for 10 for every method (`--seeds 10 --skip-existing`
   adds the rest). A PPO-family run takes 3.5-5 minutes two at a time on this 2-core machine
-  (OptLayer about 7), an off-policy run 15-35 minutes: the off-policy baselines' 10 seeds alone
-  are about 10 run-hours here.
+  (OptLayer about 7), an off-policy run 8-23 minutes (SAC the slowest).
 - {sweep_line}.
 - The grid on MJX / a GPU with a larger budget (the GPU DWL-PPO run in the README needed about
   20 M env steps before its success rate rose with 2,048 envs); everything here is 2 M env
-  steps per run on the CPU.
+  steps per run on the CPU. `--backend mjx --vmap-seeds` (all seeds of a PPO-family method
+  vmapped in one compiled run) is built, and its parts are tested on the CPU (the vmapped
+  trainer, per-seed logs and checkpoints, the commands), but it has not run end to end: MJX
+  compiles too slowly on this CPU, and no GPU came.
 {brax_line}
 """
 
