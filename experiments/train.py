@@ -122,7 +122,9 @@ def main(argv=None) -> dict:
         raise SystemExit("multi-process training needs --backend mjx")
     seeds = args.seeds or (args.seed,)
     if len(seeds) > 1 and (jax.process_count() > 1 or len(jax.devices()) > 1):
-        raise SystemExit("--seeds runs on one device; with several, shard one seed per run")
+        raise SystemExit(f"--seeds vmaps the seeds on one device, and this run sees "
+                         f"{len(jax.devices())} in {jax.process_count()} process(es): make one "
+                         "visible (CUDA_VISIBLE_DEVICES=0), or run one seed per process")
     run_files.enable_compile_cache(args.compile_cache)
     overrides = dict(num_envs=args.num_envs, total_env_steps=args.total_steps, num_steps=args.num_steps,
                      update_epochs=args.update_epochs, num_minibatches=args.num_minibatches,
@@ -137,7 +139,7 @@ def main(argv=None) -> dict:
         overrides["total_env_steps"] = overrides["total_env_steps"] or 1_280
     cfgs = [preset(args.preset, algorithm=args.algorithm, seed=seed, **overrides) for seed in seeds]
     cfg = cfgs[0]
-    if len(seeds) > 1:
+    if args.seeds is not None:
         template = args.out or f"runs/{args.algorithm}_s{{seed}}"
         outs = [Path(template.format(seed=seed)) for seed in seeds]
     else:
