@@ -174,8 +174,10 @@ def main(argv=None) -> dict:
     if len(seeds) > 1:
         # One state per seed stacked on a leading axis; each seed's directory is an ordinary run
         # directory (its own checkpoints, metrics.jsonl, policy and evaluation).
-        keys = jax.numpy.stack([jax.random.PRNGKey(seed) for seed in seeds])
-        stacked = jax.jit(jax.vmap(trainer.init))(keys)
+        # Initialised seed by seed (jit(vmap(init)) hangs in XLA:CPU with jax 0.10.2), then stacked.
+        init = jax.jit(trainer.init)
+        stacked = jax.tree.map(lambda *xs: jax.numpy.stack(xs),
+                               *[init(jax.random.PRNGKey(seed)) for seed in seeds])
         state = run_files.resume_or_start_seeds([o / "ckpt" for o in outs],
                                                 [o / "metrics.jsonl" for o in outs],
                                                 stacked, metas, args.resume, match)

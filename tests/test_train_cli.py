@@ -46,6 +46,37 @@ def test_native_run_resumes_and_refuses_another_configuration(tmp_path):
     assert [r["iteration"] for r in rows] == [0, 1]
 
 
+def test_vmapped_seeds_write_one_run_per_seed_and_resume_together(tmp_path):
+    """--seeds trains the seeds in one compiled MJX iteration; each seed's directory is an
+    ordinary run, and a resume picks the newest checkpoint step every seed holds."""
+    import shutil
+
+    main = _train_main()
+    flags = ["--backend", "mjx", "--seeds", "0,1", "--num-envs", "2", "--num-steps", "4",
+             "--num-minibatches", "1", "--update-epochs", "1", "--total-steps", "16",
+             "--eval-episodes", "2", "--checkpoint-every", "1", "--no-progress",
+             "--compile-cache", str(tmp_path / "cache"), "--out", str(tmp_path / "run_s{seed}")]
+    reports = main(flags)
+    assert [r["env_steps"] for r in reports] == [16, 16]
+    assert all(r["vmapped_seeds"] == [0, 1] for r in reports)
+    rows = {s: [json.loads(l) for l in (tmp_path / f"run_s{s}" / "metrics.jsonl").read_text().splitlines()]
+            for s in (0, 1)}
+    assert [r["iteration"] for r in rows[0]] == [r["iteration"] for r in rows[1]] == [0, 1]
+    assert rows[0][0]["value_loss"] != rows[1][0]["value_loss"]  # two seeds, two runs
+    for s in (0, 1):
+        meta = json.loads((tmp_path / f"run_s{s}" / "ckpt" / "meta.json").read_text())
+        assert meta["train_config"]["seed"] == s
+        assert NumpyPolicy.load(tmp_path / f"run_s{s}" / "policy.npz").action_size == 6
+
+    shutil.rmtree(tmp_path / "run_s1" / "ckpt" / "2")  # as if killed between the seeds' saves
+    again = main(flags + ["--resume"])
+    assert [r["env_steps"] for r in again] == [16, 16]
+    for s in (0, 1):
+        lines = (tmp_path / f"run_s{s}" / "metrics.jsonl").read_text().splitlines()
+        assert [json.loads(l)["iteration"] for l in lines] == [0, 1]
+        assert sorted(p.name for p in (tmp_path / f"run_s{s}" / "ckpt").iterdir()) == ["1", "2", "meta.json"]
+
+
 def test_vmapped_seeds_refuse_the_native_backend_and_an_out_without_seed(tmp_path):
     main = _train_main()
     with pytest.raises(SystemExit):
