@@ -384,7 +384,7 @@ def aggregate(methods, seeds, runs_dir: Path, window: int = 20) -> dict:
             train_config=runs[0]["train_config"],
             runs=[dict(seed=r["seed"], **r["stats"],
                        summary={k: v for k, v in r["summary"].items() if k != "command"},
-                       command=r["summary"].get("command"))
+                       command=(r["summary"].get("command") or "").replace(f"{ROOT}/", ""))
                   for r in runs])
     return out
 
