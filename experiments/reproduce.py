@@ -24,8 +24,8 @@ Each run is a subprocess
 
 with --parallel of them at a time. On a machine without a GPU the scripts use the native
 MuJoCo backend. On a GPU, `--backend mjx --vmap-seeds` trains all seeds of a PPO-family method
-in one process, vmapped in one compiled iteration (train.py --seeds 0,1,...). The aggregate goes to docs/results.md, docs/results/reproduce.json and
-docs/figures/reproduce_*.png.
+in one process, vmapped in one compiled iteration (train.py --seeds 0,1,...). The aggregate
+goes to docs/results.md, docs/results/reproduce.json and docs/figures/reproduce_*.png.
 
 Definitions used in the report:
   final reward / final cost  mean of the per-iteration mean episode return / cost over the last
@@ -229,11 +229,10 @@ def run_grid(methods, seeds, args) -> list[dict]:
             methods = [m for m in methods if m not in gpu_only]
     vmapped = [m for m in methods if args.vmap_seeds and METHODS[m].get("script", TRAIN) == TRAIN]
     # Seed-major order: if the grid is cut short, every method has the same seeds done.
-    jobs = [(launch_vmapped, (m, list(seeds), args)) for m in vmapped]
-    jobs += [(launch, (m, s, args)) for s in seeds for m in methods if m not in vmapped]
+    jobs = [lambda m=m: launch_vmapped(m, list(seeds), args) for m in vmapped]
+    jobs += [lambda m=m, s=s: [launch(m, s, args)] for s in seeds for m in methods if m not in vmapped]
     with ThreadPoolExecutor(max_workers=max(1, args.parallel)) as pool:
-        results = list(pool.map(lambda job: job[0](*job[1]), jobs))
-    return [r for result in results for r in (result if isinstance(result, list) else [result])]
+        return [status for statuses in pool.map(lambda job: job(), jobs) for status in statuses]
 
 
 # ------------------------------------------------------------------------------- aggregation
@@ -821,11 +820,10 @@ def notes(results: dict) -> str:
                  "row is above." if "brax_sac" in results else
                  "- brax's own SAC through `mjx_grasp.brax_env` (`--methods brax_sac`, "
                  "experiments/train_brax_sac.py) needs MJX, so a GPU. Its one GPU attempt (NVIDIA "
-                 "H100, 2 M steps, 256 envs) had a 250 s share of a session's device time and "
-                 "was stopped after brax's first evaluation (at 115 s, compiles included), "
-                 "before its first training epoch ended; in the next session no GPU machine "
-                 "could be started (16 requests over 70 minutes). So it is not in the table; "
-                 "the SAC row is the repository's off-policy core.")
+                 "H100, 2 M steps, 256 envs) was stopped after 250 s, after brax's first "
+                 "evaluation (at 115 s, compiles included) and before its first training epoch "
+                 "ended, and no GPU was available after that. So it is not in the table; the "
+                 "SAC row is the repository's off-policy core.")
     return f"""## Where and why these numbers differ from the paper's
 
 - **Simulator and model.** Plain MuJoCo (the native backend of this repository) instead of
@@ -872,9 +870,8 @@ significant is not evidence.
 - The grid on MJX / a GPU with a larger budget (the GPU DWL-PPO run in the README needed about
   20 M env steps before its success rate rose with 2,048 envs); everything here is 2 M env
   steps per run on the CPU. `--backend mjx --vmap-seeds` (all seeds of a PPO-family method
-  vmapped in one compiled run) is built, and its parts are tested on the CPU (the vmapped
-  trainer, per-seed logs and checkpoints, the commands), but it has not run end to end: MJX
-  compiles too slowly on this CPU, and no GPU came.
+  vmapped in one compiled run) is built; `train.py --seeds` under it has run end to end on the
+  CPU only in a smoke test (2 seeds, 2 envs, with a resume), and no grid has run that way.
 {brax_line}
 """
 

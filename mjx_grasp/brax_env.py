@@ -92,10 +92,10 @@ class BraxGraspEnv(Env):
         return {"cost": s.cost.astype(jnp.float32), **metrics}
 
     def restart_finished(self, pipeline_state, obs: jax.Array, done: jax.Array):
-        """Batched: (pipeline_state, obs) with the scenes where `done` > 0 restarted from fresh
+        """Batched: (pipeline_state, obs) with the scenes where `done` is set restarted from fresh
         random initial states (GraspEnv.restart_finished)."""
         data, info = pipeline_state
-        data, info, obs = self.env.restart_finished(data, info, obs, done > 0)
+        data, info, obs = self.env.restart_finished(data, info, obs, done)
         return (data, info), obs
 
     def reset(self, rng: jax.Array) -> State:
