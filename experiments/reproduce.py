@@ -342,7 +342,56 @@ def mean_std(values) -> dict:
     return dict(mean=float(v.mean()), std=float(v.std(ddof=1)) if v.size > 1 else 0.0, n=int(v.size))
 
 
-def aggregate(methods, seeds, runs_dir: Path, window: int = 20) -> dict:
+def load_previous(path: Path | None) -> dict:
+    """An earlier report's reproduce.json ({} if there is none)."""
+    if path is None or not path.exists():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise SystemExit(f"--records {path}: not valid JSON ({e}); pass --records '' to ignore it")
+
+
+def usable_records(previous: dict, total_steps: int) -> dict:
+    """An earlier report's per-run records by method, for runs whose directories are gone: only
+    methods whose flags and step budget are those of this report."""
+    if previous.get("total_env_steps") != total_steps:
+        return {}
+    return {m: r for m, r in previous.get("methods", {}).items()
+            if m in METHODS and r.get("flags") == METHODS[m]["flags"]}
+
+
+def carried_run(record: dict, seed: int) -> dict | None:
+    """A run rebuilt from its record: statistics and summary, no per-iteration rows."""
+    rec = next((r for r in record.get("runs", []) if r["seed"] == seed), None)
+    if rec is None:
+        return None
+    stats = {k: v for k, v in rec.items() if k not in ("seed", "summary", "command", "carried_over")}
+    per_seed = record.get("aggregate", {}).get("convergence_per_seed", {}).get(str(seed))
+    return dict(seed=seed, rows=None, stats=stats, summary=dict(rec["summary"], command=rec.get("command")),
+                train_config=record.get("train_config"), convergence=per_seed)
+
+
+def curve_aggregates(method: str, runs: list[dict], record: dict | None, window: int) -> dict:
+    """Convergence and sample efficiency need every seed's per-iteration rows: from the runs that
+    have them, unless an earlier report's values cover more seeds."""
+    logged = [r for r in runs if r["rows"] is not None]
+    previous = (record or {}).get("aggregate", {})
+    previous_seeds = previous.get("curve_seeds", (record or {}).get("seeds", []))
+    limit = cost_limit(method)
+    if len(logged) < len(previous_seeds) or not logged:
+        return dict(convergence=previous.get("convergence"), steps_to_success=previous.get("steps_to_success"),
+                    curve_seeds=list(previous_seeds))
+    return dict(convergence=convergence(logged, limit),
+                steps_to_success={str(t): steps_to_success(logged, t, curve_window(method, window))
+                                  for t in SAMPLE_THRESHOLDS},
+                curve_seeds=[r["seed"] for r in logged])
+
+
+def aggregate(methods, seeds, runs_dir: Path, window: int = 20, records: dict | None = None) -> dict:
+    """Per method: the runs under runs_dir, and for seeds whose run directory is missing, the
+    runs' records from an earlier report (`records`, see usable_records)."""
+    records = records or {}
     out = {}
     for method in methods:
         runs = []
@@ -354,7 +403,12 @@ def aggregate(methods, seeds, runs_dir: Path, window: int = 20) -> dict:
                 if METHODS[method].get("eval_curves"):
                     # its rows are evaluator episodes, not training episodes: no training tally
                     run["stats"].update({k: None for k in TRAINING_TALLY})
+                run["convergence"] = None
                 runs.append(run)
+            elif method in records:
+                run = carried_run(records[method], seed)
+                if run is not None:
+                    runs.append(run)
         if not runs:
             continue
         st = [r["stats"] for r in runs]
@@ -370,20 +424,21 @@ def aggregate(methods, seeds, runs_dir: Path, window: int = 20) -> dict:
         agg["wall_clock_s"] = mean_std([s["wall_clock_s"] for s in sm])
         agg["steady_steps_per_s"] = mean_std([s["steady_steps_per_s"] for s in sm])
         agg["cost_limit"] = cost_limit(method)
-        agg["convergence"] = convergence(runs, agg["cost_limit"])
-        agg["steps_to_success"] = {str(t): steps_to_success(runs, t, curve_window(method, window))
-                                   for t in SAMPLE_THRESHOLDS}
+        agg.update(curve_aggregates(method, runs, records.get(method), window))
         agg["eval_success_range"] = [min(s["success_rate"] for s in sm), max(s["success_rate"] for s in sm)]
         # The same criterion on each seed's own (noisier) curve.
-        agg["convergence_per_seed"] = {str(r["seed"]): convergence([r], agg["cost_limit"]) for r in runs}
+        agg["convergence_per_seed"] = {
+            str(r["seed"]): convergence([r], agg["cost_limit"]) if r["rows"] is not None else r["convergence"]
+            for r in runs}
         out[method] = dict(
             label=METHODS[method]["label"], flags=METHODS[method]["flags"],
             script=METHODS[method].get("script", TRAIN),
             seeds=[r["seed"] for r in runs], aggregate=agg, _runs=runs,
-            train_config=runs[0]["train_config"],
+            train_config=next((r["train_config"] for r in runs if r["train_config"]), None),
             runs=[dict(seed=r["seed"], **r["stats"],
                        summary={k: v for k, v in r["summary"].items() if k != "command"},
-                       command=(r["summary"].get("command") or "").replace(f"{ROOT}/", ""))
+                       command=(r["summary"].get("command") or "").replace(f"{ROOT}/", ""),
+                       carried_over=r["rows"] is None)
                   for r in runs])
     return out
 
@@ -408,6 +463,8 @@ def curves(results: dict, key: str, grid: np.ndarray, window: int, skip_empty: b
         ys = []
         for run in res["_runs"]:
             rows = run["rows"]
+            if rows is None:  # carried over from an earlier report: no per-iteration log
+                continue
             y = np.array([r[key] if r["episodes"] > 0 or not skip_empty else np.nan for r in rows],
                          dtype=float)
             x = np.array([r["env_steps"] for r in rows], dtype=float)
@@ -508,7 +565,19 @@ def differ(a: dict, b: dict) -> str:
             else "larger than the seed spread")
 
 
-def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path) -> dict:
+def seed_list(seeds) -> str:
+    """0, 1, 2, 3, 5 -> '0-3, 5'."""
+    seeds, parts = sorted(seeds), []
+    for s in seeds:
+        if parts and s == parts[-1][1] + 1:
+            parts[-1][1] = s
+        else:
+            parts.append([s, s])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in parts)
+
+
+def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path,
+                 previous: dict | None = None) -> dict:
     total = args.total_steps
     w = args.smooth
     figs = {
@@ -526,12 +595,24 @@ def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path
                               "m0/mf and d_max sweep: success rate", sweep),
             "sweep_cost": ("episode_cost", "training episode cost", COST_LIMIT,
                            "m0/mf and d_max sweep: episode cost", sweep)})
-    for name, (key, ylabel, hline, title, *subset) in figs.items():
-        plot(subset[0] if subset else main, key, ylabel, fig_dir / f"reproduce_{name}.png", total, w, hline,
-             title=f"{title} during training" + (" (stochastic policy)" if key != "lambda" else "")
-                   + "\nmean ± std over seeds, moving "
-                   f"average of {w} iterations (PPO family: 2,048 env steps each)", skip_empty=(key != "lambda"),
-             logy=(key == "lambda"))
+    # Curves need every run's per-iteration log. Runs carried over from an earlier report have
+    # none, so while any is in the report, the earlier figures stay (if they exist).
+    carried = {m: [r["seed"] for r in res["runs"] if r["carried_over"]] for m, res in results.items()}
+    redraw = not any(carried.values()) or not all(
+        (fig_dir / f"reproduce_{name}.png").exists() for name in figs)
+    if redraw:
+        figure_seeds = {m: [r["seed"] for r in res["runs"] if not r["carried_over"]]
+                        for m, res in results.items()}
+        for name, (key, ylabel, hline, title, *subset) in figs.items():
+            plot(subset[0] if subset else main, key, ylabel, fig_dir / f"reproduce_{name}.png", total, w, hline,
+                 title=f"{title} during training" + (" (stochastic policy)" if key != "lambda" else "")
+                       + "\nmean ± std over seeds, moving "
+                       f"average of {w} iterations (PPO family: 2,048 env steps each)", skip_empty=(key != "lambda"),
+                 logy=(key == "lambda"))
+    else:
+        previous = previous or {}
+        figure_seeds = previous.get("figure_seeds") or {
+            m: r.get("seeds", []) for m, r in previous.get("methods", {}).items()}
 
     n_seeds = {m: len(r["runs"]) for m, r in results.items()}
     rel = lambda p: os.path.relpath(p, path.parent)  # noqa: E731
@@ -656,6 +737,16 @@ def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path
     for name in figs:
         L.append(f"![{name}]({rel(fig_dir / f'reproduce_{name}.png')})")
     L.append("")
+    L.append("Seeds in the figures: " + "; ".join(
+        f"{results[m]['label']} {seed_list(ss)}" for m, ss in figure_seeds.items() if m in results and ss)
+        + "." + ("" if redraw else
+                 f" These figures are an earlier report's. {sum(map(len, carried.values()))} of the "
+                 f"{sum(len(r['runs']) for r in results.values())} runs in the tables are no longer "
+                 "on disk and enter them through their records in reproduce.json, which keep each "
+                 "run's statistics but not its per-iteration log; where a method's table row has "
+                 "seeds its curves lack, its convergence and 25 % / 50 % columns are those of its "
+                 "seeds here (`curve_seeds` in reproduce.json)."))
+    L.append("")
     L.append("Each run's curve is smoothed with a trailing moving average over "
              f"{w} iterations, interpolated onto a common grid of env steps, then averaged over "
              "seeds (band: ± one std). Rows with no finished episode are skipped.\n")
@@ -675,7 +766,7 @@ def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path
         definitions=dict(final=f"mean over the last {FINAL_FRACTION:.0%} of iterations",
                          convergence=f"seed-mean success >= {SUCCESS_THRESHOLD} and cost <= {COST_LIMIT} "
                                      "for the rest of training", cost_limit=COST_LIMIT),
-        paper_table2=PAPER_TABLE2,
+        paper_table2=PAPER_TABLE2, figure_seeds=figure_seeds,
         methods={m: {k: v for k, v in r.items() if not k.startswith("_")} for m, r in results.items()})
     json_path.parent.mkdir(parents=True, exist_ok=True)
     json_path.write_text(json.dumps(data, indent=1) + "\n")
@@ -901,6 +992,10 @@ def parse_args(argv=None):
     p.add_argument("--report", default="docs/results.md")
     p.add_argument("--json", default="docs/results/reproduce.json")
     p.add_argument("--figures-dir", default="docs/figures")
+    p.add_argument("--records", default=None,
+                   help="an earlier report's JSON (default: the --json file it is about to replace): "
+                        "runs missing from --runs-dir enter the tables through their records "
+                        "there ('' to use only --runs-dir)")
     p.add_argument("--smooth", type=int, default=20, help="moving-average window (iterations) of the figures")
     args = p.parse_args(argv)
     args.method_list = (list(METHODS) if args.methods.strip() == "all" else
@@ -927,10 +1022,14 @@ def main(argv=None) -> dict:
         failed = [s for s in status if s["status"] not in ("ok", "reused")]
         print(f"[reproduce] grid done in {time.perf_counter() - t0:.0f} s; "
               f"{len(failed)} failed: {failed}", flush=True)
-    results = aggregate(args.method_list, seeds, ROOT / args.runs_dir, args.smooth)
+    records_path = ROOT / (args.json if args.records is None else args.records) if args.records != "" else None
+    previous = load_previous(records_path)
+    records = usable_records(previous, args.total_steps)
+    results = aggregate(args.method_list, seeds, ROOT / args.runs_dir, args.smooth, records)
     if not results:
         raise SystemExit(f"no finished runs under {args.runs_dir}")
-    return write_report(results, args, ROOT / args.report, ROOT / args.json, ROOT / args.figures_dir)
+    return write_report(results, args, ROOT / args.report, ROOT / args.json, ROOT / args.figures_dir,
+                        previous)
 
 
 if __name__ == "__main__":

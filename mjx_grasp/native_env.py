@@ -11,6 +11,7 @@ counter); a raised counter counts as divergence here, as non-finite or huge valu
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import mujoco
@@ -32,6 +33,13 @@ def _any_found(sensordata: np.ndarray, adr: np.ndarray) -> np.ndarray:
     return np.any(sensordata[:, adr] > 0, axis=1)
 
 
+def native_threads() -> int:
+    text = os.environ.get("MJX_GRASP_NATIVE_THREADS", "0")
+    if not text.isdigit():
+        raise ValueError(f"MJX_GRASP_NATIVE_THREADS must be a non-negative integer, got {text!r}")
+    return int(text)
+
+
 class NativeGraspEnv:
     """`num_envs` scenes in native MuJoCo: `reset()` and `step(actions)`.
 
@@ -39,14 +47,17 @@ class NativeGraspEnv:
     to fresh random initial states inside step, info["final_obs"] keeps the observation that
     ended the step and info["metrics"] holds env.METRIC_KEYS, each (num_envs,) float32.
     set_state / get_state write and read full states (tests, replaying MJX states). nthread:
-    the batch's threads, 0 for one per CPU.
+    the batch's threads, 0 for one per CPU; None reads $MJX_GRASP_NATIVE_THREADS (default 0),
+    so that several runs sharing one host can be given a thread each.
     """
 
     observation_size = 12
     action_size = 6
 
-    def __init__(self, config: EnvConfig = EnvConfig(), seed: int = 0, nthread: int = 0):
+    def __init__(self, config: EnvConfig = EnvConfig(), seed: int = 0, nthread: int | None = None):
         config.validate()
+        if nthread is None:
+            nthread = native_threads()
         self.config = config
         self.num_envs = n = int(config.num_envs)
         self.mj_model = scene.load_model(config.model_path)

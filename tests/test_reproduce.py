@@ -152,3 +152,48 @@ def test_vmapped_launch_reuses_finished_seeds_and_trains_the_rest(runs, monkeypa
     assert [c[c.index("--seeds") + 1] for c in calls] == ["2"] and "--resume" not in calls[0]
     assert [(s["seed"], s["status"]) for s in status] == [(0, "reused"), (1, "reused"),
                                                          (2, "failed (rc 0)")]  # wrote no summary
+
+
+def test_runs_gone_from_disk_enter_the_tables_through_the_earlier_records(runs, tmp_path):
+    report = ["--report-only", "--methods", "dwl_ppo", "--runs-dir", str(runs), "--report",
+              str(tmp_path / "r.md"), "--json", str(tmp_path / "r.json"), "--figures-dir",
+              str(tmp_path / "fig")]
+    first = reproduce.main(report + ["--seeds", "2"])
+    assert first["figure_seeds"] == {"dwl_ppo": [0, 1]}
+    fig = tmp_path / "fig" / "reproduce_success.png"
+    drawn = fig.stat().st_mtime_ns
+    import shutil
+
+    shutil.rmtree(runs / "dwl_ppo_s1")
+    _write_run(runs, "dwl_ppo", 2, [0.0] * 20, [100.0] * 20)
+    data = reproduce.main(report + ["--seeds", "3"])
+    method = data["methods"]["dwl_ppo"]
+    assert method["seeds"] == [0, 1, 2]
+    assert [r["carried_over"] for r in method["runs"]] == [False, True, False]
+    assert method["runs"][1] == dict(first["methods"]["dwl_ppo"]["runs"][1], carried_over=True)
+    assert method["aggregate"]["final_success"]["n"] == 3
+    assert method["aggregate"]["final_success"]["mean"] == pytest.approx(0.95 * 2 / 3)
+    # curves: the earlier report's seeds and figures, not redrawn without seed 1's log
+    assert method["aggregate"]["curve_seeds"] == [0, 2] and fig.stat().st_mtime_ns == drawn
+    assert data["figure_seeds"] == {"dwl_ppo": [0, 1]}
+    assert "enter them through their records" in (tmp_path / "r.md").read_text()
+    # no records: seed 1 is simply missing
+    alone = reproduce.main(report + ["--seeds", "3", "--records", ""])
+    assert alone["methods"]["dwl_ppo"]["seeds"] == [0, 2]
+
+
+def test_records_of_a_method_whose_flags_changed_are_not_used(runs, tmp_path):
+    out = ["--report-only", "--methods", "dwl_ppo", "--seeds", "2", "--runs-dir", str(runs),
+           "--report", str(tmp_path / "r.md"), "--json", str(tmp_path / "r.json"),
+           "--figures-dir", str(tmp_path / "fig")]
+    data = reproduce.main(out)
+    data["methods"]["dwl_ppo"]["flags"] = ["--algorithm", "ppo"]
+    (tmp_path / "old.json").write_text(json.dumps(data))
+    import shutil
+
+    shutil.rmtree(runs / "dwl_ppo_s1")
+    again = reproduce.main(out + ["--records", str(tmp_path / "old.json")])
+    assert again["methods"]["dwl_ppo"]["seeds"] == [0]
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(SystemExit, match="not valid JSON"):
+        reproduce.main(out + ["--records", str(tmp_path / "bad.json")])
