@@ -1,6 +1,6 @@
 """Training env-steps/s: our DWL-PPO vs brax's PPO on the same env, impl, num_envs and card.
 
-One process, three parts, each wrapped so that a failure in one is recorded as an error string
+One process, up to four parts, each wrapped so that a failure in one is recorded as an error string
 and the others still report; the JSON is rewritten after every part, so a run killed part way
 keeps what it measured.
 
@@ -9,6 +9,9 @@ keeps what it measured.
   dwl_ppo  make_train(GraspEnv(EnvConfig(num_envs=N, impl=impl)), preset("gpu", num_envs=N)):
            the jitted iteration, 1 warm-up iteration (its time is dwl_ppo_compile_s), then K
            timed iterations ending in block_until_ready; steps/s = K * N * 32 / time.
+  seeds    (only with --parts ... seeds) --seeds S seeds of N / S envs each, their iterations
+           vmapped in one jitted function (train.py --seeds): steps/s of all seeds together over
+           K timed iterations; ratio_seeds_over_dwl compares it with the dwl part's one seed of N.
   brax_ppo brax.training.agents.ppo.train.train on mjx_grasp.brax_env.BraxGraspEnv (same GraspEnv
            object), sized so one brax training step consumes the same env steps as one of our
            iterations: brax runs batch_size * num_minibatches / num_envs unrolls of unroll_length
@@ -123,6 +126,39 @@ def measure_dwl(env: GraspEnv, iterations: int) -> dict:
                                       "success_rate", "diverged", "approx_kl") if k in last}}
 
 
+def measure_seeds(impl: str, num_envs: int, num_seeds: int, iterations: int) -> dict:
+    """DWL-PPO on num_seeds seeds of num_envs / num_seeds envs each, vmapped in one jitted
+    iteration as experiments/train.py --seeds runs it: the same env steps per iteration as the
+    dwl part's single seed."""
+    if num_envs % num_seeds:
+        raise ValueError(f"--num-envs {num_envs} is not divisible by --seeds {num_seeds}")
+    per_seed = num_envs // num_seeds
+    env = GraspEnv(EnvConfig(num_envs=per_seed, impl=impl))
+    cfg = preset("gpu", num_envs=per_seed)
+    trainer = make_train(env, cfg)
+    init = jax.jit(trainer.init)
+    step = jax.jit(jax.vmap(trainer.iteration), donate_argnums=0)
+    t0 = time.perf_counter()
+    state = jax.tree.map(lambda *xs: jnp.stack(xs), *[init(jax.random.PRNGKey(s)) for s in range(num_seeds)])
+    jax.block_until_ready(state)
+    init_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    state, metrics = step(state)
+    jax.block_until_ready((state, metrics))
+    compile_s = time.perf_counter() - t0
+    _log(f"seeds: {num_seeds} x {per_seed} envs, init {init_s:.1f} s, warm-up iteration {compile_s:.1f} s")
+    t0 = time.perf_counter()
+    for _ in range(iterations):
+        state, metrics = step(state)
+    jax.block_until_ready((state, metrics))
+    dt = time.perf_counter() - t0
+    return {"seeds_steps_per_s": iterations * num_seeds * cfg.batch_size / dt,
+            "seeds_num_seeds": num_seeds, "seeds_envs_per_seed": per_seed,
+            "seeds_compile_s": compile_s, "seeds_init_s": init_s, "seeds_timed_s": dt,
+            "seeds_iterations": iterations, "seeds_batch_per_seed": cfg.batch_size,
+            "seeds_episode_return_per_seed": [float(x) for x in metrics["episode_return"]]}
+
+
 def measure_brax(env: GraspEnv, total_steps: int, num_evals: int, run_evals: bool,
                  wrap: str) -> dict:
     from brax.training.agents.ppo import networks as ppo_networks
@@ -208,7 +244,9 @@ def main(argv=None) -> dict:
     p.add_argument("--brax-wrap", choices=("fresh", "brax"), default="fresh",
                    help="fresh: mjx_grasp.brax_env.wrap_for_training; brax: brax's AutoReset")
     p.add_argument("--raw-repeats", type=int, default=5, help="timed 32-step raw rollouts")
-    p.add_argument("--parts", nargs="+", choices=("raw", "dwl", "brax"),
+    p.add_argument("--seeds", type=int, default=4,
+                   help="seeds part: this many seeds of --num-envs / --seeds envs, vmapped")
+    p.add_argument("--parts", nargs="+", choices=("raw", "dwl", "seeds", "brax"),
                    default=["raw", "dwl", "brax"])
     p.add_argument("--out", default="bench_train.json")
     args = p.parse_args(argv)
@@ -218,7 +256,7 @@ def main(argv=None) -> dict:
         "impl": args.impl, "num_envs": args.num_envs,
         "raw_env_steps_per_s": None, "dwl_ppo_steps_per_s": None, "dwl_ppo_compile_s": None,
         "brax_ppo_steps_per_s": None, "brax_compile_s": None,
-        "ratio_dwl_over_brax": None, "ratio_dwl_over_raw": None,
+        "ratio_dwl_over_brax": None, "ratio_dwl_over_raw": None, "ratio_seeds_over_dwl": None,
         "command": " ".join(shlex.quote(a) for a in [sys.executable] + sys.argv),
         "errors": {},
     }
@@ -228,6 +266,8 @@ def main(argv=None) -> dict:
                                         "brax_ppo_steps_per_s"))
         res["ratio_dwl_over_brax"] = d / b if d and b else None
         res["ratio_dwl_over_raw"] = d / r if d and r else None
+        v = res.get("seeds_steps_per_s")
+        res["ratio_seeds_over_dwl"] = v / d if v and d else None
         with open(args.out, "w") as f:
             json.dump(res, f, indent=2)
 
@@ -241,6 +281,7 @@ def main(argv=None) -> dict:
         return res
     parts = [("raw", lambda: measure_raw(env, args.raw_repeats)),
              ("dwl", lambda: measure_dwl(env, args.iterations)),
+             ("seeds", lambda: measure_seeds(args.impl, args.num_envs, args.seeds, args.iterations)),
              ("brax", lambda: measure_brax(env, args.brax_steps, args.brax_evals,
                                            args.brax_run_evals, args.brax_wrap))]
     for name, fn in parts:
@@ -266,6 +307,10 @@ def main(argv=None) -> dict:
           f"{fmt(res.get('raw_compile_s'), '.1f'):>10}")
     print(f"{'DWL-PPO (ours)':24} {fmt(res.get('dwl_ppo_steps_per_s'), ',.0f'):>14} "
           f"{fmt(res.get('dwl_ppo_compile_s'), '.1f'):>10}")
+    if res.get("seeds_steps_per_s"):
+        print(f"{f'DWL-PPO {args.seeds} seeds vmapped':24} {fmt(res.get('seeds_steps_per_s'), ',.0f'):>14} "
+              f"{fmt(res.get('seeds_compile_s'), '.1f'):>10}   "
+              f"({args.num_envs // args.seeds} envs each; / one seed: {fmt(res['ratio_seeds_over_dwl'], '.2f')})")
     print(f"{'brax PPO':24} {fmt(res.get('brax_ppo_steps_per_s'), ',.0f'):>14} "
           f"{fmt(res.get('brax_compile_s'), '.1f'):>10}   first progress "
           f"{fmt(res.get('brax_time_to_first_progress_s'), '.1f')} s, total "

@@ -252,15 +252,15 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, gpu: bool, proj
                           title=f"{cfg.algorithm}, {cfg.num_envs} envs, seed {cfg.seed}")
 
     n_eval = args.eval_episodes or (1000 if gpu or args.backend == "native" else 16)
-    act = jax.jit(trainer.policy)
     wrap = None
     if project:
         from mjx_grasp import optlayer
 
         wrap = optlayer.wrap
     summary, eval_env = run_files.evaluate_run(
-        out, args.backend, n_eval, cfg.seed, args.impl, lambda obs: act(params, normalizer, obs),
-        wrap=wrap)
+        out, args.backend, n_eval, cfg.seed, args.impl,
+        lambda policy_params, obs: trainer.policy(*policy_params, obs), wrap=wrap,
+        policy_params=(params, normalizer))
     extra = {"action_projection": args.action_projection}
     if project and args.backend == "native":  # per scene step, training and evaluation
         extra.update(projection_train=projection_train, projection_eval=eval_env.summary())

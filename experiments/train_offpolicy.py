@@ -154,7 +154,7 @@ def main(argv=None) -> dict:
     n_eval = args.eval_episodes or (1000 if gpu or args.backend == "native" else 16)
     params = state.params
     summary, _ = run_files.evaluate_run(out, args.backend, n_eval, cfg.seed, args.impl,
-                                        jax.jit(lambda obs: algo.policy(params, obs)))
+                                        algo.policy, policy_params=params)
     report = run_files.write_summary(
         out, summary, train_s=train_s, first_iteration_s=compile_s,
         steady_steps_per_s=steady_steps_per_s, env_steps=state.env_steps, num_envs=cfg.num_envs,

@@ -8,8 +8,11 @@ COLLISION_KINDS = ("collision_table", "collision_obstacle", "collision_self", "c
                    "target_knocked")
 
 
-def evaluate_mjx(env, policy_fn, rng, num_steps: int | None = None) -> dict:
-    """Runs every scene of `env` for one episode (the first) under policy_fn(obs) -> action.
+def evaluate_mjx(env, policy_fn, rng, num_steps: int | None = None, params=None) -> dict:
+    """Runs every scene of `env` for one episode (the first) under policy_fn(obs) -> action, or
+    policy_fn(params, obs) when `params` is given: then the params are an argument of the
+    compiled rollout rather than constants in it, so evaluating another seed's params compiles
+    the same program (a hit in the persistent compilation cache).
 
     Returns per-episode arrays (success, cost, return, length, collision kinds) and the per-step
     distance and orientation error of every scene while its first episode lasts.
@@ -19,7 +22,8 @@ def evaluate_mjx(env, policy_fn, rng, num_steps: int | None = None) -> dict:
 
     num_steps = num_steps or env.config.task.episode_length
 
-    def run(rng):
+    def run(rng, params):
+        act = policy_fn if params is None else (lambda obs: policy_fn(params, obs))
         state = env.reset(rng)
         n = env.config.num_envs
         zeros = jnp.zeros(n)
@@ -28,7 +32,7 @@ def evaluate_mjx(env, policy_fn, rng, num_steps: int | None = None) -> dict:
 
         def one(carry, _):
             state, acc = carry
-            nxt = env.step(state, policy_fn(state.obs))
+            nxt = env.step(state, act(state.obs))
             a = acc["active"]
             m = nxt.metrics
             new = dict(acc)
@@ -45,7 +49,7 @@ def evaluate_mjx(env, policy_fn, rng, num_steps: int | None = None) -> dict:
         (_, acc), (dist, orient, active) = jax.lax.scan(one, (state, init), None, length=num_steps)
         return acc, dist, orient, active
 
-    acc, dist, orient, active = jax.jit(run)(rng)
+    acc, dist, orient, active = jax.jit(run)(rng, params)
     out = {k: np.asarray(v) for k, v in acc.items()}
     out["distance_trace"] = np.asarray(dist)
     out["orientation_trace"] = np.asarray(orient)

@@ -74,10 +74,11 @@ def save_seeds(ckpt_dirs: list[Path], step: int, stacked, metas: list[dict]) -> 
 
 
 def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: str, mjx_policy,
-                 wrap=None):
+                 wrap=None, policy_params=None):
     """Evaluates a finished run: the exported policy.npz with NumPy on plain MuJoCo (backend
-    "native"), or `mjx_policy(obs) -> action` in MJX. `wrap` (e.g. optlayer.wrap) is applied to
-    the evaluation env. Returns (summary, eval env)."""
+    "native"), or `mjx_policy(obs) -> action` in MJX (`mjx_policy(policy_params, obs)` if
+    policy_params is given, see evaluation.evaluate_mjx). `wrap` (e.g. optlayer.wrap) is applied
+    to the evaluation env. Returns (summary, eval env)."""
     import jax
 
     wrap = wrap or (lambda env: env)
@@ -93,7 +94,8 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
         from mjx_grasp.env import GraspEnv
 
         env = wrap(GraspEnv(EnvConfig(num_envs=num_episodes, impl=impl)))
-        result = evaluation.evaluate_mjx(env, mjx_policy, jax.random.PRNGKey(10_000 + seed))
+        result = evaluation.evaluate_mjx(env, mjx_policy, jax.random.PRNGKey(10_000 + seed),
+                                         params=policy_params)
     summary = evaluation.summarize(result)
     (out / "evaluation.json").write_text(json.dumps(summary, indent=2))
     print(evaluation.format_summary(
