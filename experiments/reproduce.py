@@ -54,6 +54,7 @@ import sys
 import threading
 import time
 import warnings
+from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -545,9 +546,10 @@ def conv_str(c: dict) -> str:
 
 
 def machine() -> str:
-    return (f"{os.cpu_count()}-core {platform.machine()} CPU, no GPU; native MuJoCo backend "
-            "(mujoco.batch, 64 envs) with the update one compiled JAX function on the CPU; "
-            "the machine was shared with other jobs")
+    """The machine writing the report (the runs' own hosts are in their summaries)."""
+    import jax
+
+    return f"{os.cpu_count()}-core {platform.machine()} CPU, JAX backend {jax.default_backend()}"
 
 
 def differ(a: dict, b: dict) -> str:
@@ -622,8 +624,15 @@ def write_report(results: dict, args, path: Path, json_path: Path, fig_dir: Path
     L.append("```bash\npython experiments/reproduce.py                    # 8 methods x 3 seeds x 2 M env steps, 2 at a time")
     L.append("python experiments/reproduce.py --seeds 10 --skip-existing   # the issue's 10 seeds, reusing finished runs")
     L.append("python experiments/reproduce.py --report-only      # re-aggregate runs/reproduce/*\n```\n")
-    L.append(f"- Machine: {machine()}. Runs went {args.parallel} at a time, so the wall-clock "
-             "per run is that of a run sharing the 2 cores, not of a run alone (about 200 s alone).")
+    hosts = Counter(f"{run['summary'].get('host') or 'not recorded'}, {run['summary'].get('card')}"
+                    for r in results.values() for run in r["runs"])
+    L.append("- Physics: plain MuJoCo (the native backend: mujoco.batch, 64 envs per run), the "
+             "update one compiled JAX function on the CPU; brax's SAC, where present, MJX on a GPU.")
+    L.append(f"- Report written on a {machine()}. Where the runs trained (host and JAX "
+             "device from each summary.json; 'not recorded' is runs older than that field): "
+             + "; ".join(f"{h}: {n} runs" for h, n in hosts.most_common()) + ". Runs sharing a host "
+             "shared its cores (two at a time on a 2-core machine), so the wall-clock per run is "
+             "not that of a run alone (about 200 s alone for the PPO family on 2 cores).")
     L.append(f"- Budget per run: {total:,} env steps = {total / PAPER_UPDATE:.0f} of the paper's "
              f"updates of {PAPER_UPDATE:,} steps.")
     ppo_cfg = next((r["train_config"] for m, r in results.items()
