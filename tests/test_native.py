@@ -88,6 +88,14 @@ def test_reset_and_step_contract():
         env.step(np.zeros((2, 6)))
 
 
+def test_thread_count_comes_from_the_environment_variable(monkeypatch):
+    monkeypatch.setenv("MJX_GRASP_NATIVE_THREADS", "1")
+    assert NativeGraspEnv(EnvConfig(num_envs=2)).batch.nthread == 1
+    monkeypatch.setenv("MJX_GRASP_NATIVE_THREADS", "one")
+    with pytest.raises(ValueError, match="MJX_GRASP_NATIVE_THREADS"):
+        NativeGraspEnv(EnvConfig(num_envs=2))
+
+
 def test_reset_is_seeded_and_in_distribution():
     a, b = small_env(), small_env()
     np.testing.assert_array_equal(a.reset(seed=3), b.reset(seed=3))
