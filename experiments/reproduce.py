@@ -375,12 +375,13 @@ def carried_run(record: dict, seed: int) -> dict | None:
 
 def curve_aggregates(method: str, runs: list[dict], record: dict | None, window: int) -> dict:
     """Convergence and sample efficiency need every seed's per-iteration rows: from the runs that
-    have them, unless an earlier report's values cover more seeds."""
+    have them, unless some runs are carried over and the earlier report's values cover as many
+    seeds (then they stay, as do the earlier figures they match)."""
     logged = [r for r in runs if r["rows"] is not None]
     previous = (record or {}).get("aggregate", {})
     previous_seeds = previous.get("curve_seeds", (record or {}).get("seeds", []))
     limit = cost_limit(method)
-    if len(logged) < len(previous_seeds) or not logged:
+    if len(logged) < len(runs) and len(logged) <= len(previous_seeds):
         return dict(convergence=previous.get("convergence"), steps_to_success=previous.get("steps_to_success"),
                     curve_seeds=list(previous_seeds))
     return dict(convergence=convergence(logged, limit),

@@ -174,7 +174,7 @@ def test_runs_gone_from_disk_enter_the_tables_through_the_earlier_records(runs, 
     assert method["aggregate"]["final_success"]["n"] == 3
     assert method["aggregate"]["final_success"]["mean"] == pytest.approx(0.95 * 2 / 3)
     # curves: the earlier report's seeds and figures, not redrawn without seed 1's log
-    assert method["aggregate"]["curve_seeds"] == [0, 2] and fig.stat().st_mtime_ns == drawn
+    assert method["aggregate"]["curve_seeds"] == [0, 1] and fig.stat().st_mtime_ns == drawn
     assert data["figure_seeds"] == {"dwl_ppo": [0, 1]}
     assert "enter them through their records" in (tmp_path / "r.md").read_text()
     # no records: seed 1 is simply missing
