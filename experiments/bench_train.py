@@ -93,26 +93,33 @@ def measure_raw(env: GraspEnv, repeats: int) -> dict:
             "raw_rollout_times_s": times, "raw_episodes_finished_last": int(dones.sum())}
 
 
-def measure_dwl(env: GraspEnv, iterations: int) -> dict:
-    n = env.config.num_envs
-    cfg = preset("gpu", num_envs=n)
-    trainer = make_train(env, cfg)
-    init = jax.jit(trainer.init)
-    step = jax.jit(trainer.iteration, donate_argnums=0)
+def time_iterations(step, make_state, iterations: int):
+    """Times make_state(), one warm-up (compiling) step and `iterations` steady steps.
+    Returns (state, metrics, init_s, compile_s, timed_s)."""
     t0 = time.perf_counter()
-    state = init(jax.random.PRNGKey(0))
+    state = make_state()
     jax.block_until_ready(state)
     init_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     state, metrics = step(state)
     jax.block_until_ready((state, metrics))
     compile_s = time.perf_counter() - t0
-    _log(f"dwl_ppo: init {init_s:.1f} s, warm-up iteration {compile_s:.1f} s")
     t0 = time.perf_counter()
     for _ in range(iterations):
         state, metrics = step(state)
     jax.block_until_ready((state, metrics))
-    dt = time.perf_counter() - t0
+    return state, metrics, init_s, compile_s, time.perf_counter() - t0
+
+
+def measure_dwl(env: GraspEnv, iterations: int) -> dict:
+    n = env.config.num_envs
+    cfg = preset("gpu", num_envs=n)
+    trainer = make_train(env, cfg)
+    init = jax.jit(trainer.init)
+    step = jax.jit(trainer.iteration, donate_argnums=0)
+    state, metrics, init_s, compile_s, dt = time_iterations(
+        step, lambda: init(jax.random.PRNGKey(0)), iterations)
+    _log(f"dwl_ppo: init {init_s:.1f} s, warm-up iteration {compile_s:.1f} s")
     last = {k: float(v) for k, v in metrics.items() if np.ndim(v) == 0}
     finite = all(math.isfinite(float(x)) for x in jax.tree.leaves(
         jax.tree.map(lambda a: jnp.sum(a), state.params)))
@@ -138,20 +145,10 @@ def measure_seeds(impl: str, num_envs: int, num_seeds: int, iterations: int) -> 
     trainer = make_train(env, cfg)
     init = jax.jit(trainer.init)
     step = jax.jit(jax.vmap(trainer.iteration), donate_argnums=0)
-    t0 = time.perf_counter()
-    state = jax.tree.map(lambda *xs: jnp.stack(xs), *[init(jax.random.PRNGKey(s)) for s in range(num_seeds)])
-    jax.block_until_ready(state)
-    init_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    state, metrics = step(state)
-    jax.block_until_ready((state, metrics))
-    compile_s = time.perf_counter() - t0
+    stacked = lambda: jax.tree.map(lambda *xs: jnp.stack(xs),  # noqa: E731
+                                   *[init(jax.random.PRNGKey(s)) for s in range(num_seeds)])
+    _, metrics, init_s, compile_s, dt = time_iterations(step, stacked, iterations)
     _log(f"seeds: {num_seeds} x {per_seed} envs, init {init_s:.1f} s, warm-up iteration {compile_s:.1f} s")
-    t0 = time.perf_counter()
-    for _ in range(iterations):
-        state, metrics = step(state)
-    jax.block_until_ready((state, metrics))
-    dt = time.perf_counter() - t0
     return {"seeds_steps_per_s": iterations * num_seeds * cfg.batch_size / dt,
             "seeds_num_seeds": num_seeds, "seeds_envs_per_seed": per_seed,
             "seeds_compile_s": compile_s, "seeds_init_s": init_s, "seeds_timed_s": dt,
