@@ -39,6 +39,8 @@ keeps what it measured.
         --brax-steps 3000000 --out bench_train.json
     python experiments/bench_train.py --num-envs 4 --iterations 1 --brax-steps 256 \\
         --raw-repeats 1 --out bench_train_cpu.json          # CPU smoke test
+    python experiments/bench_train.py --num-envs 2048 --parts dwl seeds --seeds 4 \\
+        --out bench_seeds.json                              # 4 x 512 vmapped vs 1 x 2048
 """
 
 from __future__ import annotations
