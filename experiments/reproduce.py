@@ -405,7 +405,7 @@ def aggregate(methods, seeds, runs_dir: Path, window: int = 20, records: dict | 
                 if METHODS[method].get("eval_curves"):
                     # its rows are evaluator episodes, not training episodes: no training tally
                     run["stats"].update({k: None for k in TRAINING_TALLY})
-                run["convergence"] = None
+                run["convergence"] = convergence([run], cost_limit(method))
                 runs.append(run)
             elif method in records:
                 run = carried_run(records[method], seed)
@@ -429,9 +429,7 @@ def aggregate(methods, seeds, runs_dir: Path, window: int = 20, records: dict | 
         agg.update(curve_aggregates(method, runs, records.get(method), window))
         agg["eval_success_range"] = [min(s["success_rate"] for s in sm), max(s["success_rate"] for s in sm)]
         # The same criterion on each seed's own (noisier) curve.
-        agg["convergence_per_seed"] = {
-            str(r["seed"]): convergence([r], agg["cost_limit"]) if r["rows"] is not None else r["convergence"]
-            for r in runs}
+        agg["convergence_per_seed"] = {str(r["seed"]): r["convergence"] for r in runs}
         out[method] = dict(
             label=METHODS[method]["label"], flags=METHODS[method]["flags"],
             script=METHODS[method].get("script", TRAIN),

@@ -90,7 +90,13 @@ def test_reset_and_step_contract():
 
 def test_thread_count_comes_from_the_environment_variable(monkeypatch):
     monkeypatch.setenv("MJX_GRASP_NATIVE_THREADS", "1")
-    assert NativeGraspEnv(EnvConfig(num_envs=2)).batch.nthread == 1
+    one = NativeGraspEnv(EnvConfig(num_envs=4))
+    assert one.batch.nthread == 1
+    two = NativeGraspEnv(EnvConfig(num_envs=4), nthread=2)
+    actions = np.random.default_rng(0).uniform(-1, 1, (5, 4, 6))
+    np.testing.assert_array_equal(one.reset(), two.reset())
+    for a in actions:  # the thread count does not change the physics
+        np.testing.assert_array_equal(one.step(a)[0], two.step(a)[0])
     monkeypatch.setenv("MJX_GRASP_NATIVE_THREADS", "one")
     with pytest.raises(ValueError, match="MJX_GRASP_NATIVE_THREADS"):
         NativeGraspEnv(EnvConfig(num_envs=2))
