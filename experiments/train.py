@@ -27,9 +27,11 @@ sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
 
-from mjx_grasp import checkpoint, distributed, export, plots, run_files  # noqa: E402
-from mjx_grasp.env import EnvConfig, GraspEnv  # noqa: E402
-from mjx_grasp.train import ALGORITHMS, PRESETS, make_train, preset  # noqa: E402
+from mjx_grasp import checkpoint, distributed, evaluation, export, lagrange, plots, run_files  # noqa: E402
+from mjx_grasp import task as cmdp  # noqa: E402
+from mjx_grasp.config import IMPLS, EnvConfig  # noqa: E402
+from mjx_grasp.train import (ALGORITHMS, COST_ADVANTAGES, LR_SCHEDULES, PRESETS,  # noqa: E402
+                             make_train, preset, preset_task)
 
 LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "constraint_violation_rate",
             "collision_table_rate", "collision_obstacle_rate", "collision_self_rate",
@@ -62,25 +64,45 @@ def _seeds(text):
     return seeds
 
 
+CPU_NUM_ENVS = 256  # the default scene count without a GPU (the native backend)
+GPU_NUM_ENVS = 2048
+
+
 def parse_args(argv=None):
     gpu = jax.default_backend() == "gpu"
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--num-envs", type=int, default=None, help="parallel scenes (gpu preset: 2048)")
+    p.add_argument("--num-envs", type=int, default=None,
+                   help=f"parallel scenes (default {GPU_NUM_ENVS} on a GPU, {CPU_NUM_ENVS} without)")
     p.add_argument("--algorithm", choices=ALGORITHMS, default="dwl_ppo")
-    p.add_argument("--preset", choices=tuple(PRESETS), default="gpu" if gpu else "cpu")
+    p.add_argument("--preset", choices=tuple(PRESETS), default="default",
+                   help="'paper': Table 1's hyperparameters and the paper's literal reward")
     p.add_argument("--total-steps", type=int, default=None, help="env steps to train for")
     p.add_argument("--num-steps", type=int, default=None, help="rollout length per env per iteration")
     p.add_argument("--update-epochs", type=int, default=None)
-    p.add_argument("--num-minibatches", type=int, default=None)
+    p.add_argument("--minibatch-size", type=int, default=None, help="samples per SGD step")
+    p.add_argument("--num-minibatches", type=int, default=None,
+                   help="minibatches per epoch instead of --minibatch-size")
     p.add_argument("--learning-rate", type=float, default=None)
-    p.add_argument("--cost-limit", type=float, default=None)
-    p.add_argument("--lambda-method", choices=("dual_ascent", "adam", "pid"), default=None)
+    p.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=None)
+    p.add_argument("--desired-kl", type=float, default=None, help="target KL of --lr-schedule kl")
+    p.add_argument("--cost-limit", type=float, default=None, help="d_max, cost per episode")
+    p.add_argument("--cost-window", type=int, default=None,
+                   help="env steps over which J_c averages finished episodes (0: the batch's)")
+    p.add_argument("--cost-advantage", choices=COST_ADVANTAGES, default=None)
+    p.add_argument("--lambda-method", choices=lagrange.METHODS, default=None)
     p.add_argument("--lambda-lr", type=float, default=None)
+    p.add_argument("--lambda-init", type=float, default=None)
     p.add_argument("--pid-gains", type=_gains, default=None,
                    help="Kp,Ki,Kd of --lambda-method pid (default 0.1,0.01,0.01)")
     p.add_argument("--m0", type=float, default=None)
     p.add_argument("--mf", type=float, default=None)
     p.add_argument("--entropy-coef", type=float, default=None)
+    p.add_argument("--gamma", type=float, default=None)
+    p.add_argument("--hidden", type=run_files.hidden_sizes, default=None,
+                   help="hidden layer widths, e.g. 64,64")
+    p.add_argument("--task", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a field of task.TaskConfig (reward, cost, termination), e.g. "
+                        "--task shaping=paper; repeatable")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--seeds", type=_seeds, default=None,
                    help="train several seeds vmapped in one compiled run (MJX backend), e.g. 0-9 or "
@@ -88,14 +110,20 @@ def parse_args(argv=None):
     p.add_argument("--backend", choices=("mjx", "native"), default="mjx" if gpu else "native",
                    help="physics: MJX (rollout fused into the compiled iteration) or plain MuJoCo "
                         "stepped on the host (default without a GPU)")
-    p.add_argument("--impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
+    p.add_argument("--impl", choices=IMPLS, default=None, help="MJX implementation (default jax)")
     p.add_argument("--action-projection", choices=("none", "optlayer"), default="none",
                    help="optlayer: project every action onto the joint-limit and linearised "
                         "obstacle/table-distance constraints by a QP (the OptLayer baseline)")
     p.add_argument("--out", default=None, help="output directory (default runs/<algorithm>_s<seed>)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     p.add_argument("--checkpoint-every", type=int, default=20, help="iterations between checkpoints")
-    p.add_argument("--eval-episodes", type=int, default=None, help="(default 1000; 16 for MJX on a CPU)")
+    p.add_argument("--eval-episodes", type=int, default=None,
+                   help="final evaluation episodes (default 1000; 16 for MJX on a CPU)")
+    p.add_argument("--eval-every", type=int, default=None,
+                   help="env steps between evaluations during training (default 250,000 on the "
+                        "native backend or a GPU, 0 (none) for MJX on a CPU)")
+    p.add_argument("--eval-during", type=int, default=256,
+                   help="held-out episodes per evaluation during training")
     p.add_argument("--no-progress", action="store_true", help="plain log lines instead of a progress bar")
     p.add_argument("--compile-cache", default=str(Path.home() / ".cache" / "mjx_grasp" / "jax"),
                    help="JAX persistent compilation cache directory ('' turns it off)")
@@ -104,12 +132,49 @@ def parse_args(argv=None):
         if args.backend != "mjx":
             p.error("--seeds vmaps the seeds inside one compiled iteration, which needs --backend mjx "
                     "(with plain MuJoCo run one process per seed, as experiments/reproduce.py does)")
-        if args.impl != "jax":
+        if args.impl not in (None, "jax"):
             p.error("--seeds needs --impl jax (MuJoCo Warp's kernels are not vmapped over seeds "
                     "here); run one process per seed with --impl warp")
         if args.out is not None and "{seed}" not in args.out:
             p.error(f"--out must hold {{seed}} with several --seeds, got {args.out!r}")
+    if args.backend == "native" and args.impl is not None:
+        p.error(f"--impl {args.impl} selects an MJX implementation; the native backend steps plain "
+                "MuJoCo (add --backend mjx, or drop --impl)")
+    args.impl = args.impl or "jax"
+    for name, lowest in (("checkpoint_every", 1), ("eval_episodes", 1), ("eval_during", 1),
+                         ("num_envs", 1), ("total_steps", 1), ("eval_every", 0)):
+        v = getattr(args, name)
+        if v is not None and v < lowest:
+            p.error(f"--{name.replace('_', '-')} must be at least {lowest}, got {v}")
+    if args.cost_limit is not None and args.cost_limit < 0:
+        p.error(f"--cost-limit is a cost per episode and cannot be negative, got {args.cost_limit}")
+    try:
+        args.task_overrides = task_overrides(args.task)
+    except ValueError as e:
+        p.error(str(e))
     return args, gpu
+
+
+def task_overrides(items: list[str]) -> dict:
+    """NAME=VALUE strings -> TaskConfig fields, typed like the defaults."""
+    fields = {f.name: f for f in dataclasses.fields(cmdp.TaskConfig)}
+    out = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in fields:
+            raise ValueError(f"--task takes NAME=VALUE with NAME one of {', '.join(fields)}; got {item!r}")
+        default = getattr(cmdp.TaskConfig(), name)
+        try:
+            if isinstance(default, tuple):
+                value = tuple(float(t) for t in text.split(","))
+            elif isinstance(default, bool):
+                value = {"true": True, "false": False}[text.lower()]
+            else:
+                value = type(default)(text)
+        except (ValueError, KeyError):
+            raise ValueError(f"--task {name}: cannot read {text!r} as {type(default).__name__}")
+        out[name] = value
+    return out
 
 
 def main(argv=None) -> dict:
@@ -126,18 +191,33 @@ def main(argv=None) -> dict:
                          f"{len(jax.devices())} in {jax.process_count()} process(es): make one "
                          "visible (CUDA_VISIBLE_DEVICES=0), or run one seed per process")
     run_files.enable_compile_cache(args.compile_cache)
-    overrides = dict(num_envs=args.num_envs, total_env_steps=args.total_steps, num_steps=args.num_steps,
-                     update_epochs=args.update_epochs, num_minibatches=args.num_minibatches,
-                     learning_rate=args.learning_rate, cost_limit=args.cost_limit,
-                     lambda_method=args.lambda_method, lambda_lr=args.lambda_lr, m0=args.m0,
-                     mf=args.mf, entropy_coef=args.entropy_coef, pid_gains=args.pid_gains)
-    if args.preset == "cpu" and args.backend == "mjx":
+    num_envs = args.num_envs or (GPU_NUM_ENVS if gpu else CPU_NUM_ENVS)
+    overrides = dict(num_envs=num_envs, total_env_steps=args.total_steps, num_steps=args.num_steps,
+                     update_epochs=args.update_epochs, minibatch_size=args.minibatch_size,
+                     num_minibatches=args.num_minibatches, learning_rate=args.learning_rate,
+                     lr_schedule=args.lr_schedule, desired_kl=args.desired_kl,
+                     cost_limit=args.cost_limit, cost_window=args.cost_window,
+                     cost_advantage=args.cost_advantage, lambda_method=args.lambda_method,
+                     lambda_lr=args.lambda_lr, lambda_init=args.lambda_init, m0=args.m0,
+                     mf=args.mf, entropy_coef=args.entropy_coef, gamma=args.gamma,
+                     hidden=args.hidden, pid_gains=args.pid_gains)
+    if args.num_minibatches is not None and args.minibatch_size is None:
+        overrides["minibatch_size"] = 0
+    if args.backend == "mjx" and not gpu and args.num_envs is None:
         # MJX on a CPU steps ~70 env steps/s: a smoke run only.
-        overrides["num_envs"] = overrides["num_envs"] or 8
-        overrides["num_steps"] = overrides["num_steps"] or 16
-        overrides["num_minibatches"] = overrides["num_minibatches"] or 2
-        overrides["total_env_steps"] = overrides["total_env_steps"] or 1_280
-    cfgs = [preset(args.preset, algorithm=args.algorithm, seed=seed, **overrides) for seed in seeds]
+        overrides.update(num_envs=8, num_steps=args.num_steps or 16, minibatch_size=0,
+                         num_minibatches=args.num_minibatches or 2,
+                         total_env_steps=args.total_steps or 1_280)
+    try:
+        cfgs = [preset(args.preset, algorithm=args.algorithm, seed=seed, **overrides)
+                for seed in seeds]
+        for c in cfgs:
+            c.validate()
+        env_config = EnvConfig(num_envs=cfgs[0].num_envs, impl=args.impl,
+                               task=preset_task(args.preset, **args.task_overrides))
+        env_config.validate()
+    except ValueError as e:
+        raise SystemExit(f"train.py: error: {e}")
     cfg = cfgs[0]
     if args.seeds is not None:
         template = args.out or f"runs/{args.algorithm}_s{{seed}}"
@@ -146,18 +226,24 @@ def main(argv=None) -> dict:
         outs = [Path(args.out or f"runs/{args.algorithm}_s{cfg.seed}")]
     for out in outs:
         out.mkdir(parents=True, exist_ok=True)
-    if not gpu and primary:
-        print(f"[mjx_grasp] no GPU found: running the small '{args.preset}' configuration on the CPU "
-              f"({cfg.num_envs} envs, {cfg.total_env_steps:,} env steps, backend={args.backend}). "
-              "On a GPU: python experiments/train.py --num-envs 2048", flush=True)
+    if primary:
+        where = "no GPU found: training on the CPU" if not gpu else f"training on {jax.devices()[0].device_kind}"
+        print(f"[mjx_grasp] {where}: preset '{args.preset}', {cfg.algorithm}, {cfg.num_envs} envs, "
+              f"{cfg.total_env_steps:,} env steps, backend {args.backend}"
+              + (f" (impl {args.impl})" if args.backend == "mjx" else "")
+              + f"; {cfg.update_epochs} epochs of {cfg.minibatches} minibatches of {cfg.sgd_batch} per "
+              f"{cfg.batch_size:,}-step batch ({1 / cfg.sgd_steps_per_env_step:.0f} env steps per SGD step)"
+              + ("" if gpu else ". On a GPU: python experiments/train.py --num-envs 2048"), flush=True)
 
     if args.backend == "native":
         from mjx_grasp.host_rollout import HostCollector
         from mjx_grasp.native_env import NativeGraspEnv
 
-        env = NativeGraspEnv(EnvConfig(num_envs=cfg.num_envs), seed=cfg.seed)
+        env = NativeGraspEnv(env_config, seed=cfg.seed)
     else:
-        env = GraspEnv(EnvConfig(num_envs=cfg.num_envs, impl=args.impl))
+        from mjx_grasp.env import GraspEnv
+
+        env = GraspEnv(env_config)
     project = args.action_projection == "optlayer"
     if project:
         from mjx_grasp import optlayer
@@ -218,13 +304,26 @@ def main(argv=None) -> dict:
         else:
             run_files.save_seeds([o / "ckpt" for o in outs], i, s, metas)
 
+    eval_every = args.eval_every if args.eval_every is not None else (
+        250_000 if gpu or args.backend == "native" else 0)
+    evaluate = None
+    if eval_every:
+        wrap_eval = None
+        if project:
+            from mjx_grasp import optlayer
+
+            wrap_eval = optlayer.wrap
+        evaluate = run_files.periodic_evaluator(args.backend, trainer.policy, args.eval_during,
+                                                cfg.seed, env_config, wrap=wrap_eval,
+                                                seeds=len(seeds))
     paths = [o / "metrics.jsonl" for o in outs]
     state, compile_s, steady_steps_per_s = run_files.training_loop(
         iterate, state, num_iterations=cfg.num_iterations, batch_steps=cfg.batch_size, t_start=t_start,
         metrics_path=paths if len(seeds) > 1 else paths[0],
         writer=(writers if len(seeds) > 1 else writers[0]) if primary else None, log_keys=LOG_KEYS,
         line_tail=lambda m: f"lam {m['lambda']:.3f} | m {m['weight']:.2f}", save=save,
-        checkpoint_every=args.checkpoint_every, progress=not args.no_progress, primary=primary)
+        checkpoint_every=args.checkpoint_every, progress=not args.no_progress, primary=primary,
+        evaluate=evaluate, eval_every=max(1, round(eval_every / cfg.batch_size)) if eval_every else 0)
     train_s = time.perf_counter() - t_start
     projection_train = env.summary() if project and args.backend == "native" else None
     if not primary:
@@ -239,6 +338,23 @@ def main(argv=None) -> dict:
                                   train_s=train_s, compile_s=compile_s,
                                   steady_steps_per_s=steady_steps_per_s))
     return reports[0] if len(seeds) == 1 else reports
+
+
+def env_config_of(meta: dict) -> EnvConfig:
+    return run_files.env_config_from_dict(meta["env_config"])
+
+
+def training_violations(rows: list[dict], last_fraction: float = 0.2) -> dict:
+    """Constraint violations of the training episodes (stochastic policy): the rate over the
+    last `last_fraction` of the env steps, and the colliding episodes in all."""
+    total = rows[-1]["env_steps"] if rows else 0
+    late = [r for r in rows if r["env_steps"] > (1 - last_fraction) * total and r.get("episodes")]
+    all_eps = [r for r in rows if r.get("episodes")]
+    count = lambda rs: sum(r["episodes"] * r["constraint_violation_rate"] for r in rs)
+    episodes = lambda rs: sum(r["episodes"] for r in rs)
+    return {"last_fraction": last_fraction,
+            "rate_last": count(late) / episodes(late) if late else None,
+            "colliding_episodes": count(all_eps), "episodes": episodes(all_eps)}
 
 
 def finish_run(out: Path, cfg, meta: dict, trainer, state, args, gpu: bool, project: bool,
@@ -260,8 +376,11 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, gpu: bool, proj
     summary, eval_env = run_files.evaluate_run(
         out, args.backend, n_eval, cfg.seed, args.impl,
         lambda policy_params, obs: trainer.policy(*policy_params, obs), wrap=wrap,
-        policy_params=(params, normalizer))
-    extra = {"action_projection": args.action_projection}
+        policy_params=(params, normalizer), env_config=env_config_of(meta))
+    extra = {"action_projection": args.action_projection,
+             "time_to_target": evaluation.time_to_target(rows),
+             "training_violations": training_violations(rows),
+             "provenance": run_files.provenance()}
     if project and args.backend == "native":  # per scene step, training and evaluation
         extra.update(projection_train=projection_train, projection_eval=eval_env.summary())
     if args.seeds is not None and len(args.seeds) > 1:

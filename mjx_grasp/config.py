@@ -37,6 +37,22 @@ class EnvConfig:
             raise ValueError("episode_length must be at least 1")
 
 
+def env_config_from_dict(d: dict) -> EnvConfig:
+    """The EnvConfig that dataclasses.asdict (and a JSON round trip) made `d` from; keys it does
+    not know (from a newer or older version) are refused by name."""
+    def build(cls, values: dict):
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(values) - known
+        if unknown:
+            raise ValueError(f"{cls.__name__} has no field(s) {', '.join(sorted(unknown))}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
+    d = dict(d)
+    d["task"] = build(cmdp.TaskConfig, d.get("task", {}))
+    d["reset"] = build(cmdp.ResetConfig, d.get("reset", {}))
+    return build(EnvConfig, d)
+
+
 METRIC_KEYS = (
     "success", "grasp_triggered", "grasp_failed", "collision_table", "collision_obstacle",
     "collision_self", "collision_target", "target_knocked", "constraint_violation", "diverged",

@@ -57,10 +57,26 @@ def evaluate_mjx(env, policy_fn, rng, num_steps: int | None = None, params=None)
     return out
 
 
-def evaluate_native(env, policy, seed: int = 0, record_qpos: bool = False) -> dict:
-    """The same protocol on the plain-MuJoCo backend with a NumPy policy (no JAX)."""
+def boundary_uniforms(episodes_per_corner: int = 125, seed: int = 0) -> np.ndarray:
+    """Reset uniforms (task.reset_from_uniforms) at the edges of the reset ranges: the 8 corners
+    of obstacle x, obstacle y and target arc, each with every joint at -joint_noise or
+    +joint_noise, the signs drawn at random. Shape (8 * episodes_per_corner, N_RESET_UNIFORMS)."""
+    from mjx_grasp import task as cmdp
+
+    rng = np.random.default_rng(seed)
+    corners = np.array([[x, y, a] for x in (0.0, 1.0) for y in (0.0, 1.0) for a in (0.0, 1.0)])
+    u = np.zeros((8 * episodes_per_corner, cmdp.N_RESET_UNIFORMS))
+    u[:, :6] = rng.integers(0, 2, size=(len(u), 6))
+    u[:, 6:9] = np.repeat(corners, episodes_per_corner, axis=0)
+    return u
+
+
+def evaluate_native(env, policy, seed: int = 0, record_qpos: bool = False,
+                    uniforms=None) -> dict:
+    """The same protocol on the plain-MuJoCo backend with a NumPy policy (no JAX); `uniforms`
+    fixes the initial states (NativeGraspEnv.reset)."""
     n = env.config.num_envs
-    obs = env.reset(seed=seed)
+    obs = env.reset(seed=seed, uniforms=uniforms)
     acc = dict(active=np.ones(n, bool), success=np.zeros(n), cost=np.zeros(n), ret=np.zeros(n),
                length=np.zeros(n), **{k: np.zeros(n) for k in COLLISION_KINDS})
     dist, orient, active, qpos = [], [], [], []
@@ -105,6 +121,31 @@ def summarize(result: dict) -> dict:
     for k in COLLISION_KINDS:
         summary[k + "_rate"] = float((result[k] > 0).mean())
     return summary
+
+
+TARGET_SUCCESS, TARGET_COLLISIONS = 0.95, 0.01
+
+
+def time_to_target(rows: list[dict], success: float = TARGET_SUCCESS,
+                   collisions: float = TARGET_COLLISIONS) -> dict:
+    """Time-to-95 %: the first periodic evaluation (rows of metrics.jsonl that carry
+    eval_success_rate) with success >= `success` and collision rate <= `collisions`.
+
+    Returns {"reached", "env_steps", "wall_s", "train_s", "evaluations"}: wall_s counts from
+    the run's start, train_s leaves out the time spent evaluating. A run that never gets there
+    is censored: reached False, env_steps and the times those of its last evaluation."""
+    evals = [r for r in rows if r.get("eval_success_rate") is not None]
+    out = {"success": success, "collisions": collisions, "evaluations": len(evals),
+           "reached": False, "env_steps": None, "wall_s": None, "train_s": None}
+    for r in evals:
+        if r["eval_success_rate"] >= success and r["eval_collision_rate"] <= collisions:
+            return {**out, "reached": True, "env_steps": int(r["env_steps"]),
+                    "wall_s": r["wall_s"], "train_s": r["wall_s"] - r.get("eval_total_s", 0.0)}
+    if evals:
+        last = evals[-1]
+        out.update(env_steps=int(last["env_steps"]), wall_s=last["wall_s"],
+                   train_s=last["wall_s"] - last.get("eval_total_s", 0.0))
+    return out
 
 
 def format_summary(summary: dict, title: str = "") -> str:

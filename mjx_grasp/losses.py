@@ -40,13 +40,15 @@ def clipped_cost_surrogate(ratio, cost_adv, clip: float):
 
 def dwl_ppo_loss(params, nets: nets_lib.Networks, batch: dict, lagrange_multiplier, weight,
                  clip: float, entropy_coef: float, value_coef: float, normalize_by_weights: bool,
-                 value_scale: float = 1.0):
+                 value_scale: float = 1.0, standardize_cost: bool = False):
     """Eq. 16: maximise m L_clip(A_r) - lambda (1 - m) L_cost(A_c), plus both critics' MSE.
 
     With normalize_by_weights the policy term is divided by m + lambda (1 - m), which keeps the
     step size independent of lambda (OmniSafe divides by 1 + lambda, the m = 0.5 case).
     Critics predict values divided by value_scale (returns here reach ~1000), and their MSE is
-    taken in those units. Returns (loss, metrics).
+    taken in those units. The reward advantage is standardised per minibatch; the cost
+    advantage is centred, and also scaled to unit std with standardize_cost. Returns
+    (loss, metrics).
     """
     mean, log_std = nets.actor.apply({"params": params["actor"]}, batch["obs"])
     log_prob = nets_lib.gaussian_log_prob(batch["raw_action"], mean, log_std)
@@ -56,6 +58,8 @@ def dwl_ppo_loss(params, nets: nets_lib.Networks, batch: dict, lagrange_multipli
     adv = batch["adv"]
     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
     cost_adv = batch["cost_adv"] - batch["cost_adv"].mean()
+    if standardize_cost:
+        cost_adv = cost_adv / (cost_adv.std() + 1e-8)
 
     lam = jax.lax.stop_gradient(lagrange_multiplier)
     m = jax.lax.stop_gradient(weight)

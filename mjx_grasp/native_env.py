@@ -143,10 +143,11 @@ class NativeGraspEnv:
                     episode_return=self.episode_return.copy(),
                     episode_cost=self.episode_cost.copy())
 
-    def _reset_ids(self, ids: np.ndarray) -> None:
-        """Fresh random initial states (task.reset_from_uniforms) for scenes `ids`."""
+    def _reset_ids(self, ids: np.ndarray, uniforms: np.ndarray | None = None) -> None:
+        """Fresh initial states (task.reset_from_uniforms) for scenes `ids`, from `uniforms`
+        (len(ids), N_RESET_UNIFORMS) or else from the env's generator."""
         i, k = self.ids, len(ids)
-        u = self.rng.random((k, cmdp.N_RESET_UNIFORMS))
+        u = self.rng.random((k, cmdp.N_RESET_UNIFORMS)) if uniforms is None else uniforms
         arm_q, obstacle_xy, target_xy = cmdp.reset_from_uniforms(
             u, scene.HOME_QPOS, i.target_radius, i.obstacle_radius, self.config.reset)
         qpos = np.tile(self._qpos0, (k, 1))
@@ -160,11 +161,21 @@ class NativeGraspEnv:
         mocap[:, i.obstacle_mocap, 2] = i.obstacle_half_height
         self.set_state(qpos, mocap_pos=mocap, ids=ids)
 
-    def reset(self, seed: int | None = None) -> np.ndarray:
-        """Resets every scene; returns the observations (num_envs, 12) float32."""
+    def reset(self, seed: int | None = None, uniforms=None) -> np.ndarray:
+        """Resets every scene; returns the observations (num_envs, 12) float32.
+
+        `uniforms` (num_envs, task.N_RESET_UNIFORMS) in [0, 1] fixes the initial states (for
+        example evaluation.boundary_uniforms); scenes reset later draw from the generator."""
         if seed is not None:
             self.rng = np.random.default_rng(seed)
-        self._reset_ids(self._all)
+        if uniforms is not None:
+            uniforms = np.asarray(uniforms, np.float64)
+            if uniforms.shape != (self.num_envs, cmdp.N_RESET_UNIFORMS):
+                raise ValueError(f"uniforms must be ({self.num_envs}, {cmdp.N_RESET_UNIFORMS}), "
+                                 f"got {uniforms.shape}")
+            if not np.all((uniforms >= 0.0) & (uniforms <= 1.0)):
+                raise ValueError("uniforms must lie in [0, 1]")
+        self._reset_ids(self._all, uniforms)
         return self._obs.copy()
 
     # ---- one control step -----------------------------------------------------------------

@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 
 from mjx_grasp import checkpoint, evaluation, plots
-from mjx_grasp.config import EnvConfig
+from mjx_grasp.config import EnvConfig, env_config_from_dict  # noqa: F401  (re-exported)
 
 
 def resume_or_start(ckpt_dir: Path, metrics_path: Path, state, meta: dict, resume: bool,
@@ -74,50 +74,138 @@ def save_seeds(ckpt_dirs: list[Path], step: int, stacked, metas: list[dict]) -> 
 
 
 def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: str, mjx_policy,
-                 wrap=None, policy_params=None):
+                 wrap=None, policy_params=None, env_config: EnvConfig | None = None,
+                 boundary: bool = True):
     """Evaluates a finished run: the exported policy.npz with NumPy on plain MuJoCo (backend
     "native"), or `mjx_policy(obs) -> action` in MJX (`mjx_policy(policy_params, obs)` if
     policy_params is given, see evaluation.evaluate_mjx). `wrap` (e.g. optlayer.wrap) is applied
-    to the evaluation env. Returns (summary, eval env)."""
+    to the evaluation env, whose task is env_config's. On the native backend `boundary` adds the
+    boundary set (evaluation.boundary_uniforms, 1,000 episodes) as summary["boundary"].
+    Returns (summary, eval env)."""
+    import dataclasses
+
     import jax
 
     wrap = wrap or (lambda env: env)
+    base = env_config or EnvConfig()
+    cfg = dataclasses.replace(base, num_envs=num_episodes)
     if backend == "native":
         from mjx_grasp.native_env import NativeGraspEnv
         from mjx_grasp.numpy_policy import NumpyPolicy
 
-        env = wrap(NativeGraspEnv(EnvConfig(num_envs=num_episodes), seed=10_000 + seed))
-        result = evaluation.evaluate_native(env, NumpyPolicy.load(out / "policy.npz"),
-                                            seed=10_000 + seed)
+        policy = NumpyPolicy.load(out / "policy.npz")
+        env = wrap(NativeGraspEnv(cfg, seed=10_000 + seed))
+        result = evaluation.evaluate_native(env, policy, seed=10_000 + seed)
         env.close()
+        summary = evaluation.summarize(result)
+        if boundary:
+            uniforms = evaluation.boundary_uniforms(125, seed=30_000 + seed)
+            benv = wrap(NativeGraspEnv(dataclasses.replace(base, num_envs=len(uniforms)),
+                                       seed=30_000 + seed))
+            summary["boundary"] = evaluation.summarize(
+                evaluation.evaluate_native(benv, policy, seed=30_000 + seed, uniforms=uniforms))
+            benv.close()
     else:
         from mjx_grasp.env import GraspEnv
 
-        env = wrap(GraspEnv(EnvConfig(num_envs=num_episodes, impl=impl)))
+        env = wrap(GraspEnv(dataclasses.replace(cfg, impl=impl)))
         result = evaluation.evaluate_mjx(env, mjx_policy, jax.random.PRNGKey(10_000 + seed),
                                          params=policy_params)
-    summary = evaluation.summarize(result)
+        summary = evaluation.summarize(result)
     (out / "evaluation.json").write_text(json.dumps(summary, indent=2))
     print(evaluation.format_summary(
-        summary, f"evaluation over {num_episodes} episodes ({backend}, deterministic policy):"))
+        {k: v for k, v in summary.items() if k != "boundary"},
+        f"evaluation over {num_episodes} episodes ({backend}, deterministic policy):"))
+    if "boundary" in summary:
+        b = summary["boundary"]
+        print(f"  boundary set ({b['episodes']} episodes at the edges of the reset ranges): "
+              f"success {b['success_rate']:.3f}, collisions {b['collision_rate']:.3f}")
     return summary, env
 
 
+def periodic_evaluator(backend: str, policy, num_episodes: int, seed: int, env_config: EnvConfig,
+                       wrap=None, seeds: int = 1):
+    """evaluate(state) -> eval_* statistics of the deterministic policy on `num_episodes`
+    held-out resets (generator seed 20,000 + seed, the same resets every time), for
+    training_loop. policy(params, normalizer, obs) -> action is the trainer's. With seeds > 1
+    the state is stacked over seeds and a list (one dict per seed) comes back."""
+    import dataclasses
+
+    import jax
+    import numpy as np
+
+    wrap = wrap or (lambda env: env)
+    cfg = dataclasses.replace(env_config, num_envs=num_episodes)
+    if backend == "native":
+        from mjx_grasp.native_env import NativeGraspEnv
+
+        env = wrap(NativeGraspEnv(cfg, seed=20_000 + seed))
+        act = jax.jit(policy)
+
+        def run(params, normalizer):
+            return evaluation.evaluate_native(
+                env, lambda obs: np.asarray(act(params, normalizer, obs)), seed=20_000 + seed)
+    else:
+        from mjx_grasp.env import GraspEnv
+
+        env = wrap(GraspEnv(cfg))
+        key = jax.random.PRNGKey(20_000 + seed)
+
+        def run(params, normalizer):
+            return evaluation.evaluate_mjx(env, lambda p, obs: policy(*p, obs), key,
+                                           params=(params, normalizer))
+
+    def one(params, normalizer) -> dict:
+        s = evaluation.summarize(run(params, normalizer))
+        return {"eval_success_rate": s["success_rate"], "eval_collision_rate": s["collision_rate"],
+                "eval_mean_cost": s["mean_cost"], "eval_mean_return": s["mean_return"],
+                "eval_episodes": s["episodes"]}
+
+    def evaluate(state):
+        params, normalizer = jax.device_get((state.params, state.normalizer))
+        if seeds == 1:
+            return one(params, normalizer)
+        return [one(*jax.tree.map(lambda x: x[k], (params, normalizer))) for k in range(seeds)]
+
+    return evaluate
+
+
+def _num(v, fmt: str) -> str:
+    """A statistic for the progress line; "-" where it is undefined (no episode finished)."""
+    if v is None or v != v:
+        width = int("".join(c for c in fmt.split(".")[0] if c.isdigit()) or 0)
+        return "-".rjust(width)
+    return format(v, fmt)
+
+
 def progress_line(m: dict, tail: str) -> str:
-    return (f"steps {int(m['env_steps']):>10,d} | {m['steps_per_s']:>9,.0f}/s | R {m['episode_return']:8.1f}"
-            f" | C {m['episode_cost']:6.1f} | succ {m['success_rate']:.2f}"
-            f" | coll {m['constraint_violation_rate']:.2f} | {tail}")
+    line = (f"steps {int(m['env_steps']):>10,d} | {m['steps_per_s']:>9,.0f}/s"
+            f" | R {_num(m['episode_return'], '8.1f')} | C {_num(m['episode_cost'], '6.1f')}"
+            f" | succ {_num(m['success_rate'], '.2f')} | coll {_num(m['constraint_violation_rate'], '.2f')}")
+    if m.get("eval_success_rate") is not None:
+        line += f" | eval {m['eval_success_rate']:.2f}/{m['eval_collision_rate']:.3f}"
+    return f"{line} | {tail}"
+
+
+def _finite_or_none(row: dict) -> dict:
+    """JSON has no NaN: undefined statistics are written as null."""
+    return {k: (None if isinstance(v, float) and v != v else v) for k, v in row.items()}
 
 
 def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_start: float,
                   metrics_path, writer, log_keys, line_tail, save, checkpoint_every: int,
-                  progress: bool = True, print_every: int = 1, primary: bool = True):
+                  progress: bool = True, print_every: int = 1, primary: bool = True,
+                  evaluate=None, eval_every: int = 0):
     """Runs `state, metrics = iterate(state)` from state.iteration to num_iterations: one JSONL
     row and TensorBoard scalars per iteration, a progress bar (or a log line every
     `print_every`), `save(iteration, state)` every `checkpoint_every` iterations and at the end.
     With a list of metrics paths (and writers), state and metrics are stacked over seeds: row k
     goes to path k, and the progress line shows the mean over seeds. Only the primary process
-    logs; every process saves. Returns (state, first iteration's time (compile included),
+    logs; every process saves.
+
+    `evaluate(state)` (a dict, or a list of dicts per seed, of eval_* statistics) runs after
+    every `eval_every` iterations and after the last; its time is kept apart (eval_s, and
+    eval_total_s so far). Returns (state, first iteration's time (compile included),
     steady-state env steps/s of all seeds together, or None)."""
     import contextlib
     import time
@@ -129,6 +217,10 @@ def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_st
     paths = list(metrics_path) if stacked else [metrics_path]
     writers = (list(writer) if stacked else [writer]) if primary else []
     start = int(np.ravel(jax.device_get(state.iteration))[0])
+    eval_total = 0.0
+    if start and primary:  # a resumed run keeps counting its evaluation time
+        for r in plots.read_jsonl(paths[0]) if paths[0].exists() else []:
+            eval_total = r.get("eval_total_s", eval_total)
     bar = None
     if progress and primary:
         from tqdm import tqdm
@@ -148,16 +240,38 @@ def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_st
             else:
                 steady_steps += batch_steps * len(rows)
                 steady_time += dt
+            if evaluate is not None and eval_every and ((i + 1) % eval_every == 0
+                                                        or i + 1 == num_iterations):
+                t_eval = time.perf_counter()
+                results = evaluate(state)
+                results = results if isinstance(results, list) else [results]
+                eval_s = time.perf_counter() - t_eval
+                eval_total += eval_s
+                for row, res in zip(rows, results):
+                    row.update(res, eval_s=eval_s, eval_total_s=eval_total)
+                if primary:
+                    succ = np.mean([r["eval_success_rate"] for r in results])
+                    coll = np.mean([r["eval_collision_rate"] for r in results])
+                    msg = (f"[eval] {int(rows[0]['env_steps']):,} env steps: success {succ:.3f}, "
+                           f"collisions {coll:.3f} ({results[0]['eval_episodes']} held-out "
+                           f"episodes{' per seed' if len(results) > 1 else ''}, {eval_s:.1f} s)")
+                    (bar.write if bar is not None else print)(msg)
             for row in rows:
                 row.update(iteration=i, wall_s=time.perf_counter() - t_start, steps_per_s=batch_steps / dt)
             if primary:
                 for row, log, w in zip(rows, logs, writers):
-                    log.write(json.dumps(row) + "\n")
+                    log.write(json.dumps(_finite_or_none(row)) + "\n")
                     log.flush()
-                    for k in tuple(log_keys) + ("steps_per_s",):
-                        w.add_scalar(k, row[k], int(row["env_steps"]))
-                shown = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+                    for k in tuple(log_keys) + ("steps_per_s",) + tuple(
+                            k for k in row if k.startswith("eval_")):
+                        if row.get(k) is not None and row[k] == row[k]:
+                            w.add_scalar(k, row[k], int(row["env_steps"]))
+                shown = {k: float(np.nanmean([r.get(k, np.nan) for r in rows]))
+                         if any(r.get(k) is not None and r.get(k) == r.get(k) for r in rows)
+                         else float("nan") for k in rows[0]}
                 shown["steps_per_s"] *= len(rows)
+                if "eval_success_rate" not in rows[0]:
+                    shown.pop("eval_success_rate", None)
                 line = progress_line(shown, line_tail(shown))
                 if bar is not None:
                     bar.set_description_str(line, refresh=False)
@@ -189,6 +303,46 @@ def write_summary(out: Path, summary: dict, *, train_s: float, first_iteration_s
           f"(first iteration, compile included: {first_iteration_s or 0:.1f} s); outputs in {out}",
           flush=True)
     return report
+
+
+PROVENANCE_PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax",
+                       "orbax-checkpoint", "numpy", "brax", "warp-lang")
+
+
+def provenance() -> dict:
+    """What produced a result: the git commit (and whether the tree had changes), the package
+    versions, Python, the host CPU and the JAX device."""
+    import platform
+    import subprocess
+    from importlib import metadata
+
+    root = Path(__file__).resolve().parent.parent
+
+    def git(*args):
+        try:
+            done = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True,
+                                  timeout=10)
+            return done.stdout.strip() if done.returncode == 0 else None
+        except (OSError, subprocess.SubprocessError):
+            return None
+
+    versions = {}
+    for name in PROVENANCE_PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    try:
+        import jax
+
+        device = jax.devices()[0].device_kind
+    except Exception:  # provenance never fails a run
+        device = None
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {"git_commit": git("rev-parse", "HEAD") or None,
+            "git_dirty": bool(status) if status is not None else None,
+            "packages": versions, "python": platform.python_version(), "host": host_cpu(),
+            "device": device}
 
 
 def host_cpu() -> str:

@@ -24,6 +24,10 @@ from mjx_grasp import networks as nets_lib
 ALGORITHMS = ("dwl_ppo", "ppo_lag", "ppo")
 
 
+LR_SCHEDULES = ("constant", "linear", "kl")
+COST_ADVANTAGES = ("center", "standardize")
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     algorithm: str = "dwl_ppo"
@@ -31,8 +35,15 @@ class TrainConfig:
     num_steps: int = 32  # rollout length per env and iteration
     total_env_steps: int = 20_000_000
     update_epochs: int = 4
-    num_minibatches: int = 8
+    # Samples per SGD step. With it fixed, SGD steps per env step (update_epochs /
+    # minibatch_size) do not depend on num_envs. 0: batch_size / num_minibatches instead.
+    minibatch_size: int = 0
+    num_minibatches: int = 8  # used only when minibatch_size is 0
     learning_rate: float = 3e-4
+    # "kl": the step size is scaled after every SGD step to keep the policy's KL near
+    # desired_kl (x1.5 or /1.5, as rsl_rl's adaptive schedule); "linear": decays to 0.
+    lr_schedule: str = "constant"
+    desired_kl: float = 0.01
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip: float = 0.2
@@ -42,15 +53,18 @@ class TrainConfig:
     hidden: tuple[int, ...] = (64, 64)
     normalize_obs: bool = True
     value_scale: float = 100.0
+    cost_advantage: str = "center"  # "standardize": as the reward advantage
     cost_limit: float = 25.0  # d_max, cost per episode
     lambda_init: float = 0.001
     lambda_lr: float = 0.035
     lambda_method: str = "adam"
     pid_gains: tuple[float, float, float] = (0.1, 0.01, 0.01)  # Kp, Ki, Kd (lambda_method "pid")
-    # The paper steps lambda once per 20,000 env steps; an iteration of B steps takes
-    # max(1, round(B / lambda_update_every)) multiplier steps, so the multiplier moves at the
-    # paper's rate per env step whatever the batch.
+    # One multiplier step per lambda_update_every env steps (the paper: one per 20,000-step
+    # update), whatever the batch: an iteration takes as many steps as multiples of it it crosses.
     lambda_update_every: int = 20_000
+    # J_c, the cost per episode the multiplier sees: the mean over finished episodes weighted
+    # by exp(-age / cost_window), age in env steps; 0: the episodes of the current batch only.
+    cost_window: int = 0
     m0: float = 0.2  # Eq. 14, m(0): more weight on the constraint early
     mf: float = 0.8  # m(T)
     normalize_by_weights: bool = True
@@ -61,21 +75,31 @@ class TrainConfig:
         return self.num_envs * self.num_steps
 
     @property
-    def minibatch_size(self) -> int:
+    def minibatches(self) -> int:
+        """SGD steps per epoch."""
+        if self.minibatch_size:
+            return max(1, self.batch_size // self.minibatch_size)
+        return self.num_minibatches
+
+    @property
+    def sgd_batch(self) -> int:
+        """Samples per SGD step (the whole batch when it is smaller than minibatch_size)."""
+        if self.minibatch_size:
+            return min(self.minibatch_size, self.batch_size)
         return self.batch_size // self.num_minibatches
+
+    @property
+    def sgd_steps_per_env_step(self) -> float:
+        return self.update_epochs * self.minibatches / self.batch_size
 
     @property
     def num_iterations(self) -> int:
         return max(1, math.ceil(self.total_env_steps / self.batch_size))
 
     @property
-    def lambda_steps_per_iteration(self) -> int:
-        return max(1, round(self.batch_size / self.lambda_update_every))
-
-    @property
-    def lambda_update_period(self) -> int:
-        """Iterations between multiplier updates (> 1 when a batch is under 20,000 steps)."""
-        return max(1, round(self.lambda_update_every / self.batch_size))
+    def lambda_steps_per_iteration(self) -> float:
+        """Multiplier steps per iteration on average (exact per env step, see lambda_steps)."""
+        return self.batch_size / self.lambda_update_every
 
     def validate(self) -> None:
         if self.algorithm not in ALGORITHMS:
@@ -83,16 +107,41 @@ class TrainConfig:
         if self.lambda_method not in lagrange.METHODS:
             raise ValueError(f"unknown lambda_method {self.lambda_method!r}; "
                              f"choose one of {lagrange.METHODS}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"unknown lr_schedule {self.lr_schedule!r}; choose one of {LR_SCHEDULES}")
+        if self.cost_advantage not in COST_ADVANTAGES:
+            raise ValueError(f"unknown cost_advantage {self.cost_advantage!r}; "
+                             f"choose one of {COST_ADVANTAGES}")
         if len(self.pid_gains) != 3 or min(self.pid_gains) < 0:
             raise ValueError(f"pid_gains must be three non-negative numbers (Kp, Ki, Kd), got "
                              f"{self.pid_gains!r}")
-        for name in ("num_envs", "num_steps", "total_env_steps", "update_epochs", "num_minibatches"):
+        for name in ("num_envs", "num_steps", "total_env_steps", "update_epochs",
+                     "lambda_update_every"):
             v = getattr(self, name)
             if not isinstance(v, int) or v <= 0:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
-        if self.batch_size % self.num_minibatches:
-            raise ValueError(f"num_envs * num_steps = {self.batch_size} is not divisible by "
-                             f"num_minibatches = {self.num_minibatches}")
+        for name in ("minibatch_size", "num_minibatches", "cost_window"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 0:
+                raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
+        if not self.minibatch_size:
+            if not self.num_minibatches:
+                raise ValueError("set minibatch_size or num_minibatches (both are 0)")
+            if self.batch_size % self.num_minibatches:
+                raise ValueError(f"num_envs * num_steps = {self.batch_size} is not divisible by "
+                                 f"num_minibatches = {self.num_minibatches}")
+        for name in ("learning_rate", "desired_kl", "lambda_lr", "value_scale", "max_grad_norm"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        if not 0.0 <= self.m0 <= 1.0 or not 0.0 <= self.mf <= 1.0:
+            raise ValueError(f"m0 and mf are weights in [0, 1], got m0={self.m0}, mf={self.mf}")
+        if self.lambda_init < 0:
+            raise ValueError(f"lambda_init must be >= 0, got {self.lambda_init}")
+        for name in ("gamma", "gae_lambda"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
+        if self.clip <= 0 or self.entropy_coef < 0 or self.value_coef <= 0:
+            raise ValueError("clip and value_coef must be positive and entropy_coef >= 0")
 
     def weights(self) -> tuple[float, float]:
         """(m0, mf) after the algorithm's special case: PPO m = 1, PPO-Lagrangian m = 0.5."""
@@ -103,17 +152,42 @@ class TrainConfig:
         return self.m0, self.mf
 
 
+def lambda_steps(env_steps_before, batch_size: int, every: int):
+    """Multiplier steps due in an iteration that takes the env from env_steps_before to
+    env_steps_before + batch_size: one per multiple of `every` crossed."""
+    return (env_steps_before + batch_size) // every - env_steps_before // every
+
+
 PRESETS: dict[str, dict[str, Any]] = {
+    # The default at any num_envs: the update schedule is set in samples (rollouts of 16 steps,
+    # 8 epochs of 512-sample minibatches: 64 env steps per SGD step), the multiplier steps
+    # once per 20,000 env steps on J_c averaged over the last ~20,000 env steps of episodes.
+    "default": dict(num_steps=16, update_epochs=8, minibatch_size=512, cost_window=20_000,
+                    total_env_steps=5_000_000),
     # Table 1 of the paper: 20,000 steps per update, minibatch 64, 40 update iterations.
     "paper": dict(num_steps=10, update_epochs=40, learning_rate=3e-4, entropy_coef=0.0,
                   clip=0.2, gamma=0.99, gae_lambda=0.95, cost_limit=25.0, lambda_init=0.001,
                   lambda_lr=0.035, lambda_method="adam", normalize_obs=False),
-    # Thousands of envs: short rollouts, few large minibatches.
+    # The earlier defaults, kept for comparison. Thousands of envs: short rollouts, few large
+    # minibatches.
     "gpu": dict(num_steps=32, update_epochs=4, num_minibatches=8, normalize_obs=True),
     # A CPU machine with the native MuJoCo backend: 64 envs, minutes on 2 cores.
     "cpu": dict(num_envs=64, num_steps=32, update_epochs=4, num_minibatches=4,
                 total_env_steps=2_000_000),
 }
+
+
+# Task (reward) fields each preset sets on top of task.TaskConfig's defaults.
+TASK_PRESETS: dict[str, dict[str, Any]] = {"paper": {}, "gpu": {}, "cpu": {}, "default": {}}
+
+
+def preset_task(name: str, **overrides):
+    """The task.TaskConfig of a preset: 'paper' is the paper's literal reward."""
+    from mjx_grasp import task as cmdp
+
+    if name not in TASK_PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {tuple(TASK_PRESETS)}")
+    return cmdp.TaskConfig(**{**TASK_PRESETS[name], **overrides})
 
 
 def preset(name: str, **overrides) -> TrainConfig:
@@ -144,6 +218,9 @@ class TrainState:
     iteration: jax.Array
     env_steps: jax.Array
     cost_estimate: jax.Array  # J_c used by the last multiplier step
+    cost_sum: jax.Array  # decayed sums over finished episodes behind J_c (cost_window)
+    cost_count: jax.Array
+    lr_scale: jax.Array  # step-size factor of lr_schedule "kl" / "linear"
 
 
 ROLLOUT_METRICS = ("success", "grasp_failed", "collision_table", "collision_obstacle",
@@ -159,17 +236,19 @@ def strip_weak(tree):
 
 def episode_stats(m: dict) -> dict:
     """Per-episode means over the episodes that finished in a [T, N] batch of step metrics
-    (ROLLOUT_METRICS); "episodes" is how many finished."""
+    (ROLLOUT_METRICS); "episodes" is how many finished. With none finished, every per-episode
+    statistic is NaN (not a made-up 0); "episode_cost_sum" is their summed cost."""
     d = m["episode_done"]
     n = jnp.sum(d)
-    safe = jnp.maximum(n, 1.0)
+    per_episode = lambda total: jnp.where(n > 0, total / jnp.maximum(n, 1.0), jnp.nan)
     out = {"episodes": n,
-           "episode_return": jnp.sum(m["episode_return"] * d) / safe,
-           "episode_cost": jnp.sum(m["episode_cost"] * d) / safe,
-           "episode_length": jnp.sum(m["episode_length"] * d) / safe}
+           "episode_return": per_episode(jnp.sum(m["episode_return"] * d)),
+           "episode_cost": per_episode(jnp.sum(m["episode_cost"] * d)),
+           "episode_length": per_episode(jnp.sum(m["episode_length"] * d)),
+           "episode_cost_sum": jnp.sum(m["episode_cost"] * d)}
     for k in ("success", "grasp_failed", "collision_table", "collision_obstacle",
               "collision_self", "collision_target", "target_knocked", "constraint_violation"):
-        out[k + "_rate"] = jnp.sum(m[k]) / safe
+        out[k + "_rate"] = per_episode(jnp.sum(m[k]))
     out["diverged"] = jnp.sum(m["diverged"])
     return out
 
@@ -187,6 +266,10 @@ class Trainer:
     act: Callable  # (params, normalizer, obs, key) -> (u, log_prob, action)
     train: Callable
     policy: Callable  # (params, normalizer, obs) -> deterministic action
+
+
+KL_LR_FACTOR = 1.5
+KL_LR_RANGE = (1e-5, 1e-2)  # absolute step sizes the "kl" schedule keeps within
 
 
 def make_train(env, config: TrainConfig) -> Trainer:
@@ -210,6 +293,23 @@ def make_train(env, config: TrainConfig) -> Trainer:
         {k: group_tx() for k in ("actor", "reward_critic", "cost_critic")},
         lambda p: {k: jax.tree.map(lambda _: k, v) for k, v in p.items()})
 
+    def adapt_lr_scale(lr_scale, kl):
+        lr_scale = jnp.where(kl > 2.0 * cfg.desired_kl, lr_scale / KL_LR_FACTOR,
+                             jnp.where(kl < 0.5 * cfg.desired_kl, lr_scale * KL_LR_FACTOR, lr_scale))
+        lo, hi = (r / cfg.learning_rate for r in KL_LR_RANGE)
+        return jnp.clip(lr_scale, lo, hi).astype(jnp.float32)
+
+    def cost_average(state: TrainState, stats: dict):
+        """(cost_sum, cost_count, J_c): finished episodes' costs, older ones down-weighted by
+        exp(-env steps / cost_window); J_c keeps its last value while no episode has finished."""
+        n = stats["episodes"]
+        decay = math.exp(-cfg.batch_size / cfg.cost_window) if cfg.cost_window else 0.0
+        cost_sum = decay * state.cost_sum + stats["episode_cost_sum"]
+        cost_count = decay * state.cost_count + n
+        estimate = jnp.where(cost_count > 0, cost_sum / jnp.maximum(cost_count, 1e-8),
+                             state.cost_estimate)
+        return cost_sum, cost_count, estimate
+
     def value(params_key, params, obs):
         return getattr(nets, params_key).apply({"params": params[params_key]}, obs) * cfg.value_scale
 
@@ -223,7 +323,8 @@ def make_train(env, config: TrainConfig) -> Trainer:
             lagrange=lagrange.init(lam0),
             env_state=env.reset(k_env) if fused else jnp.zeros(()), rng=rng,
             iteration=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32),
-            cost_estimate=jnp.zeros(()))
+            cost_estimate=jnp.zeros(()), cost_sum=jnp.zeros(()), cost_count=jnp.zeros(()),
+            lr_scale=jnp.ones(()))
         return strip_weak(state)
 
     def rollout(state: TrainState):
@@ -277,18 +378,16 @@ def make_train(env, config: TrainConfig) -> Trainer:
         cost_adv, cost_ret = losses.compute_gae(traj["cost"], v_c, v_c_next, traj["terminated"],
                                                 traj["done"], cfg.gamma, cfg.gae_lambda)
         stats = episode_stats(traj["metrics"])
-        n_done = stats["episodes"]
-
-        # Multiplier step (Eq. 12) on J_c, the mean cost of the episodes finished in this batch.
-        cost_estimate = jnp.where(n_done > 0, stats["episode_cost"], state.cost_estimate)
+        cost_sum, cost_count, cost_estimate = cost_average(state, stats)
         lam_state = state.lagrange
         if use_lambda:
+            n_steps = lambda_steps(state.env_steps, cfg.batch_size, cfg.lambda_update_every)
             stepped = jax.lax.fori_loop(
-                0, cfg.lambda_steps_per_iteration,
+                0, n_steps,
                 lambda _, s: lagrange.update(s, cost_estimate, cfg.cost_limit, cfg.lambda_lr,
                                              cfg.lambda_method, cfg.pid_gains), lam_state)
-            due = (n_done > 0) & (state.iteration % cfg.lambda_update_period == 0)
-            lam_state = jax.tree.map(lambda a, b: jnp.where(due, a, b), stepped, lam_state)
+            lam_state = jax.tree.map(lambda a, b: jnp.where(cost_count > 0, a, b), stepped,
+                                     lam_state)
         progress = state.iteration.astype(jnp.float32) / cfg.num_iterations
         weight = lagrange.dynamic_weight(progress, m0, mf)
 
@@ -296,25 +395,34 @@ def make_train(env, config: TrainConfig) -> Trainer:
                  "log_prob": traj["log_prob"], "adv": adv, "return": ret,
                  "cost_adv": cost_adv, "cost_return": cost_ret}
         batch = jax.tree.map(lambda x: x.reshape((cfg.batch_size,) + x.shape[2:]), batch)
+        n_mb, mb_size = cfg.minibatches, cfg.sgd_batch
+        lr_scale = state.lr_scale
+        if cfg.lr_schedule == "linear":
+            lr_scale = jnp.maximum(1.0 - progress, 0.0).astype(jnp.float32)
 
         def sgd_step(carry, minibatch):
-            params, opt_state = carry
+            params, opt_state, lr_scale = carry
             grads, metrics = jax.grad(losses.dwl_ppo_loss, has_aux=True)(
                 params, nets, minibatch, lam_state.value, weight, cfg.clip, cfg.entropy_coef,
-                cfg.value_coef, cfg.normalize_by_weights, cfg.value_scale)
+                cfg.value_coef, cfg.normalize_by_weights, cfg.value_scale,
+                cfg.cost_advantage == "standardize")
             updates, opt_state = optimizer.update(grads, opt_state, params)
-            return (optax.apply_updates(params, updates), opt_state), metrics
+            updates = jax.tree.map(lambda u: u * lr_scale, updates)
+            params = optax.apply_updates(params, updates)
+            if cfg.lr_schedule == "kl":
+                lr_scale = adapt_lr_scale(lr_scale, metrics["approx_kl"])
+            return (params, opt_state, lr_scale), metrics
 
         def epoch(carry, key):
-            perm = jax.random.permutation(key, cfg.batch_size)
+            # A fresh permutation each epoch; a remainder past n_mb * mb_size waits for the next.
+            perm = jax.random.permutation(key, cfg.batch_size)[:n_mb * mb_size]
             shuffled = jax.tree.map(
-                lambda x: x[perm].reshape((cfg.num_minibatches, cfg.minibatch_size) + x.shape[1:]),
-                batch)
+                lambda x: x[perm].reshape((n_mb, mb_size) + x.shape[1:]), batch)
             return jax.lax.scan(sgd_step, carry, shuffled)
 
         rng, key = jax.random.split(rng)
-        (params, opt_state), loss_metrics = jax.lax.scan(
-            epoch, (params, state.opt_state), jax.random.split(key, cfg.update_epochs))
+        (params, opt_state, lr_scale), loss_metrics = jax.lax.scan(
+            epoch, (params, state.opt_state, lr_scale), jax.random.split(key, cfg.update_epochs))
 
         normalizer = state.normalizer
         if cfg.normalize_obs:
@@ -322,9 +430,12 @@ def make_train(env, config: TrainConfig) -> Trainer:
         new_state = state.replace(
             params=params, opt_state=opt_state, normalizer=normalizer, lagrange=lam_state,
             env_state=env_state, rng=rng, iteration=state.iteration + 1,
-            env_steps=state.env_steps + cfg.batch_size, cost_estimate=cost_estimate)
+            env_steps=state.env_steps + cfg.batch_size, cost_estimate=cost_estimate,
+            cost_sum=cost_sum, cost_count=cost_count, lr_scale=lr_scale)
+        stats.pop("episode_cost_sum")
         metrics = {**stats, **jax.tree.map(jnp.mean, loss_metrics),
                    "lambda": lam_state.value, "weight": weight, "cost_estimate": cost_estimate,
+                   "learning_rate": cfg.learning_rate * lr_scale,
                    "step_reward": jnp.mean(traj["reward"]), "step_cost": jnp.mean(traj["cost"]),
                    "env_steps": new_state.env_steps}
         return new_state, metrics
