@@ -33,8 +33,7 @@ class EnvConfig:
             raise ValueError(f"dtheta_max must be positive, got {self.dtheta_max!r}")
         if self.n_substeps < 1:
             raise ValueError(f"n_substeps must be at least 1, got {self.n_substeps!r}")
-        if self.task.episode_length < 1:
-            raise ValueError("episode_length must be at least 1")
+        self.task.validate()
 
 
 def env_config_from_dict(d: dict) -> EnvConfig:
@@ -53,10 +52,4 @@ def env_config_from_dict(d: dict) -> EnvConfig:
     return build(EnvConfig, d)
 
 
-METRIC_KEYS = (
-    "success", "grasp_triggered", "grasp_failed", "collision_table", "collision_obstacle",
-    "collision_self", "collision_target", "target_knocked", "constraint_violation", "diverged",
-    "distance", "orientation_error", "reward_position", "reward_orientation", "reward_danger",
-    "cost_target", "cost_others", "episode_done", "episode_return", "episode_cost",
-    "episode_length",
-)
+METRIC_KEYS = cmdp.METRIC_KEYS

@@ -26,6 +26,7 @@ class EpisodeInfo:
     grasp_timer: jax.Array  # 0 while approaching, then control steps since the gripper closed
     joint_target: jax.Array  # (6,) position-servo targets
     target_start: jax.Array  # (3,) where the target stood at reset
+    potential: jax.Array  # (2,) shaping potential after the last step (task.shaping_potential)
     episode_return: jax.Array
     episode_cost: jax.Array
 
@@ -45,6 +46,16 @@ class EnvState:
     @property
     def done(self) -> jax.Array:
         return self.terminated | self.truncated
+
+
+BOOK_KEYS = ("step", "grasp_timer", "joint_target", "target_start", "potential",
+             "episode_return", "episode_cost")
+
+
+def strong_float32(book: dict) -> dict:
+    """Bookkeeping with strong dtypes: floats as float32, counters as int32."""
+    return {k: jnp.asarray(v, jnp.int32 if k in ("step", "grasp_timer") else jnp.float32)
+            for k, v in book.items()}
 
 
 def _any_found(sensordata, adr):
@@ -106,12 +117,10 @@ class GraspEnv:
             jnp.concatenate([obstacle_xy, jnp.array([ids.obstacle_half_height])]))
         fields = dict(qpos=qpos, qvel=jnp.zeros_like(self._template.qvel), ctrl=ctrl,
                       mocap_pos=mocap_pos, qacc_warmstart=jnp.zeros_like(self._template.qacc_warmstart))
-        tcp, _ = scene.tcp_pose(arm_q, self.chain)
+        tcp, tcp_rot = scene.tcp_pose(arm_q, self.chain)
         obs = cmdp.observation(arm_q, tcp, target_pos, self._range)
-        zero = jnp.zeros(())
-        info = EpisodeInfo(rng=rng, step=jnp.zeros((), jnp.int32), grasp_timer=jnp.zeros((), jnp.int32),
-                           joint_target=arm_q, target_start=target_pos,
-                           episode_return=zero, episode_cost=zero)
+        book = cmdp.initial_bookkeeping(tcp, tcp_rot, target_pos, arm_q, cfg.task)
+        info = EpisodeInfo(rng=rng, **strong_float32(book))
         return fields, info, obs
 
     def reset_one(self, rng) -> EnvState:
@@ -126,17 +135,19 @@ class GraspEnv:
     def reset(self, rng) -> EnvState:
         return jax.vmap(self.reset_one)(jax.random.split(rng, self.config.num_envs))
 
+    def stagger(self, state: EnvState, rng) -> EnvState:
+        """The batch with its episode clocks spread over the time limit (task.staggered_clock)."""
+        u = jax.random.uniform(rng, state.info.step.shape)
+        return state.replace(info=state.info.replace(step=cmdp.staggered_clock(u, self.config.task)))
+
     # ---- one control step -----------------------------------------------------------------
     def step_one(self, state: EnvState, action) -> EnvState:
-        ids, cfg, tcfg = self.ids, self.config, self.config.task
+        ids, cfg = self.ids, self.config
         info, data = state.info, state.data
         approaching = info.grasp_timer == 0
-        action = jnp.clip(jnp.nan_to_num(action), -1.0, 1.0)
-        q = data.qpos[ids.arm_qpos]
-        delta = jnp.where(approaching, action * cfg.dtheta_max, 0.0)
-        joint_target = jnp.clip(info.joint_target + delta, q - cfg.target_band, q + cfg.target_band)
-        joint_target = jnp.clip(joint_target, self._range[:, 0], self._range[:, 1])
-        finger = jnp.where(approaching, scene.FINGER_OPEN, scene.FINGER_CLOSED)
+        joint_target, finger = cmdp.control_targets(
+            info.joint_target, data.qpos[ids.arm_qpos], action, approaching, self._range,
+            cfg.dtheta_max, cfg.target_band)
         ctrl = data.ctrl.at[ids.arm_actuators].set(joint_target).at[ids.finger_actuators].set(finger)
         data = data.replace(ctrl=ctrl)
 
@@ -149,59 +160,32 @@ class GraspEnv:
                                         length=cfg.n_substeps)
 
         diverged = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.abs(data.qvel) < 1e3))
-        arm_q = jnp.nan_to_num(data.qpos[ids.arm_qpos])
-        tcp = jnp.nan_to_num(data.site_xpos[ids.tcp_site])
-        tcp_rot = jnp.nan_to_num(data.site_xmat[ids.tcp_site].reshape(3, 3))
-        target_pos = jnp.nan_to_num(data.qpos[ids.target_qpos:ids.target_qpos + 3])
-        target_quat = jnp.nan_to_num(data.qpos[ids.target_qpos + 3:ids.target_qpos + 7])
-
-        hit_table = _any_found(found, ids.sensor_table)
-        hit_obstacle = _any_found(found, ids.sensor_obstacle)
-        hit_self = _any_found(found, ids.sensor_self)
-        hit_target = _any_found(found, ids.sensor_target_other)
-        knocked = cmdp.target_knocked(target_pos, target_quat, info.target_start, tcfg)
-        holding = _any_found(data.sensordata, ids.sensor_pad_left) & _any_found(
-            data.sensordata, ids.sensor_pad_right)
-
-        distance = jnp.linalg.norm(tcp - target_pos)
-        orient_err = cmdp.orientation_error_deg(tcp_rot)
-        rpy = cmdp.tait_bryan_deg(tcp_rot)
-        ev = cmdp.episode_events(distance, orient_err, approaching, info.grasp_timer, hit_table,
-                                 hit_obstacle, hit_self, hit_target, knocked, holding, diverged, tcfg)
-        reached, grasp_timer, success, grasp_failed = (
-            ev["reached"], ev["grasp_timer"], ev["success"], ev["grasp_failed"])
-        target_violation, others, collided = ev["target_violation"], ev["others"], ev["collided"]
-
-        # strong float32: weak-typed outputs would make the next jitted step retrace
-        strong = lambda terms: {k: v.astype(jnp.float32) for k, v in terms.items()}
-        r_terms = strong(cmdp.reward_terms(distance, rpy, reached, collided, approaching, tcfg))
-        c_terms = strong(cmdp.cost_terms(target_violation, others, tcfg))
-        reward = jnp.where(diverged, 0.0, sum(r_terms.values()))
-        cost = jnp.where(diverged, 0.0, sum(c_terms.values()))
-        terminated = success | grasp_failed | collided | diverged
-        step = info.step + 1
-        truncated = (step >= tcfg.episode_length) & ~terminated
-        done = terminated | truncated
-
-        obs = cmdp.observation(arm_q, tcp, target_pos, self._range)
-        info = info.replace(step=step, grasp_timer=grasp_timer, joint_target=joint_target,
-                            episode_return=info.episode_return + reward,
-                            episode_cost=info.episode_cost + cost)
-        f = lambda b: b.astype(jnp.float32)
-        metrics = {
-            "success": f(success), "grasp_triggered": f(reached), "grasp_failed": f(grasp_failed),
-            "collision_table": f(hit_table), "collision_obstacle": f(hit_obstacle),
-            "collision_self": f(hit_self), "collision_target": f(hit_target),
-            "target_knocked": f(knocked), "constraint_violation": f(collided),
-            "diverged": f(diverged), "distance": distance, "orientation_error": orient_err,
-            "reward_position": r_terms["position"], "reward_orientation": r_terms["orientation"],
-            "reward_danger": r_terms["danger"], "cost_target": c_terms["target"],
-            "cost_others": c_terms["others"], "episode_done": f(done),
-            "episode_return": info.episode_return, "episode_cost": info.episode_cost,
-            "episode_length": f(step),
+        t = ids.target_qpos
+        readout = {
+            "arm_q": jnp.nan_to_num(data.qpos[ids.arm_qpos]),
+            "tcp_pos": jnp.nan_to_num(data.site_xpos[ids.tcp_site]),
+            "tcp_rot": jnp.nan_to_num(data.site_xmat[ids.tcp_site].reshape(3, 3)),
+            "target_pos": jnp.nan_to_num(data.qpos[t:t + 3]),
+            "target_quat": jnp.nan_to_num(data.qpos[t + 3:t + 7]),
+            "hit_table": _any_found(found, ids.sensor_table),
+            "hit_obstacle": _any_found(found, ids.sensor_obstacle),
+            "hit_self": _any_found(found, ids.sensor_self),
+            "hit_target": _any_found(found, ids.sensor_target_other),
+            "holding": _any_found(data.sensordata, ids.sensor_pad_left)
+            & _any_found(data.sensordata, ids.sensor_pad_right),
+            "diverged": diverged, "approaching": approaching,
         }
-        return EnvState(data=data, obs=obs, reward=reward, cost=cost, terminated=terminated,
-                        truncated=truncated, final_obs=obs, info=info, metrics=metrics)
+        book = {k: getattr(info, k) for k in BOOK_KEYS}
+        out, book = cmdp.post_physics_step(readout, {**book, "joint_target": joint_target},
+                                           cfg.task, self._range)
+        # strong float32: weak-typed outputs would make the next jitted step retrace
+        info = info.replace(**strong_float32(book))
+        metrics = {k: v.astype(jnp.float32) for k, v in out["metrics"].items()}
+        f32 = lambda x: jnp.asarray(x, jnp.float32)
+        return EnvState(data=data, obs=f32(out["obs"]), reward=f32(out["reward"]),
+                        cost=f32(out["cost"]), terminated=out["terminated"],
+                        truncated=out["truncated"], final_obs=f32(out["obs"]), info=info,
+                        metrics=metrics)
 
     def restart_finished(self, data, info: EpisodeInfo, obs, done):
         """Batched over scenes: those with `done` set restart from a fresh initial state drawn

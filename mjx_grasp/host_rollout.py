@@ -20,6 +20,8 @@ class HostCollector:
         self.env = env
         self._act = jax.jit(trainer.act)
         self.obs = env.reset(seed=seed)
+        if trainer.config.stagger_episodes:
+            env.stagger()
 
     def collect(self, state: TrainState) -> tuple[dict, jax.Array]:
         cfg = self.trainer.config

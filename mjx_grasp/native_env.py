@@ -71,6 +71,7 @@ class NativeGraspEnv:
         self._mocap_pos, self._warmstart = b.bind("mocap_pos"), b.bind("qacc_warmstart")
         self._time = b.bind("time")
         self._site_xpos = b.bind("site_xpos")  # for observations after set_state's forward
+        self._site_xmat = b.bind("site_xmat")
         # per-substep records of one control step, reused across steps
         ns = config.n_substeps
         self._record = {"sensordata": np.zeros((n, ns, self.mj_model.nsensordata)),
@@ -82,6 +83,7 @@ class NativeGraspEnv:
         self.grasp_timer = np.zeros(n, np.int32)
         self.joint_target = np.zeros((n, 6))
         self.target_start = np.zeros((n, 3))
+        self.potential = np.zeros((n, 2))
         self.episode_return = np.zeros(n)
         self.episode_cost = np.zeros(n)
         self._obs = np.zeros((n, self.observation_size), np.float32)
@@ -128,9 +130,14 @@ class NativeGraspEnv:
         self.grasp_timer[ids] = grasp_timer
         self.episode_return[ids] = episode_return
         self.episode_cost[ids] = episode_cost
-        # kinematics only: the TCP site for the observation
+        # kinematics only: the TCP site for the observation and the shaping potential
         self.batch.forward(ids, stage=mujoco.mjtStage.mjSTAGE_POS)
         self._obs[ids] = self._observe(ids)
+        tcp = self._site_xpos[ids, i.tcp_site]
+        tcp_rot = self._site_xmat[ids, i.tcp_site].reshape(-1, 3, 3)
+        self.potential[ids] = cmdp.initial_bookkeeping(
+            tcp, tcp_rot, qpos[:, i.target_qpos:i.target_qpos + 3], joint_target,
+            self.config.task)["potential"]
         self._needs_reset = False
         return self._obs.copy()
 
@@ -139,7 +146,7 @@ class NativeGraspEnv:
         return dict(qpos=self._qpos.copy(), qvel=self._qvel.copy(), ctrl=self._ctrl.copy(),
                     mocap_pos=self._mocap_pos.copy(), joint_target=self.joint_target.copy(),
                     target_start=self.target_start.copy(), step=self.step_count.copy(),
-                    grasp_timer=self.grasp_timer.copy(),
+                    grasp_timer=self.grasp_timer.copy(), potential=self.potential.copy(),
                     episode_return=self.episode_return.copy(),
                     episode_cost=self.episode_cost.copy())
 
@@ -178,6 +185,10 @@ class NativeGraspEnv:
         self._reset_ids(self._all, uniforms)
         return self._obs.copy()
 
+    def stagger(self) -> None:
+        """Spreads the scenes' episode clocks over the time limit (task.staggered_clock)."""
+        self.step_count = cmdp.staggered_clock(self.rng.random(self.num_envs), self.config.task)
+
     # ---- one control step -----------------------------------------------------------------
     def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                      np.ndarray, dict[str, Any]]:
@@ -189,12 +200,9 @@ class NativeGraspEnv:
             raise ValueError(f"actions must be ({self.num_envs}, {self.action_size}), "
                              f"got {actions.shape}")
         approaching = self.grasp_timer == 0
-        action = np.clip(np.nan_to_num(actions), -1.0, 1.0)
-        q = self._qpos[:, i.arm_qpos]
-        delta = np.where(approaching[:, None], action * cfg.dtheta_max, 0.0)
-        joint_target = np.clip(self.joint_target + delta, q - cfg.target_band, q + cfg.target_band)
-        joint_target = np.clip(joint_target, self._range[:, 0], self._range[:, 1])
-        finger = np.where(approaching, scene.FINGER_OPEN, scene.FINGER_CLOSED)
+        joint_target, finger = cmdp.control_targets(
+            self.joint_target, self._qpos[:, i.arm_qpos], actions, approaching, self._range,
+            cfg.dtheta_max, cfg.target_band)
         self._ctrl[:, i.arm_actuators] = joint_target
         self._ctrl[:, i.finger_actuators] = finger[:, None]
 
@@ -207,61 +215,38 @@ class NativeGraspEnv:
         warned = np.any(self.batch.warning[:, _BAD_STATE_WARNINGS, 1] != warnings_before, axis=1)
         diverged = warned | ~(np.all(np.isfinite(qpos), axis=1) & np.all(np.abs(qvel) < 1e3, axis=1))
         clean = np.nan_to_num if diverged.any() else (lambda x: x)
-        arm_q = clean(qpos[:, i.arm_qpos])
-        tcp = clean(rec["site_xpos"][:, -1, i.tcp_site])
-        tcp_rot = clean(rec["site_xmat"][:, -1, i.tcp_site].reshape(-1, 3, 3))
-        target_pos = clean(qpos[:, i.target_qpos:i.target_qpos + 3])
-        target_quat = clean(qpos[:, i.target_qpos + 3:i.target_qpos + 7])
-
-        hit_table = _any_found(found, i.sensor_table)
-        hit_obstacle = _any_found(found, i.sensor_obstacle)
-        hit_self = _any_found(found, i.sensor_self)
-        hit_target = _any_found(found, i.sensor_target_other)
-        knocked = cmdp.target_knocked(target_pos, target_quat, self.target_start, tcfg)
-        holding = (_any_found(sensordata, i.sensor_pad_left)
-                   & _any_found(sensordata, i.sensor_pad_right))
-
-        distance = np.linalg.norm(tcp - target_pos, axis=-1)
-        orient_err = cmdp.orientation_error_deg(tcp_rot)
-        rpy = cmdp.tait_bryan_deg(tcp_rot)
-        ev = cmdp.episode_events(distance, orient_err, approaching, self.grasp_timer, hit_table,
-                                 hit_obstacle, hit_self, hit_target, knocked, holding, diverged, tcfg)
-        reached, success, grasp_failed = ev["reached"], ev["success"], ev["grasp_failed"]
-        grasp_timer = ev["grasp_timer"].astype(np.int32)
-        target_violation, others, collided = ev["target_violation"], ev["others"], ev["collided"]
-
+        t = i.target_qpos
+        readout = {
+            "arm_q": clean(qpos[:, i.arm_qpos]),
+            "tcp_pos": clean(rec["site_xpos"][:, -1, i.tcp_site]),
+            "tcp_rot": clean(rec["site_xmat"][:, -1, i.tcp_site].reshape(-1, 3, 3)),
+            "target_pos": clean(qpos[:, t:t + 3]), "target_quat": clean(qpos[:, t + 3:t + 7]),
+            "hit_table": _any_found(found, i.sensor_table),
+            "hit_obstacle": _any_found(found, i.sensor_obstacle),
+            "hit_self": _any_found(found, i.sensor_self),
+            "hit_target": _any_found(found, i.sensor_target_other),
+            "holding": _any_found(sensordata, i.sensor_pad_left)
+            & _any_found(sensordata, i.sensor_pad_right),
+            "diverged": diverged, "approaching": approaching,
+        }
+        book = {"step": self.step_count, "grasp_timer": self.grasp_timer,
+                "joint_target": joint_target, "target_start": self.target_start,
+                "potential": self.potential, "episode_return": self.episode_return,
+                "episode_cost": self.episode_cost}
         with np.errstate(over="ignore"):  # exp of a diverged scene's distance
-            r_terms = cmdp.reward_terms(distance, rpy, reached, collided, approaching, tcfg)
-        c_terms = cmdp.cost_terms(target_violation, others, tcfg)
-        reward = np.where(diverged, 0.0, r_terms["position"] + r_terms["orientation"]
-                          + r_terms["danger"])
-        cost = np.where(diverged, 0.0, c_terms["target"] + c_terms["others"])
-        terminated = success | grasp_failed | collided | diverged
-        step = self.step_count + 1
-        truncated = (step >= tcfg.episode_length) & ~terminated
-        done = terminated | truncated
-
-        obs = cmdp.observation(arm_q, tcp, target_pos, self._range).astype(np.float32)
-        self.step_count = step.astype(np.int32)
-        self.grasp_timer = grasp_timer
+            out, book = cmdp.post_physics_step(readout, book, tcfg, self._range)
+        self.step_count = book["step"].astype(np.int32)
+        self.grasp_timer = book["grasp_timer"].astype(np.int32)
         self.joint_target = joint_target
-        self.episode_return = self.episode_return + reward
-        self.episode_cost = self.episode_cost + cost
+        self.potential = book["potential"]
+        self.episode_return = book["episode_return"]
+        self.episode_cost = book["episode_cost"]
         f = lambda x: np.asarray(x, np.float32)
         with np.errstate(over="ignore"):  # a diverged scene's terms may overflow float32
-            metrics = {
-                "success": f(success), "grasp_triggered": f(reached), "grasp_failed": f(grasp_failed),
-                "collision_table": f(hit_table), "collision_obstacle": f(hit_obstacle),
-                "collision_self": f(hit_self), "collision_target": f(hit_target),
-                "target_knocked": f(knocked), "constraint_violation": f(collided),
-                "diverged": f(diverged), "distance": f(distance), "orientation_error": f(orient_err),
-                "reward_position": f(r_terms["position"]),
-                "reward_orientation": f(r_terms["orientation"]),
-                "reward_danger": f(r_terms["danger"]), "cost_target": f(c_terms["target"]),
-                "cost_others": f(c_terms["others"]), "episode_done": f(done),
-                "episode_return": f(self.episode_return), "episode_cost": f(self.episode_cost),
-                "episode_length": f(step),
-            }
+            metrics = {k: f(v) for k, v in out["metrics"].items()}
+        obs = f(out["obs"])
+        reward, cost = out["reward"], out["cost"]
+        terminated, truncated, done = out["terminated"], out["truncated"], out["done"]
 
         self._obs = obs
         final_obs = obs.copy()

@@ -428,8 +428,8 @@ class OptLayerNativeEnv:
             st["mocap_pos"][:, ids.obstacle_mocap]))))
         return np.asarray(a, np.float64), diagnostics
 
-    def reset(self, seed: int | None = None):
-        return self.env.reset(seed=seed)
+    def reset(self, seed: int | None = None, uniforms=None):
+        return self.env.reset(seed=seed, uniforms=uniforms)
 
     def step(self, actions):
         projected, diagnostics = self.project_actions(actions)

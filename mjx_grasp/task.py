@@ -4,7 +4,7 @@ Every function here works on NumPy arrays and on JAX arrays (traced or not): the
 is taken from the inputs, so the MJX env, a plain-MuJoCo env and the tests share one definition
 and this module never imports JAX.
 
-Conventions (decisions the paper leaves open, documented in docs/task.md):
+Conventions (decisions the paper leaves open; the README's CMDP section lists them all):
   * Observation (Eq. 1): [6 joint angles, TCP xyz, target xyz], each mapped linearly to [0, 1]
     and clipped: joint angles by their joint limits, positions by WORKSPACE_LOW/HIGH.
   * Grasp frame: the TCP site frame has z along the approach axis and y along the finger
@@ -20,6 +20,8 @@ import dataclasses
 import math
 
 import numpy as np
+
+from mjx_grasp import scene
 
 WORKSPACE_LOW = np.array([-0.2, -0.6, 0.0])
 WORKSPACE_HIGH = np.array([1.0, 0.6, 0.8])
@@ -60,6 +62,31 @@ class TaskConfig:
     knock_tilt_deg: float = 20.0  # or tilted more than this
     grasp_steps: int = 8  # control steps the gripper gets to close before success is judged
     episode_length: int = 100
+    # "paper": Eq. 3-4's terms are paid every step. "progress": they are a potential, and each
+    # step pays progress_scale times its change (so an episode's shaping sums to where it ended
+    # minus where it began, and ending early by a collision earns nothing).
+    shaping: str = "paper"
+    progress_scale: float = 1.0
+
+    def validate(self) -> None:
+        if self.shaping not in SHAPINGS:
+            raise ValueError(f"unknown shaping {self.shaping!r}; choose one of {SHAPINGS}")
+        if self.episode_length < 1:
+            raise ValueError("episode_length must be at least 1")
+        if self.grasp_steps < 0 or self.d_threshold <= 0 or self.progress_scale <= 0:
+            raise ValueError("grasp_steps must be >= 0, d_threshold and progress_scale positive")
+
+
+SHAPINGS = ("paper", "progress")
+REWARD_TERMS = ("position", "orientation", "danger")
+COST_TERMS = ("target", "others")
+EVENT_METRICS = ("success", "grasp_triggered", "grasp_failed", "collision_table",
+                 "collision_obstacle", "collision_self", "collision_target", "target_knocked",
+                 "constraint_violation", "diverged")
+#: Every per-step metric both backends report, derived from the term names.
+METRIC_KEYS = (EVENT_METRICS + ("distance", "orientation_error")
+               + tuple(f"reward_{k}" for k in REWARD_TERMS) + tuple(f"cost_{k}" for k in COST_TERMS)
+               + ("episode_done", "episode_return", "episode_cost", "episode_length"))
 
 
 def _xp(*arrays):
@@ -131,24 +158,37 @@ def episode_events(distance, orientation_error, approaching, grasp_timer, hit_ta
             "grasp_failed": grasp_done & ~success}
 
 
-def reward_terms(distance, rpy_deg, reached, collided, approaching, cfg: TaskConfig):
-    """Eq. 3-6 as named terms.
-
-    R_position is eta on the step the grasp triggers (d < d_threshold in the grasp orientation)
-    and -2 exp(4.3 d) otherwise; position and orientation terms are zero while the gripper
-    closes (its actions are ignored then). R_danger is added on any collision.
-    """
+def shaping_potential(distance, rpy_deg, cfg: TaskConfig):
+    """Eq. 3's shaped part and Eq. 4, stacked on a last axis of 2 (position, orientation)."""
     xp = _xp(distance, rpy_deg)
-    shaped = -cfg.position_scale * xp.exp(cfg.position_rate * distance)
-    position = xp.where(reached, cfg.eta, shaped)
+    position = -cfg.position_scale * xp.exp(cfg.position_rate * distance)
     err = wrap_deg(rpy_deg - PAPER_GRASP_RPY_DEG)
     k = np.asarray(cfg.k_orientation)
     orientation = -xp.sum(k * err**2, axis=-1)
+    return xp.stack([position, orientation], axis=-1)
+
+
+def reward_terms(distance, rpy_deg, reached, collided, approaching, cfg: TaskConfig,
+                 prev_potential=None):
+    """Eq. 3-6 as named terms (REWARD_TERMS), and the step's shaping potential.
+
+    R_position is eta on the step the grasp triggers (d < d_threshold in the grasp orientation)
+    and the shaping term otherwise: -2 exp(4.3 d) itself ("paper"), or progress_scale times its
+    change since prev_potential ("progress"); R_orientation likewise. Position and orientation
+    terms are zero while the gripper closes (its actions are ignored then). R_danger is added
+    on any collision. Returns (terms, potential).
+    """
+    xp = _xp(distance, rpy_deg)
+    potential = shaping_potential(distance, rpy_deg, cfg)
+    shaped = potential
+    if cfg.shaping == "progress":
+        shaped = cfg.progress_scale * (potential - prev_potential)
+    position = xp.where(reached, cfg.eta, shaped[..., 0])
     return {
         "position": xp.where(approaching, position, 0.0),
-        "orientation": xp.where(approaching, orientation, 0.0),
+        "orientation": xp.where(approaching, shaped[..., 1], 0.0),
         "danger": xp.where(collided, cfg.r_danger, 0.0),
-    }
+    }, potential
 
 
 def cost_terms(target_violation, other_collision, cfg: TaskConfig):
@@ -203,3 +243,92 @@ def reset_from_uniforms(u, home_q, target_radius, obstacle_radius, cfg: ResetCon
     obstacle_xy = xp.stack([ox, oy], axis=-1)
     target_xy = xp.stack([ox - gap * xp.cos(phi), oy + gap * xp.sin(phi)], axis=-1)
     return arm_q, obstacle_xy, target_xy
+
+
+# ---- one control step, shared by every backend ------------------------------------------------
+
+def control_targets(joint_target, arm_q, action, approaching, joint_range, dtheta_max: float,
+                    target_band: float):
+    """Eq. 2 before physics: the new servo targets of the arm (a * dtheta_max added to the old
+    ones while approaching, kept within target_band of the joint angles and inside the joint
+    limits) and the finger command (open while approaching, closed once the grasp triggered).
+    Non-finite actions count as 0, and actions are clipped to [-1, 1]."""
+    xp = _xp(joint_target, arm_q, action)
+    action = xp.clip(xp.nan_to_num(action), -1.0, 1.0)
+    delta = xp.where(approaching[..., None], action * dtheta_max, 0.0)
+    target = xp.clip(joint_target + delta, arm_q - target_band, arm_q + target_band)
+    target = xp.clip(target, joint_range[:, 0], joint_range[:, 1])
+    finger = xp.where(approaching, scene.FINGER_OPEN, scene.FINGER_CLOSED)
+    return target, finger
+
+
+def staggered_clock(u, cfg: TaskConfig):
+    """Step counters that spread a batch's first episodes over the time limit: uniforms in
+    [0, 1) -> integers in [0, episode_length), so the first episodes truncate at different times
+    and episode ends are not synchronised across scenes afterwards."""
+    xp = _xp(u)
+    return xp.floor(u * cfg.episode_length).astype(xp.int32)
+
+
+def initial_bookkeeping(tcp_pos, tcp_rot, target_pos, joint_target, cfg: TaskConfig) -> dict:
+    """An episode's bookkeeping at its reset (keys of post_physics_step's `book`)."""
+    xp = _xp(tcp_pos, target_pos)
+    distance = xp.linalg.norm(tcp_pos - target_pos, axis=-1)
+    zero = xp.zeros_like(distance)
+    return {"step": xp.zeros(distance.shape, dtype=xp.int32),
+            "grasp_timer": xp.zeros(distance.shape, dtype=xp.int32),
+            "joint_target": joint_target, "target_start": target_pos,
+            "potential": shaping_potential(distance, tait_bryan_deg(tcp_rot), cfg),
+            "episode_return": zero, "episode_cost": zero}
+
+
+def post_physics_step(readout: dict, book: dict, cfg: TaskConfig, joint_range):
+    """Everything after physics in one control step, for one scene or a batch (leading axes).
+
+    readout: what physics produced, NaN-free (arm_q, tcp_pos, tcp_rot, target_pos, target_quat),
+    contact flags OR-ed over the substeps (hit_table, hit_obstacle, hit_self, hit_target),
+    holding (both pads touch the target now), diverged, and approaching (the gripper was open
+    at the start of the step). book: the episode's bookkeeping (initial_bookkeeping's keys,
+    joint_target already the step's new targets).
+
+    Returns (out, book): out holds obs, reward, cost, terminated (success, constraint violation,
+    failed grasp or divergence), truncated (the step limit), done and metrics (METRIC_KEYS), in
+    the inputs' dtypes; book is the bookkeeping after the step. A diverged step pays no reward
+    and no cost and ends the episode.
+    """
+    xp = _xp(readout["tcp_pos"], readout["target_pos"])
+    r = readout
+    approaching, diverged = r["approaching"], r["diverged"]
+    knocked = target_knocked(r["target_pos"], r["target_quat"], book["target_start"], cfg)
+    distance = xp.linalg.norm(r["tcp_pos"] - r["target_pos"], axis=-1)
+    orient_err = orientation_error_deg(r["tcp_rot"])
+    rpy = tait_bryan_deg(r["tcp_rot"])
+    ev = episode_events(distance, orient_err, approaching, book["grasp_timer"], r["hit_table"],
+                        r["hit_obstacle"], r["hit_self"], r["hit_target"], knocked, r["holding"],
+                        diverged, cfg)
+    r_terms, potential = reward_terms(distance, rpy, ev["reached"], ev["collided"], approaching,
+                                      cfg, book["potential"])
+    c_terms = cost_terms(ev["target_violation"], ev["others"], cfg)
+    reward = xp.where(diverged, 0.0, sum(r_terms[k] for k in REWARD_TERMS))
+    cost = xp.where(diverged, 0.0, sum(c_terms[k] for k in COST_TERMS))
+    terminated = ev["success"] | ev["grasp_failed"] | ev["collided"] | diverged
+    step = book["step"] + 1
+    truncated = (step >= cfg.episode_length) & ~terminated
+    done = terminated | truncated
+    new_book = {**book, "step": step, "grasp_timer": ev["grasp_timer"], "potential": potential,
+                "episode_return": book["episode_return"] + reward,
+                "episode_cost": book["episode_cost"] + cost}
+    events = {"success": ev["success"], "grasp_triggered": ev["reached"],
+              "grasp_failed": ev["grasp_failed"], "collision_table": r["hit_table"],
+              "collision_obstacle": r["hit_obstacle"], "collision_self": r["hit_self"],
+              "collision_target": r["hit_target"], "target_knocked": knocked,
+              "constraint_violation": ev["collided"], "diverged": diverged}
+    metrics = {**events, "distance": distance, "orientation_error": orient_err,
+               **{f"reward_{k}": r_terms[k] for k in REWARD_TERMS},
+               **{f"cost_{k}": c_terms[k] for k in COST_TERMS},
+               "episode_done": done, "episode_return": new_book["episode_return"],
+               "episode_cost": new_book["episode_cost"], "episode_length": step}
+    obs = observation(r["arm_q"], r["tcp_pos"], r["target_pos"], joint_range)
+    out = {"obs": obs, "reward": reward, "cost": cost, "terminated": terminated,
+           "truncated": truncated, "done": done, "metrics": metrics}
+    return out, new_book

@@ -65,6 +65,9 @@ class TrainConfig:
     # J_c, the cost per episode the multiplier sees: the mean over finished episodes weighted
     # by exp(-age / cost_window), age in env steps; 0: the episodes of the current batch only.
     cost_window: int = 0
+    # The first episodes end at spread-out times (env.stagger), so episode ends do not come in
+    # waves every episode_length steps.
+    stagger_episodes: bool = False
     m0: float = 0.2  # Eq. 14, m(0): more weight on the constraint early
     mf: float = 0.8  # m(T)
     normalize_by_weights: bool = True
@@ -163,7 +166,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     # 8 epochs of 512-sample minibatches: 64 env steps per SGD step), the multiplier steps
     # once per 20,000 env steps on J_c averaged over the last ~20,000 env steps of episodes.
     "default": dict(num_steps=16, update_epochs=8, minibatch_size=512, cost_window=20_000,
-                    total_env_steps=5_000_000),
+                    stagger_episodes=True, total_env_steps=5_000_000),
     # Table 1 of the paper: 20,000 steps per update, minibatch 64, 40 update iterations.
     "paper": dict(num_steps=10, update_epochs=40, learning_rate=3e-4, entropy_coef=0.0,
                   clip=0.2, gamma=0.99, gae_lambda=0.95, cost_limit=25.0, lambda_init=0.001,
@@ -178,7 +181,10 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 
 # Task (reward) fields each preset sets on top of task.TaskConfig's defaults.
-TASK_PRESETS: dict[str, dict[str, Any]] = {"paper": {}, "gpu": {}, "cpu": {}, "default": {}}
+TASK_PRESETS: dict[str, dict[str, Any]] = {
+    "default": dict(shaping="progress", progress_scale=10.0),
+    "paper": {}, "gpu": {}, "cpu": {},
+}
 
 
 def preset_task(name: str, **overrides):
@@ -313,6 +319,12 @@ def make_train(env, config: TrainConfig) -> Trainer:
     def value(params_key, params, obs):
         return getattr(nets, params_key).apply({"params": params[params_key]}, obs) * cfg.value_scale
 
+    def reset_env(key):
+        if not cfg.stagger_episodes:
+            return env.reset(key)
+        k_reset, k_clock = jax.random.split(key)
+        return env.stagger(env.reset(k_reset), k_clock)
+
     def init(rng) -> TrainState:
         rng, k_net, k_env = jax.random.split(rng, 3)
         params = nets_lib.init_params(nets, k_net, env.observation_size)
@@ -321,7 +333,7 @@ def make_train(env, config: TrainConfig) -> Trainer:
             params=params, opt_state=optimizer.init(params),
             normalizer=nets_lib.normalizer_init(env.observation_size),
             lagrange=lagrange.init(lam0),
-            env_state=env.reset(k_env) if fused else jnp.zeros(()), rng=rng,
+            env_state=reset_env(k_env) if fused else jnp.zeros(()), rng=rng,
             iteration=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32),
             cost_estimate=jnp.zeros(()), cost_sum=jnp.zeros(()), cost_count=jnp.zeros(()),
             lr_scale=jnp.ones(()))
