@@ -120,6 +120,14 @@ def summarize(result: dict) -> dict:
     }
     for k in COLLISION_KINDS:
         summary[k + "_rate"] = float((result[k] > 0).mean())
+    if "distance_trace" in result:
+        # How close each episode came, and its orientation error there (a grasp needs both).
+        dist = np.where(result["active_trace"], result["distance_trace"], np.inf)
+        nearest = np.argmin(dist, axis=0)
+        min_d = dist[nearest, np.arange(n)]
+        orient = result["orientation_trace"][nearest, np.arange(n)]
+        summary["min_distance_mean"] = float(np.mean(min_d))
+        summary["orientation_at_min_distance_mean"] = float(np.mean(orient))
     return summary
 
 

@@ -159,6 +159,8 @@ def periodic_evaluator(backend: str, policy, num_episodes: int, seed: int, env_c
         s = evaluation.summarize(run(params, normalizer))
         return {"eval_success_rate": s["success_rate"], "eval_collision_rate": s["collision_rate"],
                 "eval_mean_cost": s["mean_cost"], "eval_mean_return": s["mean_return"],
+                "eval_min_distance": s["min_distance_mean"],
+                "eval_orientation_at_min_distance": s["orientation_at_min_distance_mean"],
                 "eval_episodes": s["episodes"]}
 
     def evaluate(state):

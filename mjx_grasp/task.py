@@ -67,6 +67,10 @@ class TaskConfig:
     # minus where it began, and ending early by a collision earns nothing).
     shaping: str = "paper"
     progress_scale: float = 1.0
+    # A collision ends the episode; with this on it also pays the step's shaping terms once for
+    # each step left to the time limit, as if the arm had stood still there until then, so
+    # that ending an episode early by a collision never scores better than waiting.
+    early_end_penalty: bool = False
 
     def validate(self) -> None:
         if self.shaping not in SHAPINGS:
@@ -78,7 +82,7 @@ class TaskConfig:
 
 
 SHAPINGS = ("paper", "progress")
-REWARD_TERMS = ("position", "orientation", "danger")
+REWARD_TERMS = ("position", "orientation", "danger", "early_end")
 COST_TERMS = ("target", "others")
 EVENT_METRICS = ("success", "grasp_triggered", "grasp_failed", "collision_table",
                  "collision_obstacle", "collision_self", "collision_target", "target_knocked",
@@ -169,14 +173,15 @@ def shaping_potential(distance, rpy_deg, cfg: TaskConfig):
 
 
 def reward_terms(distance, rpy_deg, reached, collided, approaching, cfg: TaskConfig,
-                 prev_potential=None):
+                 prev_potential=None, steps_left=None):
     """Eq. 3-6 as named terms (REWARD_TERMS), and the step's shaping potential.
 
     R_position is eta on the step the grasp triggers (d < d_threshold in the grasp orientation)
     and the shaping term otherwise: -2 exp(4.3 d) itself ("paper"), or progress_scale times its
     change since prev_potential ("progress"); R_orientation likewise. Position and orientation
     terms are zero while the gripper closes (its actions are ignored then). R_danger is added
-    on any collision. Returns (terms, potential).
+    on any collision, and with early_end_penalty R_early_end: steps_left times the step's
+    shaping terms. Returns (terms, potential).
     """
     xp = _xp(distance, rpy_deg)
     potential = shaping_potential(distance, rpy_deg, cfg)
@@ -184,10 +189,15 @@ def reward_terms(distance, rpy_deg, reached, collided, approaching, cfg: TaskCon
     if cfg.shaping == "progress":
         shaped = cfg.progress_scale * (potential - prev_potential)
     position = xp.where(reached, cfg.eta, shaped[..., 0])
+    early_end = xp.zeros_like(distance)
+    if cfg.early_end_penalty:
+        early_end = xp.where(collided & approaching,
+                             steps_left * (shaped[..., 0] + shaped[..., 1]), 0.0)
     return {
         "position": xp.where(approaching, position, 0.0),
         "orientation": xp.where(approaching, shaped[..., 1], 0.0),
         "danger": xp.where(collided, cfg.r_danger, 0.0),
+        "early_end": early_end,
     }, potential
 
 
@@ -306,13 +316,13 @@ def post_physics_step(readout: dict, book: dict, cfg: TaskConfig, joint_range):
     ev = episode_events(distance, orient_err, approaching, book["grasp_timer"], r["hit_table"],
                         r["hit_obstacle"], r["hit_self"], r["hit_target"], knocked, r["holding"],
                         diverged, cfg)
+    step = book["step"] + 1
     r_terms, potential = reward_terms(distance, rpy, ev["reached"], ev["collided"], approaching,
-                                      cfg, book["potential"])
+                                      cfg, book["potential"], cfg.episode_length - step)
     c_terms = cost_terms(ev["target_violation"], ev["others"], cfg)
     reward = xp.where(diverged, 0.0, sum(r_terms[k] for k in REWARD_TERMS))
     cost = xp.where(diverged, 0.0, sum(c_terms[k] for k in COST_TERMS))
     terminated = ev["success"] | ev["grasp_failed"] | ev["collided"] | diverged
-    step = book["step"] + 1
     truncated = (step >= cfg.episode_length) & ~terminated
     done = terminated | truncated
     new_book = {**book, "step": step, "grasp_timer": ev["grasp_timer"], "potential": potential,

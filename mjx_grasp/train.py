@@ -182,7 +182,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 # Task (reward) fields each preset sets on top of task.TaskConfig's defaults.
 TASK_PRESETS: dict[str, dict[str, Any]] = {
-    "default": dict(shaping="progress", progress_scale=10.0),
+    "default": dict(early_end_penalty=True),
     "paper": {}, "gpu": {}, "cpu": {},
 }
 

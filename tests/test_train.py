@@ -287,4 +287,5 @@ def test_algorithm_weights():
     assert PPO.weights() == (1.0, 1.0)
     assert PPO_LAG.weights() == (0.5, 0.5)
     assert DWL.weights() == (0.2, 0.8)
-    assert DWL.batch_size == 4 and DWL.minibatch_size == 2 and DWL.num_iterations == 2
+    assert DWL.batch_size == 4 and DWL.sgd_batch == 2 and DWL.minibatches == 2
+    assert DWL.num_iterations == 2

@@ -1,0 +1,179 @@
+"""K seeds of one training configuration, one train.py process each, summarised per seed.
+
+    python experiments/seeds.py --name default_cpu --seeds 100-109
+    python experiments/seeds.py --name default_2048 --seeds 100-104 -- --num-envs 2048
+    python experiments/seeds.py --name paper_64 --seeds 0-2 -- --preset paper --num-envs 64 --total-steps 1000000
+
+Everything after `--` goes to experiments/train.py unchanged. Each seed trains into
+runs/seeds/<name>/s<seed> (finished seeds are reused with --skip-existing) and the table goes
+to docs/results/seeds_<name>.json and .md: per seed, final success and collision rate on 1,000
+held-out resets and on the 1,000-episode boundary set (exported NumPy policy, plain MuJoCo, for
+the native backend), time-to-95 % (evaluation.time_to_target), the training episodes' violation
+rate over the last 20 % of training, and the wall-clock of the whole command (compile and
+evaluation included).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from mjx_grasp import run_files  # noqa: E402
+
+
+def parse_seeds(text: str) -> list[int]:
+    if "-" in text:
+        first, last = (int(t) for t in text.split("-"))
+        return list(range(first, last + 1))
+    return [int(t) for t in text.split(",")]
+
+
+def run_seed(name: str, seed: int, train_args: list[str], runs: Path, skip_existing: bool) -> dict:
+    out = runs / name / f"s{seed}"
+    if skip_existing and (out / "summary.json").is_file():
+        print(f"[seeds] {name} seed {seed}: reusing {out}", flush=True)
+    else:
+        cmd = [sys.executable, str(ROOT / "experiments" / "train.py"), "--seed", str(seed),
+               "--out", str(out), "--no-progress", *train_args]
+        print(f"[seeds] {name} seed {seed}: {' '.join(cmd[1:])}", flush=True)
+        out.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        with open(out / "train.log", "w") as log:
+            done = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+        if done.returncode != 0:
+            raise SystemExit(f"[seeds] seed {seed} failed (exit {done.returncode}); see {out / 'train.log'}")
+        summary = json.loads((out / "summary.json").read_text())
+        summary["command_wall_s"] = time.perf_counter() - t0
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return seed_record(seed, out)
+
+
+def seed_record(seed: int, out: Path) -> dict:
+    s = json.loads((out / "summary.json").read_text())
+    b = s.get("boundary") or {}
+    t = s.get("time_to_target") or {}
+    v = s.get("training_violations") or {}
+    return {"seed": seed, "success": s["success_rate"], "collisions": s["collision_rate"],
+            "episodes": s["episodes"], "boundary_success": b.get("success_rate"),
+            "boundary_collisions": b.get("collision_rate"),
+            "time_to_95_env_steps": t.get("env_steps") if t.get("reached") else None,
+            "time_to_95_train_s": t.get("train_s") if t.get("reached") else None,
+            "time_to_95_reached": bool(t.get("reached")),
+            "training_violation_rate_last20": v.get("rate_last"),
+            "env_steps": s["env_steps"], "wall_clock_s": s.get("command_wall_s"),
+            "train_s": s["wall_clock_s"], "num_envs": s["num_envs"], "backend": s["backend"],
+            "git_commit": (s.get("provenance") or {}).get("git_commit")}
+
+
+def mean_ci(values: list[float]) -> tuple[float, float, float] | None:
+    """Mean, sample std and the half-width of a 95 % t interval."""
+    xs = [x for x in values if x is not None]
+    if not xs:
+        return None
+    n = len(xs)
+    m = sum(xs) / n
+    if n == 1:
+        return m, 0.0, float("nan")
+    sd = math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1))
+    from scipy import stats  # noqa: PLC0415
+
+    return m, sd, float(stats.t.ppf(0.975, n - 1) * sd / math.sqrt(n))
+
+
+def aggregate(records: list[dict], targets: dict) -> dict:
+    agg = {}
+    for key in ("success", "collisions", "boundary_success", "boundary_collisions",
+                "time_to_95_env_steps", "time_to_95_train_s", "training_violation_rate_last20",
+                "wall_clock_s"):
+        r = mean_ci([rec[key] for rec in records])
+        agg[key] = None if r is None else {"mean": r[0], "std": r[1], "ci95": r[2]}
+    agg["pooled_collisions"] = (sum(r["collisions"] * r["episodes"] for r in records)
+                                / sum(r["episodes"] for r in records))
+    agg["seeds_reaching_95"] = sum(r["time_to_95_reached"] for r in records)
+    ok = lambda r: (r["success"] >= targets["success"] and r["collisions"] <= targets["seed_collisions"]
+                    and (targets["wall_s"] is None or (r["wall_clock_s"] or 0) <= targets["wall_s"]))
+    agg["seeds_meeting_target"] = sum(ok(r) for r in records)
+    agg["all_seeds_meet_target"] = (agg["seeds_meeting_target"] == len(records)
+                                    and agg["pooled_collisions"] <= targets["pooled_collisions"])
+    return agg
+
+
+def markdown(name: str, records: list[dict], agg: dict, meta: dict) -> str:
+    pct = lambda x: "-" if x is None else f"{100 * x:.1f} %"
+    steps = lambda x: "not reached" if x is None else f"{x / 1e6:.2f} M"
+    secs = lambda x: "-" if x is None else f"{x:.0f} s"
+    lines = [f"# {name}", "", f"`{meta['command']}`", "",
+             f"Machine: {meta['host']}; commit {meta['git_commit']}. Targets: success >= "
+             f"{pct(meta['targets']['success'])}, collisions <= {pct(meta['targets']['seed_collisions'])} "
+             f"per seed and <= {pct(meta['targets']['pooled_collisions'])} pooled"
+             + (f", within {meta['targets']['wall_s']:.0f} s" if meta['targets']['wall_s'] else "") + ".", "",
+             "| seed | success | collisions | boundary success | boundary collisions | time to 95 % "
+             "(env steps) | time to 95 % (train s) | training violations, last 20 % | wall-clock |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in records:
+        lines.append(f"| {r['seed']} | {pct(r['success'])} | {pct(r['collisions'])} | "
+                     f"{pct(r['boundary_success'])} | {pct(r['boundary_collisions'])} | "
+                     f"{steps(r['time_to_95_env_steps'])} | {secs(r['time_to_95_train_s'])} | "
+                     f"{pct(r['training_violation_rate_last20'])} | {secs(r['wall_clock_s'])} |")
+
+    def cell(key, fmt):
+        a = agg[key]
+        return "-" if a is None else f"{fmt(a['mean'])} +- {fmt(a['ci95']) if a['ci95'] == a['ci95'] else '-'}"
+
+    lines.append(f"| mean +- 95 % CI | {cell('success', pct)} | {cell('collisions', pct)} | "
+                 f"{cell('boundary_success', pct)} | {cell('boundary_collisions', pct)} | "
+                 f"{cell('time_to_95_env_steps', steps)} | {cell('time_to_95_train_s', secs)} | "
+                 f"{cell('training_violation_rate_last20', pct)} | {cell('wall_clock_s', secs)} |")
+    lines += ["", f"Pooled collisions {pct(agg['pooled_collisions'])}; {agg['seeds_reaching_95']} of "
+              f"{len(records)} seeds reached 95 % success with <= 1 % collisions in a periodic "
+              f"evaluation (the others are censored at their budget); {agg['seeds_meeting_target']} of "
+              f"{len(records)} meet the per-seed target.", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> dict:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    train_args = []
+    if "--" in argv:
+        k = argv.index("--")
+        argv, train_args = argv[:k], argv[k + 1:]
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--name", required=True, help="names the run folder and the results files")
+    p.add_argument("--seeds", type=parse_seeds, default=parse_seeds("100-104"))
+    p.add_argument("--runs", type=Path, default=ROOT / "runs" / "seeds")
+    p.add_argument("--results", type=Path, default=ROOT / "docs" / "results")
+    p.add_argument("--skip-existing", action="store_true", help="reuse seeds that finished before")
+    p.add_argument("--target-success", type=float, default=0.95)
+    p.add_argument("--target-seed-collisions", type=float, default=0.02)
+    p.add_argument("--target-pooled-collisions", type=float, default=0.01)
+    p.add_argument("--target-wall-s", type=float, default=None, help="wall-clock bound per seed")
+    args = p.parse_args(argv)
+    if not args.name.replace("_", "").replace("-", "").isalnum():
+        p.error(f"--name takes letters, digits, '_' and '-', got {args.name!r}")
+    records = [run_seed(args.name, s, train_args, args.runs, args.skip_existing) for s in args.seeds]
+    targets = {"success": args.target_success, "seed_collisions": args.target_seed_collisions,
+               "pooled_collisions": args.target_pooled_collisions, "wall_s": args.target_wall_s}
+    agg = aggregate(records, targets)
+    prov = run_files.provenance()
+    meta = {"command": "python experiments/seeds.py " + " ".join(sys.argv[1:] if argv is None else argv)
+            + (" -- " + " ".join(train_args) if train_args else ""),
+            "train_args": train_args, "host": prov["host"], "git_commit": prov["git_commit"],
+            "targets": targets}
+    report = {"name": args.name, **meta, "provenance": prov, "seeds": records, "aggregate": agg}
+    args.results.mkdir(parents=True, exist_ok=True)
+    (args.results / f"seeds_{args.name}.json").write_text(json.dumps(report, indent=2) + "\n")
+    (args.results / f"seeds_{args.name}.md").write_text(markdown(args.name, records, agg, meta))
+    print(markdown(args.name, records, agg, meta))
+    return report
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,112 @@
+"""What the default learner keeps invariant across batch sizes, and the statistics around it
+(no MJX, no env: quick)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mjx_grasp import evaluation, task as cmdp
+from mjx_grasp.run_files import _finite_or_none, progress_line
+from mjx_grasp.train import TrainConfig, episode_stats, lambda_steps, preset
+
+
+@pytest.mark.parametrize("small,large", [(64, 2048), (64, 16384)])
+def test_default_schedule_is_set_in_samples(small, large):
+    a, b = preset("default", num_envs=small), preset("default", num_envs=large)
+    assert a.sgd_steps_per_env_step == pytest.approx(b.sgd_steps_per_env_step)
+    assert a.sgd_batch == b.sgd_batch
+    assert a.update_epochs == b.update_epochs and a.num_steps == b.num_steps
+    # The multiplier: the same number of steps per env step, whatever the batch.
+    for cfg in (a, b):
+        steps = sum(int(lambda_steps(i * cfg.batch_size, cfg.batch_size, cfg.lambda_update_every))
+                    for i in range(cfg.num_iterations))
+        assert steps == cfg.num_iterations * cfg.batch_size // cfg.lambda_update_every
+    assert a.cost_window == b.cost_window > 0
+
+
+def test_lambda_steps_count_multiples_crossed():
+    assert lambda_steps(0, 1024, 20_000) == 0
+    assert lambda_steps(19_456, 1024, 20_000) == 1
+    assert lambda_steps(0, 65_536, 20_000) == 3
+    assert lambda_steps(65_536, 65_536, 20_000) == 3  # 65,536 -> 131,072 crosses 80k, 100k, 120k
+
+
+def test_paper_preset_is_table_1():
+    cfg = preset("paper", num_envs=64)
+    assert cfg.batch_size == 64 * 312 and abs(cfg.batch_size - 20_000) < 64
+    assert cfg.update_epochs == 40 and abs(cfg.sgd_batch - 64) <= 1
+    assert (cfg.learning_rate, cfg.gamma, cfg.gae_lambda, cfg.clip, cfg.entropy_coef) == (
+        3e-4, 0.99, 0.95, 0.2, 0.0)
+    assert (cfg.cost_limit, cfg.lambda_init, cfg.lambda_lr) == (25.0, 0.001, 0.035)
+    assert cfg.hidden == (64, 64)
+    from mjx_grasp.train import preset_task
+
+    assert preset_task("paper") == cmdp.TaskConfig()  # the literal reward
+    assert preset_task("default").early_end_penalty
+
+
+def test_minibatch_size_drops_the_remainder_instead_of_refusing():
+    cfg = TrainConfig(num_envs=100, num_steps=16, minibatch_size=512)
+    cfg.validate()
+    assert cfg.minibatches == 3 and cfg.sgd_batch == 512
+    tiny = TrainConfig(num_envs=4, num_steps=16, minibatch_size=512)
+    assert tiny.minibatches == 1 and tiny.sgd_batch == 64
+
+
+@pytest.mark.parametrize("field,value", [("minibatch_size", -1), ("cost_window", -5),
+                                         ("lr_schedule", "cosine"), ("m0", 1.5), ("mf", -2.0),
+                                         ("learning_rate", -1.0), ("lambda_lr", -0.1),
+                                         ("cost_advantage", "scale")])
+def test_bad_learner_fields_are_refused_by_name(field, value):
+    with pytest.raises(ValueError, match=field):
+        TrainConfig(**{field: value}).validate()
+
+
+def test_episode_statistics_are_nan_without_finished_episodes():
+    zeros = {k: np.zeros((4, 3), np.float32) for k in (
+        "success", "grasp_failed", "collision_table", "collision_obstacle", "collision_self",
+        "collision_target", "target_knocked", "constraint_violation", "diverged",
+        "episode_done", "episode_return", "episode_cost", "episode_length")}
+    stats = {k: float(v) for k, v in episode_stats(zeros).items()}
+    assert stats["episodes"] == 0
+    for k in ("episode_return", "episode_cost", "success_rate", "constraint_violation_rate"):
+        assert np.isnan(stats[k]), k
+    row = _finite_or_none({**stats, "env_steps": 64.0})
+    assert row["episode_return"] is None and json.loads(json.dumps(row))["episodes"] == 0
+    line = progress_line({**stats, "env_steps": 64, "steps_per_s": 10.0}, "")
+    assert "R        -" in line and "0.0" not in line.split("|")[2]
+
+
+def test_staggered_clock_spreads_over_the_episode():
+    u = np.linspace(0.0, 0.999, 1000)
+    steps = cmdp.staggered_clock(u, cmdp.TaskConfig())
+    assert steps.dtype == np.int32 and steps.min() == 0 and steps.max() == 99
+    assert len(np.unique(steps)) == 100
+
+
+def test_time_to_target_first_evaluation_meeting_both_bars():
+    rows = [{"env_steps": 1e5, "wall_s": 10.0},
+            {"env_steps": 2e5, "wall_s": 20.0, "eval_success_rate": 0.97, "eval_collision_rate": 0.02,
+             "eval_total_s": 1.0},
+            {"env_steps": 3e5, "wall_s": 30.0, "eval_success_rate": 0.96, "eval_collision_rate": 0.01,
+             "eval_total_s": 2.0},
+            {"env_steps": 4e5, "wall_s": 40.0, "eval_success_rate": 0.99, "eval_collision_rate": 0.0,
+             "eval_total_s": 3.0}]
+    t = evaluation.time_to_target(rows)
+    assert t["reached"] and t["env_steps"] == 300_000 and t["wall_s"] == 30.0 and t["train_s"] == 28.0
+    censored = evaluation.time_to_target(rows[:2])
+    assert not censored["reached"] and censored["env_steps"] == 200_000
+
+
+def test_boundary_uniforms_cover_every_corner():
+    u = evaluation.boundary_uniforms(5, seed=1)
+    assert u.shape == (40, cmdp.N_RESET_UNIFORMS)
+    assert set(map(tuple, u[:, 6:9])) == {(x, y, a) for x in (0.0, 1.0) for y in (0.0, 1.0)
+                                          for a in (0.0, 1.0)}
+    assert set(np.unique(u[:, :6])) == {0.0, 1.0}
+    arm_q, obstacle_xy, _ = cmdp.reset_from_uniforms(u, np.zeros(6), 0.02, 0.05, cmdp.ResetConfig())
+    np.testing.assert_allclose(np.abs(arm_q), 0.15)
+    assert set(np.round(obstacle_xy[:, 0], 6)) == {0.48, 0.62}
