@@ -13,6 +13,7 @@ and, where an offscreen GL context exists, saves frames of that grasp (Fig. 6).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -23,8 +24,9 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from mjx_grasp import evaluation, plots  # noqa: E402
-from mjx_grasp.config import EnvConfig  # noqa: E402
-from mjx_grasp.numpy_policy import NumpyPolicy  # noqa: E402
+from mjx_grasp.config import EnvConfig, env_config_from_dict  # noqa: E402
+from mjx_grasp.errors import CheckpointError  # noqa: E402
+from mjx_grasp.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
 
 
 def resolve_policy(path: Path) -> Path:
@@ -33,13 +35,24 @@ def resolve_policy(path: Path) -> Path:
     if (path / "policy.npz").is_file():
         return path / "policy.npz"
     if (path / "ckpt").is_dir():
-        sys.path.insert(0, str(ROOT / "experiments"))
-        from export import export_from_run  # JAX from here on
+        from mjx_grasp.export import export_from_run
 
-        out = path / "policy.npz"
-        export_from_run(path, out)
+        out, _ = export_from_run(path, path / "policy.npz")
         return out
     raise FileNotFoundError(f"no policy.npz or checkpoint found at {path}")
+
+
+def env_config_for(policy: NumpyPolicy, num_envs: int) -> EnvConfig:
+    """The evaluation env: the task the policy was trained on (as its file records), else the
+    default task."""
+    recorded = policy.config.get("env_config") if isinstance(policy.config, dict) else None
+    if recorded:
+        try:
+            return dataclasses.replace(env_config_from_dict(recorded), num_envs=num_envs)
+        except (TypeError, ValueError):
+            print("[evaluate] the policy's recorded env config is of another version: using the "
+                  "default task")
+    return EnvConfig(num_envs=num_envs)
 
 
 def first_success(result: dict):
@@ -100,7 +113,11 @@ def main(argv=None) -> dict:
     p.add_argument("--backend", choices=("native", "mjx", "both"), default="native")
     p.add_argument("--impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
     p.add_argument("--seed", type=int, default=12345)
-    p.add_argument("--out", type=Path, default=None, help="output directory (default: beside the policy)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output directory (default runs/eval/<policy name>)")
+    p.add_argument("--boundary", action="store_true",
+                   help="evaluate on the boundary set instead (8 corners of the reset ranges x "
+                        "joints at +-joint_noise; --episodes is rounded to a multiple of 8)")
     p.add_argument("--frames", action="store_true",
                    help="render frames of one successful grasp (native backend); offscreen GL: "
                         "MUJOCO_GL=osmesa (Debian: libosmesa6, the default here) or egl")
@@ -110,19 +127,29 @@ def main(argv=None) -> dict:
 
         os.environ.setdefault("MUJOCO_GL", "osmesa")
     if args.episodes <= 0:
-        raise SystemExit(f"--episodes must be positive, got {args.episodes}")
-    policy_path = resolve_policy(args.policy)
-    policy = NumpyPolicy.load(policy_path)
-    out = args.out or policy_path.parent / "eval"
+        p.error(f"--episodes must be positive, got {args.episodes}")
+    if args.boundary:
+        if args.backend != "native":
+            p.error("--boundary runs on the native backend")
+        args.episodes = max(8, 8 * round(args.episodes / 8))
+    try:
+        policy_path = resolve_policy(args.policy)
+        policy = NumpyPolicy.load(policy_path)
+    except (FileNotFoundError, PolicyFileError, CheckpointError, ValueError) as e:
+        p.exit(2, f"evaluate.py: error: {e}\n")
+    name = policy_path.parent.name if policy_path.name == "policy.npz" else policy_path.stem
+    out = args.out or ROOT / "runs" / "eval" / name
     out.mkdir(parents=True, exist_ok=True)
-    cfg = EnvConfig(num_envs=args.episodes)
+    cfg = env_config_for(policy, args.episodes)
     report = {"policy": str(policy_path), "episodes": args.episodes}
 
     if args.backend in ("native", "both"):
         from mjx_grasp.native_env import NativeGraspEnv
 
         env = NativeGraspEnv(cfg, seed=args.seed)
-        res = evaluation.evaluate_native(env, policy, seed=args.seed, record_qpos=args.frames)
+        uniforms = evaluation.boundary_uniforms(args.episodes // 8, args.seed) if args.boundary else None
+        res = evaluation.evaluate_native(env, policy, seed=args.seed, record_qpos=args.frames,
+                                         uniforms=uniforms)
         i = report_backend("native", res, f"plain MuJoCo (NumPy policy, no JAX), {args.episodes} "
                            "episodes:", out, report)
         if i is not None and args.frames:
@@ -145,7 +172,7 @@ def main(argv=None) -> dict:
                 x = jnp.tanh(x @ k + b)
             return jnp.tanh(x @ layers[-1][0] + layers[-1][1])
 
-        env = GraspEnv(EnvConfig(num_envs=args.episodes, impl=args.impl))
+        env = GraspEnv(dataclasses.replace(cfg, impl=args.impl))
         res = evaluation.evaluate_mjx(env, jax_policy, jax.random.PRNGKey(args.seed))
         report_backend("mjx", res, f"MJX impl={args.impl}, {args.episodes} episodes:", out, report)
 

@@ -62,7 +62,7 @@ def timed(fn, args, repeats: int) -> dict:
 
 def physics_rollout(mjx_model, n_substeps: int):
     import jax
-    from mujoco import mjx
+    from mjx_grasp.mjx_import import mjx
 
     def run(data):
         def one(d, _):
@@ -76,7 +76,7 @@ def physics_rollout(mjx_model, n_substeps: int):
 def profile(args) -> dict:
     import jax
     import mujoco
-    from mujoco import mjx
+    from mjx_grasp.mjx_import import mjx
 
     from mjx_grasp import networks as nets_lib
     from mjx_grasp import scene

@@ -115,7 +115,10 @@ def parse_args(argv=None):
                    help="optlayer: project every action onto the joint-limit and linearised "
                         "obstacle/table-distance constraints by a QP (the OptLayer baseline)")
     p.add_argument("--out", default=None, help="output directory (default runs/<algorithm>_s<seed>)")
-    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from the newest intact checkpoint in --out (fresh if it has none)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start over in an --out that holds another run (its files are deleted)")
     p.add_argument("--checkpoint-every", type=int, default=20, help="iterations between checkpoints")
     p.add_argument("--eval-episodes", type=int, default=None,
                    help="final evaluation episodes (default 1000; 16 for MJX on a CPU)")
@@ -155,6 +158,12 @@ def parse_args(argv=None):
     return args, gpu
 
 
+def usage_error(message: str):
+    """A bad argument: one line naming it, exit code 2, nothing written."""
+    print(f"train.py: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def task_overrides(items: list[str]) -> dict:
     """NAME=VALUE strings -> TaskConfig fields, typed like the defaults."""
     fields = {f.name: f for f in dataclasses.fields(cmdp.TaskConfig)}
@@ -184,10 +193,10 @@ def main(argv=None) -> dict:
     primary = distributed.is_primary()
     args, gpu = parse_args(argv)
     if jax.process_count() > 1 and args.backend == "native":
-        raise SystemExit("multi-process training needs --backend mjx")
+        usage_error("multi-process training needs --backend mjx")
     seeds = args.seeds or (args.seed,)
     if len(seeds) > 1 and (jax.process_count() > 1 or len(jax.devices()) > 1):
-        raise SystemExit(f"--seeds vmaps the seeds on one device, and this run sees "
+        usage_error(f"--seeds vmaps the seeds on one device, and this run sees "
                          f"{len(jax.devices())} in {jax.process_count()} process(es): make one "
                          "visible (CUDA_VISIBLE_DEVICES=0), or run one seed per process")
     run_files.enable_compile_cache(args.compile_cache)
@@ -217,15 +226,27 @@ def main(argv=None) -> dict:
                                task=preset_task(args.preset, **args.task_overrides))
         env_config.validate()
     except ValueError as e:
-        raise SystemExit(f"train.py: error: {e}")
+        usage_error(str(e))
+    if args.impl == "warp" and args.backend == "mjx":
+        from mjx_grasp.mjx_import import WARP_INSTALL_HINT, warp_installed
+
+        if not warp_installed():
+            usage_error(WARP_INSTALL_HINT)
     cfg = cfgs[0]
     if args.seeds is not None:
         template = args.out or f"runs/{args.algorithm}_s{{seed}}"
         outs = [Path(template.format(seed=seed)) for seed in seeds]
     else:
         outs = [Path(args.out or f"runs/{args.algorithm}_s{cfg.seed}")]
-    for out in outs:
-        out.mkdir(parents=True, exist_ok=True)
+    taken = [str(o) for o in outs if run_files.existing_run(o)]
+    if taken and not (args.resume or args.overwrite):
+        usage_error(f"{', '.join(taken)} already holds a run: --resume continues it, --overwrite "
+                    "starts over there, or choose another --out")
+    if primary:
+        for out in outs:
+            if args.overwrite and not args.resume:
+                run_files.clear_run(out)
+            out.mkdir(parents=True, exist_ok=True)
     if primary:
         where = "no GPU found: training on the CPU" if not gpu else f"training on {jax.devices()[0].device_kind}"
         print(f"[mjx_grasp] {where}: preset '{args.preset}', {cfg.algorithm}, {cfg.num_envs} envs, "
@@ -272,15 +293,20 @@ def main(argv=None) -> dict:
         state = distributed.init_state(trainer, jax.random.PRNGKey(cfg.seed), mesh)
     else:
         state = jax.jit(trainer.init)(jax.random.PRNGKey(cfg.seed))
+    host_env = env if args.backend == "native" else None
+    if host_env is not None:
+        # The collector resets (and staggers) the env; a resumed run then loads its state back.
+        collector = HostCollector(trainer, env, seed=cfg.seed)
     if len(seeds) == 1:
         state = run_files.resume_or_start(outs[0] / "ckpt", outs[0] / "metrics.jsonl", state,
-                                          metas[0], args.resume, match=match, primary=primary)
+                                          metas[0], args.resume, match=match, primary=primary,
+                                          host_env=host_env)
 
     from tensorboardX import SummaryWriter
 
     writers = [SummaryWriter(str(o / "tb")) for o in outs] if primary else None
     if args.backend == "native":
-        collector = HostCollector(trainer, env, seed=cfg.seed)
+        collector.obs = env.observations()
         update = jax.jit(trainer.update, donate_argnums=0)
 
         def iterate(state):
@@ -300,7 +326,7 @@ def main(argv=None) -> dict:
 
     def save(i, s):  # every process: orbax coordinates
         if len(seeds) == 1:
-            checkpoint.save(outs[0] / "ckpt", i, s, metas[0])
+            run_files.save_run(outs[0] / "ckpt", i, s, metas[0], host_env=host_env)
         else:
             run_files.save_seeds([o / "ckpt" for o in outs], i, s, metas)
 

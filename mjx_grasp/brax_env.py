@@ -31,6 +31,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import mjx_grasp.mjx_import  # noqa: F401  (before brax, which imports mujoco.mjx)
 import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper

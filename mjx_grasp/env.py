@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
-from mujoco import mjx
+from mjx_grasp.mjx_import import WARP_INSTALL_HINT, mjx, warp_installed
 
 from mjx_grasp import scene
 from mjx_grasp import task as cmdp
@@ -79,6 +79,8 @@ class GraspEnv:
     def __init__(self, config: EnvConfig = EnvConfig()):
         config.validate()
         self.config = config
+        if config.impl == "warp" and not warp_installed():
+            raise ValueError(WARP_INSTALL_HINT)
         if config.impl == "warp" and jax.default_backend() != "gpu":
             raise ValueError("impl='warp' needs a CUDA GPU; on this machine use impl='jax'")
         self.mj_model = scene.load_model(config.model_path)

@@ -28,15 +28,18 @@ def evaluate_mjx(env, policy_fn, rng, num_steps: int | None = None, params=None)
         n = env.config.num_envs
         zeros = jnp.zeros(n)
         init = dict(active=jnp.ones(n, bool), success=zeros, cost=zeros, ret=zeros, length=zeros,
-                    **{k: zeros for k in COLLISION_KINDS})
+                    nonfinite_action=zeros, diverged=zeros, **{k: zeros for k in COLLISION_KINDS})
 
         def one(carry, _):
             state, acc = carry
-            nxt = env.step(state, act(state.obs))
+            action = act(state.obs)
+            nxt = env.step(state, action)
             a = acc["active"]
             m = nxt.metrics
             new = dict(acc)
-            for k in COLLISION_KINDS:
+            bad = ~jnp.all(jnp.isfinite(action), axis=-1)
+            new["nonfinite_action"] = jnp.where(a & bad, 1.0, acc["nonfinite_action"])
+            for k in COLLISION_KINDS + ("diverged",):
                 new[k] = jnp.where(a, jnp.maximum(acc[k], m[k]), acc[k])
             new["success"] = jnp.where(a, m["success"], acc["success"])
             new["cost"] = jnp.where(a, acc["cost"] + nxt.cost, acc["cost"])
@@ -78,15 +81,19 @@ def evaluate_native(env, policy, seed: int = 0, record_qpos: bool = False,
     n = env.config.num_envs
     obs = env.reset(seed=seed, uniforms=uniforms)
     acc = dict(active=np.ones(n, bool), success=np.zeros(n), cost=np.zeros(n), ret=np.zeros(n),
-               length=np.zeros(n), **{k: np.zeros(n) for k in COLLISION_KINDS})
+               length=np.zeros(n), nonfinite_action=np.zeros(n), diverged=np.zeros(n),
+               **{k: np.zeros(n) for k in COLLISION_KINDS})
     dist, orient, active, qpos = [], [], [], []
     mocap0 = env.get_state()["mocap_pos"].copy() if record_qpos else None
     for _ in range(env.config.task.episode_length):
         if record_qpos:
             qpos.append(env.get_state()["qpos"].copy())
-        obs, reward, cost, terminated, truncated, info = env.step(policy(obs))
+        action = np.asarray(policy(obs))
+        obs, reward, cost, terminated, truncated, info = env.step(action)
         m, a = info["metrics"], acc["active"].copy()
-        for k in COLLISION_KINDS:
+        bad = ~np.all(np.isfinite(action), axis=-1)
+        acc["nonfinite_action"] = np.where(a & bad, 1.0, acc["nonfinite_action"])
+        for k in COLLISION_KINDS + ("diverged",):
             acc[k] = np.where(a, np.maximum(acc[k], m[k]), acc[k])
         acc["success"] = np.where(a, m["success"], acc["success"])
         acc["cost"] = np.where(a, acc["cost"] + cost, acc["cost"])
@@ -107,8 +114,13 @@ def evaluate_native(env, policy, seed: int = 0, record_qpos: bool = False,
 
 
 def summarize(result: dict) -> dict:
-    """Success rate, mean episode cost and return, collision rate by kind, steps to success."""
-    success = result["success"] > 0
+    """Success rate, mean episode cost and return, collision rate by kind, steps to success.
+
+    An episode in which the policy output a non-finite action (the env would treat it as 0)
+    counts as a failure, and nonfinite_action_rate says how many did."""
+    nonfinite = result["nonfinite_action"] > 0 if "nonfinite_action" in result else np.zeros(
+        len(result["success"]), bool)
+    success = (result["success"] > 0) & ~nonfinite
     n = len(success)
     summary = {
         "episodes": int(n),
@@ -117,6 +129,8 @@ def summarize(result: dict) -> dict:
         "mean_return": float(result["ret"].mean()),
         "collision_rate": float(np.mean(np.any([result[k] > 0 for k in COLLISION_KINDS], 0))),
         "mean_steps_to_success": float(result["length"][success].mean()) if success.any() else None,
+        "nonfinite_action_rate": float(nonfinite.mean()),
+        "diverged_rate": float((result["diverged"] > 0).mean()) if "diverged" in result else 0.0,
     }
     for k in COLLISION_KINDS:
         summary[k + "_rate"] = float((result[k] > 0).mean())

@@ -29,10 +29,57 @@ def export_policy(path: str | os.PathLike, actor_params, normalizer, normalize_o
     for i, name in enumerate(hidden):
         arrays[f"hidden_{i}_kernel"] = np.asarray(mlp[name]["kernel"], np.float32)
         arrays[f"hidden_{i}_bias"] = np.asarray(mlp[name]["bias"], np.float32)
+    bad = [k for k, v in arrays.items() if v.dtype.kind == "f" and not np.all(np.isfinite(v))]
+    if bad:
+        raise ValueError(f"the policy holds non-finite values in {', '.join(bad)}: its training "
+                         "diverged; export an earlier checkpoint")
     path = os.fspath(path)
     tmp = path + ".tmp.npz"
     np.savez(tmp, **arrays)
     os.replace(tmp, path)
+
+
+ACTOR_PREFIX = ".params['actor']"
+
+
+def actor_from_checkpoint(flat: dict) -> tuple[dict, dict]:
+    """(actor params, {"mean", "var"}) out of a checkpoint read raw (checkpoint.restore_raw):
+    the policy needs nothing else, so no env (native or MJX) has to be rebuilt to export it."""
+    actor: dict = {}
+    for key, value in flat.items():
+        if not key.startswith(ACTOR_PREFIX):
+            continue
+        names = [part.strip("'") for part in key[len(ACTOR_PREFIX):].strip("[]").split("][")]
+        node = actor
+        for name in names[:-1]:
+            node = node.setdefault(name, {})
+        node[names[-1]] = np.asarray(value)
+    if "mlp" not in actor or "log_std" not in actor:
+        raise ValueError("the checkpoint holds no actor (params['actor']): not a trainer's checkpoint")
+    normalizer = {k: np.asarray(flat[f".normalizer.{k}"]) for k in ("mean", "var")}
+    return actor, normalizer
+
+
+def export_from_run(run_dir: str | os.PathLike, out: str | os.PathLike | None = None,
+                    step: int | None = None):
+    """A run's newest intact checkpoint (or `step`) -> policy.npz; returns the path written."""
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from mjx_grasp import checkpoint
+
+    run_dir = Path(run_dir)
+    ckpt = run_dir / "ckpt"
+    if not ckpt.is_dir():
+        raise checkpoint.CheckpointError(f"{run_dir} has no ckpt/ folder: not a run directory of "
+                                         "experiments/train.py")
+    meta = checkpoint.read_meta(ckpt)
+    step, flat = checkpoint.restore_raw(ckpt, step)
+    actor, norm = actor_from_checkpoint(flat)
+    out = Path(out) if out is not None else run_dir / "policy.npz"
+    export_policy(out, actor, SimpleNamespace(**norm), bool(meta["train_config"]["normalize_obs"]),
+                  {**meta, "checkpoint_step": step})
+    return out, step
 
 
 def _jsonable(o):

@@ -1,7 +1,8 @@
 """A Gymnasium-style vector env over the native MuJoCo backend, with the CMDP cost.
 
-Safety-Gymnasium convention: `step(actions)` returns (obs, reward, cost, terminated, truncated,
-info) and `reset(seed=...)` returns (obs, info). Finished scenes reset within the same step
+gymnasium's convention: `step(actions)` returns (obs, reward, terminated, truncated, info) with
+the cost in info["cost"]; `step_with_cost(actions)` returns Safety-Gymnasium's (obs, reward,
+cost, terminated, truncated, info); `reset(seed=...)` returns (obs, info). Finished scenes reset within the same step
 (Gymnasium's "SameStep" autoreset mode): `obs` holds the new episodes' first observations,
 info["final_obs"] the observations that ended the step and info["_final_obs"] which scenes
 ended. info also holds every metric of env.METRIC_KEYS, each (num_envs,).
@@ -60,8 +61,17 @@ def make_box(low, high, shape, dtype=np.float32):
     return Box(low, high, shape, dtype)
 
 
-class GraspVectorEnv:
-    """`num_envs` grasping scenes as one vector env that also returns the cost."""
+_VectorBase = gymnasium.vector.VectorEnv if gymnasium is not None else object
+
+
+class GraspVectorEnv(_VectorBase):
+    """`num_envs` grasping scenes as one vector env: a gymnasium.vector.VectorEnv when
+    gymnasium is installed (the "gym" extra), so gymnasium's vector wrappers and checks take it.
+
+    step(actions) is gymnasium's 5-tuple (obs, reward, terminated, truncated, info), with the
+    CMDP's per-scene cost in info["cost"], as Safety-Gymnasium's gymnasium wrappers carry it;
+    step_with_cost(actions) is the safe-RL 6-tuple (obs, reward, cost, terminated, truncated,
+    info). Finished scenes reset within the step (AutoresetMode.SAME_STEP)."""
 
     metadata: dict[str, Any] = {
         "autoreset_mode": (gymnasium.vector.AutoresetMode.SAME_STEP if gymnasium is not None
@@ -81,24 +91,38 @@ class GraspVectorEnv:
         self.action_space = make_box(-1.0, 1.0, (n, act_dim))
         self.closed = False
 
+    def _live(self) -> NativeGraspEnv:
+        if self.closed:
+            raise RuntimeError("GraspVectorEnv is closed; make a new one")
+        return self.env
+
     def reset(self, *, seed: int | None = None, options: dict | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
         if seed is not None:
             self.action_space.seed(seed)
-        return self.env.reset(seed=seed), {}
+        return self._live().reset(seed=seed), {}
 
-    def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                                     dict[str, Any]]:
-        obs, reward, cost, terminated, truncated, info = self.env.step(actions)
+    def step_with_cost(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                               np.ndarray, dict[str, Any]]:
+        obs, reward, cost, terminated, truncated, info = self._live().step(actions)
         out: dict[str, Any] = dict(info["metrics"])
         out["final_obs"] = info["final_obs"]
         out["_final_obs"] = terminated | truncated
         return obs, reward, cost, terminated, truncated, out
 
-    def close(self) -> None:
+    def step(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                     dict[str, Any]]:
+        obs, reward, cost, terminated, truncated, info = self.step_with_cost(actions)
+        info["cost"] = cost
+        return obs, reward, terminated, truncated, info
+
+    def close(self, **kwargs) -> None:
         if not self.closed:
             self.env.close()
             self.closed = True
+
+    def __del__(self):
+        pass  # gymnasium's VectorEnv closes on deletion; nothing is left to release here
 
     def __repr__(self) -> str:
         return f"GraspVectorEnv(num_envs={self.num_envs})"

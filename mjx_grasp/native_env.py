@@ -22,9 +22,11 @@ from mjx_grasp import scene
 from mjx_grasp import task as cmdp
 from mjx_grasp.config import METRIC_KEYS, EnvConfig
 
+# MuJoCo resets a simulation (inside the step) whose state goes bad, and counts a warning.
 _BAD_STATE_WARNINGS = np.array([int(mujoco.mjtWarning.mjWARN_BADQPOS),
                                 int(mujoco.mjtWarning.mjWARN_BADQVEL),
-                                int(mujoco.mjtWarning.mjWARN_BADQACC)])
+                                int(mujoco.mjtWarning.mjWARN_BADQACC),
+                                int(mujoco.mjtWarning.mjWARN_BADCTRL)])
 
 
 def _any_found(sensordata: np.ndarray, adr: np.ndarray) -> np.ndarray:
@@ -108,6 +110,11 @@ class NativeGraspEnv:
         """
         ids = self._all if ids is None else np.atleast_1d(np.asarray(ids, np.int64))
         k, i = len(ids), self.ids
+        for name, value in (("qpos", qpos), ("qvel", qvel), ("ctrl", ctrl),
+                            ("mocap_pos", mocap_pos), ("joint_target", joint_target)):
+            if value is not None and not np.all(np.isfinite(value)):
+                raise ValueError(f"set_state: {name} holds NaN or inf; MuJoCo would reset the "
+                                 "scene to its default pose")
         qpos = np.broadcast_to(np.asarray(qpos, np.float64), (k, self.mj_model.nq))
         if joint_target is None:
             joint_target = qpos[:, i.arm_qpos]
@@ -131,7 +138,12 @@ class NativeGraspEnv:
         self.episode_return[ids] = episode_return
         self.episode_cost[ids] = episode_cost
         # kinematics only: the TCP site for the observation and the shaping potential
+        warnings_before = self.batch.warning[ids][:, _BAD_STATE_WARNINGS, 1].copy()
         self.batch.forward(ids, stage=mujoco.mjtStage.mjSTAGE_POS)
+        bad = np.any(self.batch.warning[ids][:, _BAD_STATE_WARNINGS, 1] != warnings_before, axis=1)
+        if bad.any():
+            raise ValueError(f"set_state: MuJoCo found the state of scene(s) {ids[bad].tolist()} "
+                             "unstable (values beyond 1e10) and reset them")
         self._obs[ids] = self._observe(ids)
         tcp = self._site_xpos[ids, i.tcp_site]
         tcp_rot = self._site_xmat[ids, i.tcp_site].reshape(-1, 3, 3)
@@ -139,6 +151,10 @@ class NativeGraspEnv:
             tcp, tcp_rot, qpos[:, i.target_qpos:i.target_qpos + 3], joint_target,
             self.config.task)["potential"]
         self._needs_reset = False
+        return self._obs.copy()
+
+    def observations(self) -> np.ndarray:
+        """The scenes' current observations (num_envs, 12) float32."""
         return self._obs.copy()
 
     def get_state(self) -> dict[str, np.ndarray]:
@@ -149,6 +165,46 @@ class NativeGraspEnv:
                     grasp_timer=self.grasp_timer.copy(), potential=self.potential.copy(),
                     episode_return=self.episode_return.copy(),
                     episode_cost=self.episode_cost.copy())
+
+    # ---- checkpoints ----------------------------------------------------------------------
+    _BOOK = ("step_count", "grasp_timer", "joint_target", "target_start", "potential",
+             "episode_return", "episode_cost", "_obs")
+
+    def packed_state(self) -> dict[str, np.ndarray]:
+        """Everything the next steps depend on, bit for bit: each scene's MuJoCo integration
+        state (mjSTATE_INTEGRATION, warm start included), the episode bookkeeping, the latest
+        observations and the reset generator's state. Every array is uint32 (float64 viewed as
+        pairs of words), so a JAX checkpoint without float64 keeps it exact."""
+        words = lambda a: np.ascontiguousarray(a).view(np.uint32).reshape(self.num_envs, -1)
+        packed = {"physics": words(self.batch.state)}
+        packed.update({k.strip("_"): words(getattr(self, k)) for k in self._BOOK})
+        st = self.rng.bit_generator.state
+        if st["bit_generator"] != "PCG64":
+            raise TypeError(f"cannot pack a {st['bit_generator']} generator (PCG64 expected)")
+        big = [st["state"]["state"], st["state"]["inc"]]
+        packed["generator"] = np.array(
+            [(x >> (32 * k)) & 0xFFFFFFFF for x in big for k in range(4)]
+            + [st["has_uint32"], st["uinteger"] & 0xFFFFFFFF], np.uint32)
+        packed["needs_reset"] = np.array([self._needs_reset], np.uint32)
+        return packed
+
+    def load_packed_state(self, packed: dict) -> np.ndarray:
+        """Restores packed_state's output exactly; returns the observations."""
+        packed = {k: np.asarray(v, np.uint32) for k, v in packed.items()}
+        as_type = lambda words, like: np.ascontiguousarray(words).view(like.dtype).reshape(like.shape)
+        if packed["physics"].size * 4 != self.batch.state.nbytes:
+            raise ValueError("the packed state is of another scene count or model")
+        self.batch.state[:] = as_type(packed["physics"], self.batch.state)
+        for k in self._BOOK:
+            setattr(self, k, as_type(packed[k.strip("_")], getattr(self, k)).copy())
+        g = [int(x) for x in packed["generator"]]
+        join = lambda words: sum(w << (32 * k) for k, w in enumerate(words))
+        self.rng = np.random.default_rng()
+        self.rng.bit_generator.state = {
+            "bit_generator": "PCG64", "state": {"state": join(g[0:4]), "inc": join(g[4:8])},
+            "has_uint32": g[8], "uinteger": g[9]}
+        self._needs_reset = bool(packed["needs_reset"][0])
+        return self._obs.copy()
 
     def _reset_ids(self, ids: np.ndarray, uniforms: np.ndarray | None = None) -> None:
         """Fresh initial states (task.reset_from_uniforms) for scenes `ids`, from `uniforms`

@@ -20,12 +20,36 @@ class PolicyFileError(ValueError):
     """policy.npz is missing, malformed or of another format."""
 
 
+def check_layers(path, policy: "NumpyPolicy") -> None:
+    """Shapes that chain, a normaliser of the input's size, finite numbers: a PolicyFileError
+    naming the first problem, at load time rather than at the first call."""
+    for i, (kernel, bias) in enumerate(policy.layers):
+        if kernel.ndim != 2 or bias.shape != (kernel.shape[1],):
+            raise PolicyFileError(f"{path}: layer {i} has kernel {kernel.shape} and bias {bias.shape}; "
+                                  "expected (inputs, outputs) and (outputs,)")
+        if i and policy.layers[i - 1][0].shape[1] != kernel.shape[0]:
+            raise PolicyFileError(f"{path}: layer shapes {policy.layers[i - 1][0].shape} and "
+                                  f"{kernel.shape} do not chain")
+    n_in = policy.layers[0][0].shape[0]
+    for name in ("obs_mean", "obs_var"):
+        v = getattr(policy, name)
+        if v.shape != (n_in,):
+            raise PolicyFileError(f"{path}: {name} has shape {v.shape}, the first layer takes {n_in} inputs")
+    if np.any(policy.obs_var < 0):
+        raise PolicyFileError(f"{path}: obs_var has negative entries")
+    arrays = [a for layer in policy.layers for a in layer] + [policy.obs_mean, policy.obs_var]
+    if not all(np.all(np.isfinite(a)) for a in arrays):
+        raise PolicyFileError(f"{path}: the policy holds non-finite weights (NaN or inf): its "
+                              "training diverged; export an earlier checkpoint")
+
+
 class NumpyPolicy:
     """Deterministic actor: action = tanh(MLP(normalise(obs))), in [-1, 1]^6."""
 
     def __init__(self, layers, obs_mean, obs_var, normalize_obs: bool, config: dict):
         self.layers = layers  # list of (kernel, bias); tanh between them
         self.obs_mean = obs_mean
+        self.obs_var = obs_var
         self.obs_std = np.sqrt(obs_var + 1e-8)
         self.normalize_obs = bool(normalize_obs)
         self.config = config
@@ -61,9 +85,7 @@ class NumpyPolicy:
             raise PolicyFileError(f"{path} lacks the entry {e.args[0]!r}") from e
         except json.JSONDecodeError as e:
             raise PolicyFileError(f"{path}: config_json is not valid JSON: {e}") from e
-        for (k0, _), (k1, _) in zip(layers, layers[1:]):
-            if k0.shape[1] != k1.shape[0]:
-                raise PolicyFileError(f"{path}: layer shapes {k0.shape} and {k1.shape} do not chain")
+        check_layers(path, policy)
         return policy
 
     def __call__(self, obs) -> np.ndarray:

@@ -13,8 +13,21 @@ import numpy as np  # noqa: E402
 
 
 def read_jsonl(path) -> list[dict]:
+    """The rows of a JSONL log; a last line cut off mid-write (a killed run) is left out, a
+    broken line anywhere else is an error naming the file and line."""
     with open(path) as f:
-        return [json.loads(line) for line in f if line.strip()]
+        lines = f.read().split("\n")
+    rows = []
+    for k, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError as e:
+            if all(not rest.strip() for rest in lines[k + 1:]):
+                break
+            raise ValueError(f"{path}, line {k + 1}: not JSON ({e})") from e
+    return rows
 
 
 def training_curves(rows: list[dict], out_png, cost_limit: float | None = None, title: str = ""):

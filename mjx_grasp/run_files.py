@@ -11,31 +11,91 @@ from mjx_grasp import checkpoint, evaluation, plots
 from mjx_grasp.config import EnvConfig, env_config_from_dict  # noqa: F401  (re-exported)
 
 
+def with_host_env(state, host_env):
+    """The state to checkpoint: a host env's packed state (NativeGraspEnv.packed_state) takes
+    the place of the trainer's env-state placeholder, so a resumed run continues the same
+    episodes with the same generator, bit for bit."""
+    return state if host_env is None else state.replace(env_state=host_env.packed_state())
+
+
+def save_run(ckpt_dir: Path, step: int, state, meta: dict, host_env=None) -> None:
+    checkpoint.save(ckpt_dir, step, with_host_env(state, host_env), meta)
+
+
+def trim_metrics(metrics_path: Path, iteration: int) -> None:
+    """metrics.jsonl keeps the rows of iterations before `iteration` (and drops a half-written
+    last line); written atomically."""
+    rows = [r for r in plots.read_jsonl(metrics_path) if r["iteration"] < iteration] \
+        if metrics_path.exists() else []
+    tmp = metrics_path.with_name(metrics_path.name + ".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    tmp.replace(metrics_path)
+
+
 def resume_or_start(ckpt_dir: Path, metrics_path: Path, state, meta: dict, resume: bool,
-                    match: dict, primary: bool = True, step: int | None = None):
-    """The restored state when `resume` and a checkpoint exist, else `state` (and a fresh log).
+                    match: dict, primary: bool = True, step: int | None = None, host_env=None):
+    """The restored state when `resume` and an intact checkpoint exist, else `state` (and a
+    fresh log). metrics.jsonl always ends up holding exactly the iterations before the state's.
 
     `match` maps meta keys to the value a checkpoint written before that key existed stands for
     (None: the key must be present); a checkpoint whose meta differs on them is refused, since it
-    was written by another configuration. Rows of metrics.jsonl past the checkpoint are dropped.
+    was written by another configuration. With `host_env` the checkpoint also holds that env's
+    packed state, which is loaded back into it.
     """
-    if resume and checkpoint.latest_step(ckpt_dir) is not None:
+    say = print if primary else (lambda *a, **k: None)
+    if resume and checkpoint.has_checkpoints(ckpt_dir):
         saved = checkpoint.read_meta(ckpt_dir)
         for key, default in match.items():
             if saved.get(key, default) != json.loads(json.dumps(meta.get(key))):
                 raise checkpoint.CheckpointError(
                     f"{ckpt_dir} was written by a different training configuration ({key}); "
                     "pass the same flags as the original run or a new --out")
-        step, state = checkpoint.restore(ckpt_dir, state, step)
-        if primary:
-            print(f"[mjx_grasp] resumed from {ckpt_dir}/{step} (iteration {int(state.iteration)})",
-                  flush=True)
-            rows = plots.read_jsonl(metrics_path) if metrics_path.exists() else []
-            rows = [r for r in rows if r["iteration"] < int(state.iteration)]
-            metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    elif not resume and metrics_path.exists() and primary:
-        metrics_path.unlink()
+        try:
+            step, restored = checkpoint.restore(ckpt_dir, with_host_env(state, host_env), step,
+                                                report=say)
+        except checkpoint.CheckpointError as e:
+            if step is not None or checkpoint.latest_step(ckpt_dir) is not None:
+                raise
+            say(f"[mjx_grasp] --resume: no intact checkpoint in {ckpt_dir} ({e}); starting fresh",
+                flush=True)
+            if primary:
+                checkpoint.delete_after(ckpt_dir, -1)
+        else:
+            if host_env is not None:
+                host_env.load_packed_state(jax_to_numpy(restored.env_state))
+                restored = restored.replace(env_state=state.env_state)
+            state = restored
+            say(f"[mjx_grasp] resumed from {ckpt_dir}/{step} (iteration {int(state.iteration)})",
+                flush=True)
+    elif resume:
+        say(f"[mjx_grasp] --resume: no checkpoint in {ckpt_dir}; starting fresh", flush=True)
+    if primary:
+        import numpy as np
+
+        trim_metrics(metrics_path, int(np.ravel(np.asarray(state.iteration))[0]))
     return state
+
+
+def jax_to_numpy(tree):
+    import jax
+    import numpy as np
+
+    return jax.tree.map(np.asarray, tree)
+
+
+def clear_run(out: Path) -> None:
+    """Deletes a run's outputs in `out` (checkpoints, logs, policy, results), nothing else."""
+    import shutil
+
+    for name in ("ckpt", "tb"):
+        shutil.rmtree(out / name, ignore_errors=True)
+    for name in ("metrics.jsonl", "policy.npz", "curves.png", "evaluation.json", "summary.json"):
+        (out / name).unlink(missing_ok=True)
+
+
+def existing_run(out: Path) -> bool:
+    """Whether `out` holds another run's checkpoints or metrics."""
+    return (out / "metrics.jsonl").exists() or checkpoint.has_checkpoints(out / "ckpt")
 
 
 def resume_or_start_seeds(ckpt_dirs: list[Path], metrics_paths: list[Path], stacked, metas: list[dict],

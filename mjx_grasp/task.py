@@ -309,13 +309,15 @@ def post_physics_step(readout: dict, book: dict, cfg: TaskConfig, joint_range):
     xp = _xp(readout["tcp_pos"], readout["target_pos"])
     r = readout
     approaching, diverged = r["approaching"], r["diverged"]
-    knocked = target_knocked(r["target_pos"], r["target_quat"], book["target_start"], cfg)
+    # A diverged scene's contacts and pose are not the robot's doing (MuJoCo may have reset it).
+    hits = {k: r[k] & ~diverged for k in ("hit_table", "hit_obstacle", "hit_self", "hit_target")}
+    knocked = target_knocked(r["target_pos"], r["target_quat"], book["target_start"], cfg) & ~diverged
     distance = xp.linalg.norm(r["tcp_pos"] - r["target_pos"], axis=-1)
     orient_err = orientation_error_deg(r["tcp_rot"])
     rpy = tait_bryan_deg(r["tcp_rot"])
-    ev = episode_events(distance, orient_err, approaching, book["grasp_timer"], r["hit_table"],
-                        r["hit_obstacle"], r["hit_self"], r["hit_target"], knocked, r["holding"],
-                        diverged, cfg)
+    ev = episode_events(distance, orient_err, approaching, book["grasp_timer"], hits["hit_table"],
+                        hits["hit_obstacle"], hits["hit_self"], hits["hit_target"], knocked,
+                        r["holding"], diverged, cfg)
     step = book["step"] + 1
     r_terms, potential = reward_terms(distance, rpy, ev["reached"], ev["collided"], approaching,
                                       cfg, book["potential"], cfg.episode_length - step)
@@ -329,9 +331,9 @@ def post_physics_step(readout: dict, book: dict, cfg: TaskConfig, joint_range):
                 "episode_return": book["episode_return"] + reward,
                 "episode_cost": book["episode_cost"] + cost}
     events = {"success": ev["success"], "grasp_triggered": ev["reached"],
-              "grasp_failed": ev["grasp_failed"], "collision_table": r["hit_table"],
-              "collision_obstacle": r["hit_obstacle"], "collision_self": r["hit_self"],
-              "collision_target": r["hit_target"], "target_knocked": knocked,
+              "grasp_failed": ev["grasp_failed"], "collision_table": hits["hit_table"],
+              "collision_obstacle": hits["hit_obstacle"], "collision_self": hits["hit_self"],
+              "collision_target": hits["hit_target"], "target_knocked": knocked,
               "constraint_violation": ev["collided"], "diverged": diverged}
     metrics = {**events, "distance": distance, "orientation_error": orient_err,
                **{f"reward_{k}": r_terms[k] for k in REWARD_TERMS},

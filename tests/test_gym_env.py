@@ -45,7 +45,7 @@ def test_episode_contract_and_autoreset(venv):
     for k in range(EPISODE):
         actions = venv.action_space.sample()
         assert venv.action_space.contains(actions)
-        obs, reward, cost, terminated, truncated, info = venv.step(actions)
+        obs, reward, cost, terminated, truncated, info = venv.step_with_cost(actions)
         assert obs.shape == (N, 12) and obs.dtype == np.float32
         assert venv.observation_space.contains(obs)
         for x in (reward, cost):
@@ -66,7 +66,7 @@ def test_episode_contract_and_autoreset(venv):
     done = terminated | truncated
     assert done[~ended].all() and truncated[~ended & ~terminated].all()
     assert not np.allclose(info["final_obs"][done], obs[done])
-    obs, reward, cost, terminated, truncated, info = venv.step(np.zeros((N, 6), np.float32))
+    obs, reward, cost, terminated, truncated, info = venv.step_with_cost(np.zeros((N, 6), np.float32))
     np.testing.assert_array_equal(info["episode_length"][done], 1)
 
 
@@ -88,3 +88,39 @@ def test_gymnasium_spaces_when_installed(venv):
     gymnasium = pytest.importorskip("gymnasium")
     assert isinstance(venv.observation_space, gymnasium.spaces.Box)
     assert isinstance(venv.single_action_space, gymnasium.spaces.Box)
+
+
+def test_gymnasium_five_tuple_carries_the_cost_in_info(venv):
+    venv.reset(seed=3)
+    out = venv.step(np.zeros((N, 6), np.float32))
+    assert len(out) == 5
+    obs, reward, terminated, truncated, info = out
+    assert info["cost"].shape == (N,) and np.all(info["cost"] >= 0)
+
+
+def test_gymnasium_vector_wrappers_take_it():
+    gymnasium = pytest.importorskip("gymnasium")
+    from gymnasium.wrappers.vector import ClipAction, RecordEpisodeStatistics
+
+    cfg = dataclasses.replace(EnvConfig(num_envs=N), task=cmdp.TaskConfig(episode_length=EPISODE))
+    env = gym_env.GraspVectorEnv(cfg, nthread=1)
+    assert isinstance(env, gymnasium.vector.VectorEnv)
+    wrapped = RecordEpisodeStatistics(ClipAction(env))
+    wrapped.reset(seed=0)
+    finished = 0
+    for _ in range(EPISODE):
+        obs, reward, terminated, truncated, info = wrapped.step(np.full((N, 6), 3.0, np.float32))
+        if "episode" in info:
+            finished += int(info["_episode"].sum())
+            assert np.all(info["episode"]["l"][info["_episode"]] >= 1)
+    assert finished >= 1  # every first episode ends at the step limit of EPISODE steps
+    wrapped.close()
+    assert env.closed
+
+
+def test_closed_env_says_so():
+    env = gym_env.GraspVectorEnv(EnvConfig(num_envs=2), nthread=1)
+    env.close()
+    env.close()  # twice is fine
+    with pytest.raises(RuntimeError, match="closed"):
+        env.step(np.zeros((2, 6), np.float32))
