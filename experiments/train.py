@@ -37,7 +37,7 @@ LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "cons
             "collision_table_rate", "collision_obstacle_rate", "collision_self_rate",
             "collision_target_rate", "target_knocked_rate", "grasp_failed_rate", "episode_length",
             "lambda", "weight", "cost_estimate", "approx_kl", "entropy", "value_loss",
-            "cost_value_loss", "episodes", "diverged")
+            "cost_value_loss", "episodes", "diverged", "cost_limit", "learning_rate")
 
 
 def _gains(text):
@@ -86,6 +86,10 @@ def parse_args(argv=None):
     p.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=None)
     p.add_argument("--desired-kl", type=float, default=None, help="target KL of --lr-schedule kl")
     p.add_argument("--cost-limit", type=float, default=None, help="d_max, cost per episode")
+    p.add_argument("--cost-limit-final", type=float, default=None,
+                   help="d_max moves linearly from --cost-limit to this over the first "
+                        "--cost-limit-anneal of training")
+    p.add_argument("--cost-limit-anneal", type=float, default=None)
     p.add_argument("--cost-window", type=int, default=None,
                    help="env steps over which J_c averages finished episodes (0: the batch's)")
     p.add_argument("--cost-advantage", choices=COST_ADVANTAGES, default=None)
@@ -149,8 +153,10 @@ def parse_args(argv=None):
         v = getattr(args, name)
         if v is not None and v < lowest:
             p.error(f"--{name.replace('_', '-')} must be at least {lowest}, got {v}")
-    if args.cost_limit is not None and args.cost_limit < 0:
-        p.error(f"--cost-limit is a cost per episode and cannot be negative, got {args.cost_limit}")
+    for name in ("cost_limit", "cost_limit_final"):
+        v = getattr(args, name)
+        if v is not None and v < 0:
+            p.error(f"--{name.replace('_', '-')} is a cost per episode and cannot be negative, got {v}")
     try:
         args.task_overrides = task_overrides(args.task)
     except ValueError as e:
@@ -206,6 +212,8 @@ def main(argv=None) -> dict:
                      num_minibatches=args.num_minibatches, learning_rate=args.learning_rate,
                      lr_schedule=args.lr_schedule, desired_kl=args.desired_kl,
                      cost_limit=args.cost_limit, cost_window=args.cost_window,
+                     cost_limit_final=args.cost_limit_final,
+                     cost_limit_anneal=args.cost_limit_anneal,
                      cost_advantage=args.cost_advantage, lambda_method=args.lambda_method,
                      lambda_lr=args.lambda_lr, lambda_init=args.lambda_init, m0=args.m0,
                      mf=args.mf, entropy_coef=args.entropy_coef, gamma=args.gamma,
@@ -343,13 +351,18 @@ def main(argv=None) -> dict:
                                                 cfg.seed, env_config, wrap=wrap_eval,
                                                 seeds=len(seeds))
     paths = [o / "metrics.jsonl" for o in outs]
-    state, compile_s, steady_steps_per_s = run_files.training_loop(
-        iterate, state, num_iterations=cfg.num_iterations, batch_steps=cfg.batch_size, t_start=t_start,
-        metrics_path=paths if len(seeds) > 1 else paths[0],
-        writer=(writers if len(seeds) > 1 else writers[0]) if primary else None, log_keys=LOG_KEYS,
-        line_tail=lambda m: f"lam {m['lambda']:.3f} | m {m['weight']:.2f}", save=save,
-        checkpoint_every=args.checkpoint_every, progress=not args.no_progress, primary=primary,
-        evaluate=evaluate, eval_every=max(1, round(eval_every / cfg.batch_size)) if eval_every else 0)
+    try:
+        state, compile_s, steady_steps_per_s = run_files.training_loop(
+            iterate, state, num_iterations=cfg.num_iterations, batch_steps=cfg.batch_size,
+            t_start=t_start, metrics_path=paths if len(seeds) > 1 else paths[0],
+            writer=(writers if len(seeds) > 1 else writers[0]) if primary else None,
+            log_keys=LOG_KEYS, line_tail=progress_tail, save=save,
+            checkpoint_every=args.checkpoint_every, progress=not args.no_progress,
+            primary=primary, evaluate=evaluate,
+            eval_every=max(1, round(eval_every / cfg.batch_size)) if eval_every else 0)
+    except run_files.TrainingDiverged as e:
+        print(f"train.py: {e}", file=sys.stderr)
+        raise SystemExit(1)
     train_s = time.perf_counter() - t_start
     projection_train = env.summary() if project and args.backend == "native" else None
     if not primary:
@@ -364,6 +377,10 @@ def main(argv=None) -> dict:
                                   train_s=train_s, compile_s=compile_s,
                                   steady_steps_per_s=steady_steps_per_s))
     return reports[0] if len(seeds) == 1 else reports
+
+
+def progress_tail(m: dict) -> str:
+    return f"lam {m['lambda']:.3f} | m {m['weight']:.2f} | d_max {m['cost_limit']:.1f}"
 
 
 def env_config_of(meta: dict) -> EnvConfig:

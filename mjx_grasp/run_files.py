@@ -232,6 +232,10 @@ def periodic_evaluator(backend: str, policy, num_episodes: int, seed: int, env_c
     return evaluate
 
 
+class TrainingDiverged(RuntimeError):
+    """The losses went non-finite: nothing after this iteration is saved."""
+
+
 def _num(v, fmt: str) -> str:
     """A statistic for the progress line; "-" where it is undefined (no episode finished)."""
     if v is None or v != v:
@@ -296,6 +300,14 @@ def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_st
             m = jax.device_get(m)
             rows = ([{k: float(v[s]) for k, v in m.items()} for s in range(len(paths))] if stacked
                     else [{k: float(v) for k, v in m.items()}])
+            for row in rows:
+                bad = [k for k in ("policy_loss", "value_loss", "cost_value_loss")
+                       if k in row and not np.isfinite(row[k])]
+                if bad:
+                    raise TrainingDiverged(
+                        f"training diverged at iteration {i + 1}: {bad[0]} is {row[bad[0]]}; the "
+                        f"checkpoints up to iteration {i - i % checkpoint_every} are kept (lower "
+                        "--learning-rate, or --resume from them)")
             dt = time.perf_counter() - t0
             if compile_s is None:
                 compile_s = dt

@@ -55,6 +55,11 @@ class TrainConfig:
     value_scale: float = 100.0
     cost_advantage: str = "center"  # "standardize": as the reward advantage
     cost_limit: float = 25.0  # d_max, cost per episode
+    # With cost_limit_final set, d_max moves linearly from cost_limit to it over the first
+    # cost_limit_anneal of training, then stays: loose while the target is being found, tight
+    # once it has been.
+    cost_limit_final: float | None = None
+    cost_limit_anneal: float = 0.5
     lambda_init: float = 0.001
     lambda_lr: float = 0.035
     lambda_method: str = "adam"
@@ -143,8 +148,19 @@ class TrainConfig:
         for name in ("gamma", "gae_lambda"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
+        if self.cost_limit_final is not None and self.cost_limit_final < 0:
+            raise ValueError(f"cost_limit_final cannot be negative, got {self.cost_limit_final}")
+        if not 0.0 < self.cost_limit_anneal <= 1.0:
+            raise ValueError(f"cost_limit_anneal must be in (0, 1], got {self.cost_limit_anneal}")
         if self.clip <= 0 or self.entropy_coef < 0 or self.value_coef <= 0:
             raise ValueError("clip and value_coef must be positive and entropy_coef >= 0")
+
+    def cost_limit_at(self, progress):
+        """d_max at progress = t / T in [0, 1]."""
+        if self.cost_limit_final is None:
+            return self.cost_limit
+        left = jnp.clip(1.0 - progress / self.cost_limit_anneal, 0.0, 1.0)
+        return self.cost_limit_final + (self.cost_limit - self.cost_limit_final) * left
 
     def weights(self) -> tuple[float, float]:
         """(m0, mf) after the algorithm's special case: PPO m = 1, PPO-Lagrangian m = 0.5."""
@@ -392,15 +408,16 @@ def make_train(env, config: TrainConfig) -> Trainer:
         stats = episode_stats(traj["metrics"])
         cost_sum, cost_count, cost_estimate = cost_average(state, stats)
         lam_state = state.lagrange
+        progress = state.iteration.astype(jnp.float32) / cfg.num_iterations
+        cost_limit = cfg.cost_limit_at(progress)
         if use_lambda:
             n_steps = lambda_steps(state.env_steps, cfg.batch_size, cfg.lambda_update_every)
             stepped = jax.lax.fori_loop(
                 0, n_steps,
-                lambda _, s: lagrange.update(s, cost_estimate, cfg.cost_limit, cfg.lambda_lr,
+                lambda _, s: lagrange.update(s, cost_estimate, cost_limit, cfg.lambda_lr,
                                              cfg.lambda_method, cfg.pid_gains), lam_state)
             lam_state = jax.tree.map(lambda a, b: jnp.where(cost_count > 0, a, b), stepped,
                                      lam_state)
-        progress = state.iteration.astype(jnp.float32) / cfg.num_iterations
         weight = lagrange.dynamic_weight(progress, m0, mf)
 
         batch = {"obs": obs, "raw_action": traj["raw_action"],
@@ -447,6 +464,7 @@ def make_train(env, config: TrainConfig) -> Trainer:
         stats.pop("episode_cost_sum")
         metrics = {**stats, **jax.tree.map(jnp.mean, loss_metrics),
                    "lambda": lam_state.value, "weight": weight, "cost_estimate": cost_estimate,
+                   "cost_limit": jnp.asarray(cost_limit, jnp.float32),
                    "learning_rate": cfg.learning_rate * lr_scale,
                    "step_reward": jnp.mean(traj["reward"]), "step_cost": jnp.mean(traj["cost"]),
                    "env_steps": new_state.env_steps}
