@@ -126,6 +126,8 @@ def parse_args(argv=None):
     p.add_argument("--checkpoint-every", type=int, default=20, help="iterations between checkpoints")
     p.add_argument("--eval-episodes", type=int, default=None,
                    help="final evaluation episodes (default 1000; 16 for MJX on a CPU)")
+    p.add_argument("--boundary-episodes", type=int, default=1000,
+                   help="final evaluation on the boundary set (native backend; 0: none)")
     p.add_argument("--eval-every", type=int, default=None,
                    help="env steps between evaluations during training (default 250,000 on the "
                         "native backend or a GPU, 0 (none) for MJX on a CPU)")
@@ -149,7 +151,8 @@ def parse_args(argv=None):
                 "MuJoCo (add --backend mjx, or drop --impl)")
     args.impl = args.impl or "jax"
     for name, lowest in (("checkpoint_every", 1), ("eval_episodes", 1), ("eval_during", 1),
-                         ("num_envs", 1), ("total_steps", 1), ("eval_every", 0)):
+                         ("num_envs", 1), ("total_steps", 1), ("eval_every", 0),
+                         ("boundary_episodes", 0)):
         v = getattr(args, name)
         if v is not None and v < lowest:
             p.error(f"--{name.replace('_', '-')} must be at least {lowest}, got {v}")
@@ -419,7 +422,8 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, gpu: bool, proj
     summary, eval_env = run_files.evaluate_run(
         out, args.backend, n_eval, cfg.seed, args.impl,
         lambda policy_params, obs: trainer.policy(*policy_params, obs), wrap=wrap,
-        policy_params=(params, normalizer), env_config=env_config_of(meta))
+        policy_params=(params, normalizer), env_config=env_config_of(meta),
+        boundary_episodes=args.boundary_episodes)
     extra = {"action_projection": args.action_projection,
              "time_to_target": evaluation.time_to_target(rows),
              "training_violations": training_violations(rows),

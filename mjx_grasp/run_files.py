@@ -135,12 +135,13 @@ def save_seeds(ckpt_dirs: list[Path], step: int, stacked, metas: list[dict]) -> 
 
 def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: str, mjx_policy,
                  wrap=None, policy_params=None, env_config: EnvConfig | None = None,
-                 boundary: bool = True):
+                 boundary_episodes: int = 1000):
     """Evaluates a finished run: the exported policy.npz with NumPy on plain MuJoCo (backend
     "native"), or `mjx_policy(obs) -> action` in MJX (`mjx_policy(policy_params, obs)` if
     policy_params is given, see evaluation.evaluate_mjx). `wrap` (e.g. optlayer.wrap) is applied
-    to the evaluation env, whose task is env_config's. On the native backend `boundary` adds the
-    boundary set (evaluation.boundary_uniforms, 1,000 episodes) as summary["boundary"].
+    to the evaluation env, whose task is env_config's. On the native backend the boundary set
+    (evaluation.boundary_uniforms, boundary_episodes rounded to a multiple of 8; 0 for none)
+    is added as summary["boundary"].
     Returns (summary, eval env)."""
     import dataclasses
 
@@ -158,8 +159,9 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
         result = evaluation.evaluate_native(env, policy, seed=10_000 + seed)
         env.close()
         summary = evaluation.summarize(result)
-        if boundary:
-            uniforms = evaluation.boundary_uniforms(125, seed=30_000 + seed)
+        if boundary_episodes:
+            uniforms = evaluation.boundary_uniforms(max(1, round(boundary_episodes / 8)),
+                                                    seed=30_000 + seed)
             benv = wrap(NativeGraspEnv(dataclasses.replace(base, num_envs=len(uniforms)),
                                        seed=30_000 + seed))
             summary["boundary"] = evaluation.summarize(
@@ -172,7 +174,7 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
         result = evaluation.evaluate_mjx(env, mjx_policy, jax.random.PRNGKey(10_000 + seed),
                                          params=policy_params)
         summary = evaluation.summarize(result)
-    (out / "evaluation.json").write_text(json.dumps(summary, indent=2))
+    write_json(out / "evaluation.json", summary)
     print(evaluation.format_summary(
         {k: v for k, v in summary.items() if k != "boundary"},
         f"evaluation over {num_episodes} episodes ({backend}, deterministic policy):"))
@@ -372,7 +374,7 @@ def write_summary(out: Path, summary: dict, *, train_s: float, first_iteration_s
         "algorithm": algorithm, **extra, "card": jax.devices()[0].device_kind, "host": host_cpu(),
         "command": command,
     }
-    (out / "summary.json").write_text(json.dumps(report, indent=2))
+    write_json(out / "summary.json", report)
     print(f"[mjx_grasp] trained {report['env_steps']:,} env steps in {train_s:.1f} s "
           f"(first iteration, compile included: {first_iteration_s or 0:.1f} s); outputs in {out}",
           flush=True)
@@ -417,6 +419,13 @@ def provenance() -> dict:
             "git_dirty": bool(status) if status is not None else None,
             "packages": versions, "python": platform.python_version(), "host": host_cpu(),
             "device": device}
+
+
+def write_json(path: Path, obj) -> None:
+    """JSON written atomically: a kill or a full disk leaves the old file or the new one."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2) + "\n")
+    tmp.replace(path)
 
 
 def host_cpu() -> str:
