@@ -10,6 +10,8 @@ from pathlib import Path
 from mjx_grasp import checkpoint, evaluation, plots
 from mjx_grasp.config import EnvConfig, env_config_from_dict  # noqa: F401  (re-exported)
 
+EVAL_SEED_OFFSET = 10_000  # a run's held-out evaluation resets from seed EVAL_SEED_OFFSET + its seed
+
 
 def resume_or_start(ckpt_dir: Path, metrics_path: Path, state, meta: dict, resume: bool,
                     match: dict, primary: bool = True, step: int | None = None):
@@ -94,8 +96,8 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
         from mjx_grasp.numpy_policy import NumpyPolicy
 
         policy = NumpyPolicy.load(out / "policy.npz")
-        env = wrap(NativeGraspEnv(cfg, seed=10_000 + seed))
-        result = evaluation.evaluate_native(env, policy, seed=10_000 + seed)
+        env = wrap(NativeGraspEnv(cfg, seed=EVAL_SEED_OFFSET + seed))
+        result = evaluation.evaluate_native(env, policy, seed=EVAL_SEED_OFFSET + seed)
         env.close()
         summary = evaluation.summarize(result)
         if boundary:
@@ -109,7 +111,7 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
         from mjx_grasp.env import GraspEnv
 
         env = wrap(GraspEnv(dataclasses.replace(cfg, impl=impl)))
-        result = evaluation.evaluate_mjx(env, mjx_policy, jax.random.PRNGKey(10_000 + seed),
+        result = evaluation.evaluate_mjx(env, mjx_policy, jax.random.PRNGKey(EVAL_SEED_OFFSET + seed),
                                          params=policy_params)
         summary = evaluation.summarize(result)
     (out / "evaluation.json").write_text(json.dumps(summary, indent=2))
