@@ -42,6 +42,12 @@ def resolve_policy(path: Path) -> Path:
     raise FileNotFoundError(f"no policy.npz or checkpoint found at {path}")
 
 
+def default_out(policy_path: Path) -> Path:
+    """runs/eval/<run name or policy file name>: outputs stay out of the tracked tree."""
+    name = policy_path.parent.name if policy_path.name == "policy.npz" else policy_path.stem
+    return ROOT / "runs" / "eval" / name
+
+
 def env_config_for(policy: NumpyPolicy, num_envs: int) -> EnvConfig:
     """The evaluation env: the task the policy was trained on (as its file records), else the
     default task."""
@@ -137,8 +143,7 @@ def main(argv=None) -> dict:
         policy = NumpyPolicy.load(policy_path)
     except (FileNotFoundError, PolicyFileError, CheckpointError, ValueError) as e:
         p.exit(2, f"evaluate.py: error: {e}\n")
-    name = policy_path.parent.name if policy_path.name == "policy.npz" else policy_path.stem
-    out = args.out or ROOT / "runs" / "eval" / name
+    out = args.out or default_out(policy_path)
     out.mkdir(parents=True, exist_ok=True)
     cfg = env_config_for(policy, args.episodes)
     report = {"policy": str(policy_path), "episodes": args.episodes}

@@ -95,6 +95,9 @@ def save(directory: str | os.PathLike, step: int, state: Any, meta: dict | None 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     with _quiet_orbax(), _manager(directory) as mgr:
+        if step in mgr.all_steps():  # a broken leftover of a killed run: written again
+            mgr.delete(step)
+            _digest_path(directory, step).unlink(missing_ok=True)
         mgr.save(step, args=ocp.args.StandardSave(_flat(state)), force=True)
         mgr.wait_until_finished()
         kept = set(mgr.all_steps())

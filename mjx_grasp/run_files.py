@@ -67,6 +67,8 @@ def resume_or_start(ckpt_dir: Path, metrics_path: Path, state, meta: dict, resum
                 host_env.load_packed_state(jax_to_numpy(restored.env_state))
                 restored = restored.replace(env_state=state.env_state)
             state = restored
+            if primary:  # newer steps are broken ones passed over; the run writes them again
+                checkpoint.delete_after(ckpt_dir, step)
             say(f"[mjx_grasp] resumed from {ckpt_dir}/{step} (iteration {int(state.iteration)})",
                 flush=True)
     elif resume:

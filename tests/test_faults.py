@@ -1,0 +1,336 @@
+"""The fault suite: what a kill, a corrupt file, a bad flag or a non-finite number does to a run.
+
+Tiny native runs (8 scenes, 4 iterations of 128 env steps) in this process, seconds each. Each
+test names the fault it guards against; tests/test_train_cli.py does the same for MJX runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "experiments"))
+
+import train as train_cli  # noqa: E402
+
+from mjx_grasp import checkpoint, plots  # noqa: E402
+from mjx_grasp.export import export_from_run  # noqa: E402
+from mjx_grasp.native_env import NativeGraspEnv  # noqa: E402
+from mjx_grasp.config import EnvConfig  # noqa: E402
+from mjx_grasp.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
+
+TINY = ["--num-envs", "8", "--num-steps", "16", "--minibatch-size", "64", "--update-epochs", "2",
+        "--total-steps", "512", "--checkpoint-every", "1", "--eval-every", "256",
+        "--eval-during", "4", "--eval-episodes", "8", "--boundary-episodes", "8",
+        "--hidden", "16,16", "--no-progress", "--compile-cache", ""]
+TIMING = {"wall_s", "steps_per_s", "eval_s", "eval_total_s"}
+
+
+def tiny_run(out: Path, *extra: str):
+    return train_cli.main(["--out", str(out), *TINY, *extra])
+
+
+def rows_without_timing(out: Path) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in TIMING}
+            for r in plots.read_jsonl(out / "metrics.jsonl")]
+
+
+class Killed(Exception):
+    """Stands in for a kill: raised from inside the run."""
+
+
+def kill_after_collects(monkeypatch, n: int) -> None:
+    """The run dies when it starts collecting its (n+1)-th rollout."""
+    from mjx_grasp import host_rollout
+
+    real = host_rollout.HostCollector.collect
+    calls = {"n": 0}
+
+    def collect(self, state):
+        calls["n"] += 1
+        if calls["n"] > n:
+            raise Killed()
+        return real(self, state)
+
+    monkeypatch.setattr(host_rollout.HostCollector, "collect", collect)
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    """One uninterrupted tiny run: the reference for every resumed one."""
+    out = tmp_path_factory.mktemp("straight") / "run"
+    tiny_run(out)
+    return out
+
+
+def assert_same_run(a: Path, b: Path) -> None:
+    assert rows_without_timing(a) == rows_without_timing(b)
+    pa, pb = np.load(a / "policy.npz"), np.load(b / "policy.npz")
+    for k in pa.files:
+        if k != "config_json":
+            np.testing.assert_array_equal(pa[k], pb[k], err_msg=k)
+
+
+# ---- kills and resumes ------------------------------------------------------------------------
+
+def test_native_kill_and_resume_equals_an_uninterrupted_run(straight, tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    kill_after_collects(monkeypatch, 2)
+    with pytest.raises(Killed):
+        tiny_run(out)
+    monkeypatch.undo()
+    assert checkpoint.latest_step(out / "ckpt") == 2
+    tiny_run(out, "--resume")
+    assert_same_run(straight, out)
+
+
+def test_kill_during_the_first_save_then_resume_starts_fresh_without_duplicate_rows(
+        straight, tmp_path, monkeypatch, capsys):
+    out = tmp_path / "run"
+    real_save = checkpoint.save
+
+    def dies_before_digest(directory, step, state, meta=None):
+        real_save(directory, step, state, meta)
+        Path(directory, f"{step}.intact.json").unlink()  # killed before the digest was written
+        raise Killed()
+
+    monkeypatch.setattr(checkpoint, "save", dies_before_digest)
+    with pytest.raises(Killed):
+        tiny_run(out)
+    monkeypatch.undo()
+    assert len(plots.read_jsonl(out / "metrics.jsonl")) == 1
+    tiny_run(out, "--resume")
+    assert "starting fresh" in capsys.readouterr().out
+    iterations = [r["iteration"] for r in plots.read_jsonl(out / "metrics.jsonl")]
+    assert iterations == [0, 1, 2, 3]
+    assert_same_run(straight, out)
+
+
+@pytest.mark.parametrize("damage", ["truncate_data", "garble_data", "drop_manifest", "drop_digest"])
+def test_a_broken_newest_checkpoint_falls_back_to_the_older_intact_one(
+        straight, tmp_path, monkeypatch, capsys, damage):
+    out = tmp_path / "run"
+    kill_after_collects(monkeypatch, 3)
+    with pytest.raises(Killed):
+        tiny_run(out)
+    monkeypatch.undo()
+    newest = out / "ckpt" / "3"
+    data = max((p for p in newest.rglob("*") if p.is_file() and p.parent.name == "d"),
+               key=lambda p: p.stat().st_size)
+    if damage == "truncate_data":
+        data.write_bytes(data.read_bytes()[:20])
+    elif damage == "garble_data":
+        raw = bytearray(data.read_bytes())
+        raw[len(raw) // 2] ^= 0xFF
+        data.write_bytes(bytes(raw))
+    elif damage == "drop_manifest":
+        next(newest.rglob("manifest.ocdbt")).unlink()
+    else:
+        (out / "ckpt" / "3.intact.json").unlink()
+    capsys.readouterr()
+    tiny_run(out, "--resume")
+    printed = capsys.readouterr()
+    skipped = [line for line in printed.out.splitlines() if "skipping checkpoint" in line]
+    assert len(skipped) == 1 and "ckpt/3" in skipped[0]
+    assert "resumed from" in printed.out and "/2 (iteration 2)" in printed.out
+    assert "Traceback" not in printed.out + printed.err
+    assert len(printed.err.splitlines()) < 5  # no orbax log flood
+    assert_same_run(straight, out)
+
+
+def test_half_written_last_metrics_line_is_dropped_on_resume(straight, tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    kill_after_collects(monkeypatch, 2)
+    with pytest.raises(Killed):
+        tiny_run(out)
+    monkeypatch.undo()
+    with open(out / "metrics.jsonl", "a") as f:
+        f.write('{"iteration": 2, "env_st')
+    tiny_run(out, "--resume")
+    assert_same_run(straight, out)
+
+
+def test_corrupt_meta_json_is_one_clear_error(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "run"
+    kill_after_collects(monkeypatch, 1)
+    with pytest.raises(Killed):
+        tiny_run(out)
+    monkeypatch.undo()
+    (out / "ckpt" / "meta.json").write_text("{not json")
+    with pytest.raises(checkpoint.CheckpointError, match="meta.json is corrupt"):
+        tiny_run(out, "--resume")
+
+
+def test_an_existing_run_is_never_overwritten_silently(straight, tmp_path, capsys):
+    out = tmp_path / "run"
+    tiny_run(out)
+    before = (out / "metrics.jsonl").read_text()
+    with pytest.raises(SystemExit) as e:
+        tiny_run(out)
+    assert e.value.code == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert (out / "metrics.jsonl").read_text() == before
+    tiny_run(out, "--overwrite")
+    assert_same_run(straight, out)
+
+
+def test_resume_into_an_empty_directory_says_it_starts_fresh(straight, tmp_path, capsys):
+    out = tmp_path / "fresh"
+    tiny_run(out, "--resume")
+    assert "starting fresh" in capsys.readouterr().out
+    assert_same_run(straight, out)
+
+
+# ---- export ---------------------------------------------------------------------------------
+
+def test_export_works_on_a_native_run(straight, tmp_path):
+    path, step = export_from_run(straight, tmp_path / "again.npz")
+    assert step == 4
+    a, b = NumpyPolicy.load(path), NumpyPolicy.load(straight / "policy.npz")
+    obs = np.random.default_rng(0).uniform(0, 1, (5, 12))
+    np.testing.assert_array_equal(a(obs), b(obs))
+
+
+def test_export_cli_on_a_folder_without_checkpoints_is_one_line(tmp_path):
+    done = subprocess.run([sys.executable, str(ROOT / "experiments" / "export.py"), str(tmp_path)],
+                          capture_output=True, text=True)
+    assert done.returncode == 2
+    assert done.stderr.strip().count("\n") == 0 and "no ckpt/" in done.stderr
+
+
+# ---- flags ------------------------------------------------------------------------------------
+
+BAD_FLAGS = [
+    (["--checkpoint-every", "0"], "checkpoint-every"),
+    (["--eval-episodes", "-3"], "eval-episodes"),
+    (["--eval-episodes", "0"], "eval-episodes"),
+    (["--m0", "1.5"], "m0"),
+    (["--mf", "-2"], "m0 and mf"),
+    (["--cost-limit", "-5"], "cost-limit"),
+    (["--learning-rate", "-1"], "learning_rate"),
+    (["--lambda-lr", "-0.1"], "lambda_lr"),
+    (["--impl", "warp"], "--impl warp"),
+    (["--num-envs", "0"], "num-envs"),
+    (["--total-steps", "0"], "total-steps"),
+    (["--task", "eta=abc"], "--task eta"),
+    (["--task", "nothing=1"], "NAME=VALUE"),
+]
+
+
+@pytest.mark.parametrize("flags,named", BAD_FLAGS)
+def test_bad_flags_are_one_line_exit_2_and_write_nothing(tmp_path, capsys, flags, named):
+    out = tmp_path / "never"
+    with pytest.raises(SystemExit) as e:
+        train_cli.main(["--out", str(out), "--no-progress", *flags])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert named in err[-1] and "Traceback" not in "\n".join(err)
+    assert not out.exists()
+
+
+def test_the_banner_says_what_runs(tmp_path, capsys):
+    tiny_run(tmp_path / "run")
+    banner = next(line for line in capsys.readouterr().out.splitlines() if "[mjx_grasp]" in line)
+    assert "8 envs" in banner and "backend native" in banner and "'cpu'" not in banner
+
+
+# ---- non-finite numbers -----------------------------------------------------------------------
+
+def _policy_file(tmp_path: Path, straight: Path, **changes) -> Path:
+    data = dict(np.load(straight / "policy.npz"))
+    data.update(changes)
+    path = tmp_path / "p.npz"
+    np.savez(path, **data)
+    return path
+
+
+def test_a_policy_with_nan_weights_is_refused_at_load(straight, tmp_path):
+    kernel = np.load(straight / "policy.npz")["hidden_0_kernel"].copy()
+    kernel[0, 0] = np.nan
+    with pytest.raises(PolicyFileError, match="non-finite"):
+        NumpyPolicy.load(_policy_file(tmp_path, straight, hidden_0_kernel=kernel))
+
+
+@pytest.mark.parametrize("change,match", [
+    (dict(obs_mean=np.zeros(11, np.float32)), "obs_mean"),
+    (dict(hidden_1_kernel=np.zeros((15, 16), np.float32)), "do not chain"),
+    (dict(hidden_0_bias=np.zeros(3, np.float32)), "layer 0"),
+])
+def test_a_malformed_policy_is_refused_at_load(straight, tmp_path, change, match):
+    with pytest.raises(PolicyFileError, match=match):
+        NumpyPolicy.load(_policy_file(tmp_path, straight, **change))
+
+
+def test_non_finite_actions_count_as_failures_not_as_safe_episodes():
+    from mjx_grasp import evaluation
+
+    env = NativeGraspEnv(EnvConfig(num_envs=4), seed=0, nthread=1)
+    summary = evaluation.summarize(evaluation.evaluate_native(
+        env, lambda obs: np.full((len(obs), 6), np.nan), seed=0))
+    assert summary["nonfinite_action_rate"] == 1.0 and summary["success_rate"] == 0.0
+
+
+def test_a_bad_state_is_refused_and_a_diverging_step_is_divergence_without_cost():
+    env = NativeGraspEnv(EnvConfig(num_envs=2), seed=1, nthread=1)
+    env.reset(seed=1)
+    st = env.get_state()
+    qpos = st["qpos"].copy()
+    qpos[0, 0] = np.nan
+    with pytest.raises(ValueError, match="qpos holds NaN"):
+        env.set_state(qpos, mocap_pos=st["mocap_pos"])
+    qvel = np.zeros_like(st["qvel"])
+    qvel[0] = 3e9  # finite, but the physics blows up within the step
+    env.set_state(st["qpos"], qvel=qvel, mocap_pos=st["mocap_pos"])
+    obs, reward, cost, terminated, truncated, info = env.step(np.zeros((2, 6)))
+    m = info["metrics"]
+    assert m["diverged"][0] == 1 and terminated[0] and cost[0] == 0 and reward[0] == 0
+    assert m["constraint_violation"][0] == 0 and m["collision_table"][0] == 0
+    assert m["success"][0] == 0 and m["diverged"][1] == 0
+
+
+def test_training_that_goes_non_finite_stops_with_one_line(tmp_path, monkeypatch, capsys):
+    from mjx_grasp import losses
+
+    real = losses.dwl_ppo_loss
+
+    def poisoned(*args, **kwargs):
+        loss, metrics = real(*args, **kwargs)
+        return loss * np.nan, {**metrics, "policy_loss": metrics["policy_loss"] * np.nan}
+
+    monkeypatch.setattr(losses, "dwl_ppo_loss", poisoned)
+    with pytest.raises(SystemExit) as e:
+        tiny_run(tmp_path / "run")
+    assert e.value.code == 1
+    assert "training diverged at iteration 1" in capsys.readouterr().err
+
+
+# ---- installs and messages --------------------------------------------------------------------
+
+def test_no_warp_import_noise():
+    done = subprocess.run([sys.executable, "-c", "import mjx_grasp.env, mjx_grasp.brax_env"],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0
+    assert "Failed to import" not in done.stdout + done.stderr
+
+
+def test_cuda_extra_follows_the_jax_pin():
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    jax_pin = next(d for d in project["dependencies"] if d.startswith("jax"))
+    cuda = project["optional-dependencies"]["cuda"]
+    assert cuda == [jax_pin.replace("jax", "jax[cuda12]", 1)]
+
+
+def test_evaluate_writes_under_runs_not_beside_the_policy():
+    import evaluate
+
+    out = evaluate.default_out(ROOT / "policies" / "dwl_ppo.npz")
+    assert out == ROOT / "runs" / "eval" / "dwl_ppo"
+    assert evaluate.default_out(ROOT / "runs" / "x" / "policy.npz") == ROOT / "runs" / "eval" / "x"
