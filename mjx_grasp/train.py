@@ -20,6 +20,8 @@ from flax import struct
 from mjx_grasp import lagrange
 from mjx_grasp import losses
 from mjx_grasp import networks as nets_lib
+from mjx_grasp.acting import (ROLLOUT_METRICS, Transition, episode_stats,  # noqa: F401
+                              scan_rollout, strip_weak)
 
 ALGORITHMS = ("dwl_ppo", "ppo_lag", "ppo")
 
@@ -245,36 +247,6 @@ class TrainState:
     lr_scale: jax.Array  # step-size factor of lr_schedule "kl" / "linear"
 
 
-ROLLOUT_METRICS = ("success", "grasp_failed", "collision_table", "collision_obstacle",
-                   "collision_self", "collision_target", "target_knocked",
-                   "constraint_violation", "diverged", "episode_done", "episode_return",
-                   "episode_cost", "episode_length")
-
-
-def strip_weak(tree):
-    """Strongly typed leaves: a weak-typed state would make the next jitted call retrace."""
-    return jax.tree.map(lambda x: jnp.asarray(x, dtype=x.dtype) if hasattr(x, "dtype") else x, tree)
-
-
-def episode_stats(m: dict) -> dict:
-    """Per-episode means over the episodes that finished in a [T, N] batch of step metrics
-    (ROLLOUT_METRICS); "episodes" is how many finished. With none finished, every per-episode
-    statistic is NaN (not a made-up 0); "episode_cost_sum" is their summed cost."""
-    d = m["episode_done"]
-    n = jnp.sum(d)
-    per_episode = lambda total: jnp.where(n > 0, total / jnp.maximum(n, 1.0), jnp.nan)
-    out = {"episodes": n,
-           "episode_return": per_episode(jnp.sum(m["episode_return"] * d)),
-           "episode_cost": per_episode(jnp.sum(m["episode_cost"] * d)),
-           "episode_length": per_episode(jnp.sum(m["episode_length"] * d)),
-           "episode_cost_sum": jnp.sum(m["episode_cost"] * d)}
-    for k in ("success", "grasp_failed", "collision_table", "collision_obstacle",
-              "collision_self", "collision_target", "target_knocked", "constraint_violation"):
-        out[k + "_rate"] = per_episode(jnp.sum(m[k]))
-    out["diverged"] = jnp.sum(m["diverged"])
-    return out
-
-
 @dataclasses.dataclass(frozen=True)
 class Trainer:
     config: TrainConfig
@@ -355,27 +327,6 @@ def make_train(env, config: TrainConfig) -> Trainer:
             lr_scale=jnp.ones(()))
         return strip_weak(state)
 
-    def rollout(state: TrainState):
-        def one_step(carry, _):
-            env_state, rng = carry
-            rng, key = jax.random.split(rng)
-            obs = nets_lib.normalize(state.normalizer, env_state.obs, cfg.normalize_obs)
-            mean, log_std = nets.actor.apply({"params": state.params["actor"]}, obs)
-            u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
-            log_prob = nets_lib.gaussian_log_prob(u, mean, log_std)
-            nxt = env.step(env_state, jnp.tanh(u))
-            tr = {
-                "raw_obs": env_state.obs, "raw_action": u, "log_prob": log_prob,
-                "reward": nxt.reward, "cost": nxt.cost, "terminated": nxt.terminated,
-                "done": nxt.done, "final_obs": nxt.final_obs,
-                "metrics": {k: nxt.metrics[k] for k in ROLLOUT_METRICS},
-            }
-            return (nxt, rng), tr
-
-        (env_state, rng), traj = jax.lax.scan(one_step, (state.env_state, state.rng), None,
-                                              length=cfg.num_steps)
-        return env_state, rng, traj
-
     def act(params, normalizer, obs, key):
         """Samples (pre-squash action u, its log-probability, action tanh(u))."""
         obs = nets_lib.normalize(normalizer, obs, cfg.normalize_obs)
@@ -383,29 +334,33 @@ def make_train(env, config: TrainConfig) -> Trainer:
         u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
         return u, nets_lib.gaussian_log_prob(u, mean, log_std), jnp.tanh(u)
 
+    def rollout(state: TrainState):
+        return scan_rollout(env, lambda obs, key: act(state.params, state.normalizer, obs, key),
+                            state.env_state, state.rng, cfg.num_steps)
+
     def iteration(state: TrainState):
         env_state, rng, traj = rollout(state)
         return update(state.replace(rng=rng), traj, env_state)
 
-    def update(state: TrainState, traj: dict, env_state):
+    def update(state: TrainState, traj: Transition, env_state):
         """Everything after the rollout: GAE, epochs, multiplier, weight, normaliser, metrics.
 
-        traj holds [num_steps, num_envs] arrays (raw_obs, raw_action, log_prob, reward, cost,
-        terminated, done, final_obs, metrics); a host-side rollout can feed it too.
+        traj is a [num_steps, num_envs] acting.Transition (action: the pre-squash sample u),
+        from scan_rollout or a host collector.
         """
         rng = state.rng
         params = state.params
-        obs = nets_lib.normalize(state.normalizer, traj["raw_obs"], cfg.normalize_obs)
-        final_obs = nets_lib.normalize(state.normalizer, traj["final_obs"], cfg.normalize_obs)
+        obs = nets_lib.normalize(state.normalizer, traj.obs, cfg.normalize_obs)
+        final_obs = nets_lib.normalize(state.normalizer, traj.final_obs, cfg.normalize_obs)
         v_r = value("reward_critic", params, obs)
         v_r_next = value("reward_critic", params, final_obs)
         v_c = value("cost_critic", params, obs)
         v_c_next = value("cost_critic", params, final_obs)
-        adv, ret = losses.compute_gae(traj["reward"], v_r, v_r_next, traj["terminated"],
-                                      traj["done"], cfg.gamma, cfg.gae_lambda)
-        cost_adv, cost_ret = losses.compute_gae(traj["cost"], v_c, v_c_next, traj["terminated"],
-                                                traj["done"], cfg.gamma, cfg.gae_lambda)
-        stats = episode_stats(traj["metrics"])
+        adv, ret = losses.compute_gae(traj.reward, v_r, v_r_next, traj.terminated, traj.done,
+                                      cfg.gamma, cfg.gae_lambda)
+        cost_adv, cost_ret = losses.compute_gae(traj.cost, v_c, v_c_next, traj.terminated,
+                                                traj.done, cfg.gamma, cfg.gae_lambda)
+        stats = episode_stats(traj.metrics)
         cost_sum, cost_count, cost_estimate = cost_average(state, stats)
         lam_state = state.lagrange
         progress = state.iteration.astype(jnp.float32) / cfg.num_iterations
@@ -420,8 +375,8 @@ def make_train(env, config: TrainConfig) -> Trainer:
                                      lam_state)
         weight = lagrange.dynamic_weight(progress, m0, mf)
 
-        batch = {"obs": obs, "raw_action": traj["raw_action"],
-                 "log_prob": traj["log_prob"], "adv": adv, "return": ret,
+        batch = {"obs": obs, "raw_action": traj.action,
+                 "log_prob": traj.log_prob, "adv": adv, "return": ret,
                  "cost_adv": cost_adv, "cost_return": cost_ret}
         batch = jax.tree.map(lambda x: x.reshape((cfg.batch_size,) + x.shape[2:]), batch)
         n_mb, mb_size = cfg.minibatches, cfg.sgd_batch
@@ -455,7 +410,7 @@ def make_train(env, config: TrainConfig) -> Trainer:
 
         normalizer = state.normalizer
         if cfg.normalize_obs:
-            normalizer = nets_lib.normalizer_update(normalizer, traj["raw_obs"])
+            normalizer = nets_lib.normalizer_update(normalizer, traj.obs)
         new_state = state.replace(
             params=params, opt_state=opt_state, normalizer=normalizer, lagrange=lam_state,
             env_state=env_state, rng=rng, iteration=state.iteration + 1,
@@ -466,7 +421,7 @@ def make_train(env, config: TrainConfig) -> Trainer:
                    "lambda": lam_state.value, "weight": weight, "cost_estimate": cost_estimate,
                    "cost_limit": jnp.asarray(cost_limit, jnp.float32),
                    "learning_rate": cfg.learning_rate * lr_scale,
-                   "step_reward": jnp.mean(traj["reward"]), "step_cost": jnp.mean(traj["cost"]),
+                   "step_reward": jnp.mean(traj.reward), "step_cost": jnp.mean(traj.cost),
                    "env_steps": new_state.env_steps}
         return new_state, metrics
 

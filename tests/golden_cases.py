@@ -110,7 +110,7 @@ def native_iterations(iterations: int = 2) -> dict:
     probe = None
     for i in range(iterations):
         traj, rng = collector.collect(state)
-        probe = traj["raw_obs"][0] if probe is None else probe
+        probe = traj.obs[0] if probe is None else probe
         state, metrics = update(state.replace(rng=rng), traj, state.env_state)
         for k, v in metrics.items():
             out[f"it{i}_{k}"] = np.asarray(v)

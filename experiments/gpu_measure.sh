@@ -1,0 +1,53 @@
+#!/usr/bin/env bash
+# The pending GPU measurements of the main command, in one call, with results as JSON under
+# $OUT (default runs/gpu). Run from the repository root on a CUDA machine with mujoco,
+# mujoco-mjx (and warp) importable:
+#
+#   bash experiments/gpu_measure.sh warp    # impl=warp twice: cold caches, then warm (moonshot)
+#   bash experiments/gpu_measure.sh jax     # impl=jax
+#   bash experiments/gpu_measure.sh all     # both (about 10 minutes on one H100)
+#
+# Each run is `python experiments/train.py --num-envs 2048 --impl <impl>` at its defaults; its
+# summary.json (time-to-95 %, final evaluation, wall-clock, card) goes to $OUT/<name>.json and
+# the console to $OUT/<name>.log. "warm" reuses warp's kernel cache and JAX's compilation cache
+# written by "cold" on the same machine; the cold run's times are reported apart.
+set -uo pipefail
+what=${1:-all}
+out=${OUT:-runs/gpu}
+mkdir -p "$out"
+export PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader > "$out/card.txt" 2>&1
+
+run() {
+  local name=$1; shift
+  local dir=/tmp/mjx_grasp_gpu/$name
+  rm -rf "$dir"
+  local t0; t0=$(date +%s.%N)
+  python experiments/train.py --num-envs 2048 --out "$dir" --no-progress "$@" > "$out/$name.log" 2>&1
+  local rc=$?
+  local t1; t1=$(date +%s.%N)
+  python - "$dir/summary.json" "$out/$name.json" "$rc" "$(echo "$t1 - $t0" | bc)" "$*" <<'PY'
+import json, sys
+src, dst, rc, wall, flags = sys.argv[1:]
+try:
+    summary = json.load(open(src))
+except OSError:
+    summary = {}
+summary.update(exit_code=int(rc), command_wall_s=float(wall),
+               command=f"python experiments/train.py --num-envs 2048 {flags}")
+json.dump(summary, open(dst, "w"), indent=2)
+t = summary.get("time_to_target") or {}
+print(f"{dst}: exit {rc}, {float(wall):.0f} s, success {summary.get('success_rate')}, "
+      f"collisions {summary.get('collision_rate')}, time-to-95 {t.get('env_steps')} steps "
+      f"/ {t.get('train_s')} s")
+PY
+}
+
+if [ "$what" = warp ] || [ "$what" = all ]; then
+  run warp_cold --impl warp
+  run warp_warm --impl warp
+fi
+if [ "$what" = jax ] || [ "$what" = all ]; then
+  run jax --impl jax
+fi
+cat "$out/card.txt"
