@@ -1,7 +1,8 @@
-"""Train DWL-PPO (or PPO / PPO-Lagrangian) on the FR5 grasping CMDP in MJX.
+"""Train DWL-PPO (or PPO / PPO-Lagrangian) on the FR5 grasping CMDP in MJX or plain MuJoCo.
 
-    python experiments/train.py --num-envs 2048                 # GPU: the 'gpu' preset
-    python experiments/train.py                                 # no GPU: a small CPU run
+    python experiments/train.py --num-envs 2048                 # the main job (MJX on a GPU)
+    python experiments/train.py                                 # the same without a GPU: native
+    python experiments/train.py --preset paper --num-envs 64    # Table 1 and the literal reward
     python experiments/train.py --algorithm ppo_lag --seed 3 --out runs/lag3
     python experiments/train.py --out runs/x --resume           # continue a killed run
     python experiments/train.py --algorithm ppo --action-projection optlayer   # OptLayer baseline
@@ -11,7 +12,8 @@ Several hosts: set JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID an
 command on each (docs/distributed.md); process 0 writes everything but the checkpoints.
 
 Writes to --out: metrics.jsonl, TensorBoard events (tb/), checkpoints (ckpt/), policy.npz,
-curves.png, evaluation.json, and summary.json.
+curves.png, evaluation.json, and summary.json (final and boundary-set evaluation, time-to-95 %,
+training-time violations, provenance).
 """
 
 from __future__ import annotations
@@ -64,7 +66,7 @@ def _seeds(text):
     return seeds
 
 
-CPU_NUM_ENVS = 256  # the default scene count without a GPU (the native backend)
+CPU_NUM_ENVS = 2048  # the default scene count without a GPU (the native backend)
 GPU_NUM_ENVS = 2048
 
 
@@ -129,7 +131,7 @@ def parse_args(argv=None):
     p.add_argument("--boundary-episodes", type=int, default=1000,
                    help="final evaluation on the boundary set (native backend; 0: none)")
     p.add_argument("--eval-every", type=int, default=None,
-                   help="env steps between evaluations during training (default 250,000 on the "
+                   help="env steps between evaluations during training (default 320,000 on the "
                         "native backend or a GPU, 0 (none) for MJX on a CPU)")
     p.add_argument("--eval-during", type=int, default=256,
                    help="held-out episodes per evaluation during training")
@@ -342,7 +344,7 @@ def main(argv=None) -> dict:
             run_files.save_seeds([o / "ckpt" for o in outs], i, s, metas)
 
     eval_every = args.eval_every if args.eval_every is not None else (
-        250_000 if gpu or args.backend == "native" else 0)
+        320_000 if gpu or args.backend == "native" else 0)
     evaluate = None
     if eval_every:
         wrap_eval = None
