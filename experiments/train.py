@@ -211,7 +211,8 @@ def main(argv=None) -> dict:
                          f"{len(jax.devices())} in {jax.process_count()} process(es): make one "
                          "visible (CUDA_VISIBLE_DEVICES=0), or run one seed per process")
     run_files.enable_compile_cache(args.compile_cache)
-    num_envs = args.num_envs or (GPU_NUM_ENVS if gpu else CPU_NUM_ENVS)
+    num_envs = (args.num_envs or PRESETS[args.preset].get("num_envs")
+                or (GPU_NUM_ENVS if gpu else CPU_NUM_ENVS))
     overrides = dict(num_envs=num_envs, total_env_steps=args.total_steps, num_steps=args.num_steps,
                      update_epochs=args.update_epochs, minibatch_size=args.minibatch_size,
                      num_minibatches=args.num_minibatches, learning_rate=args.learning_rate,

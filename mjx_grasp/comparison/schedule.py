@@ -56,6 +56,8 @@ def train_command(method: str, seed: int, out: Path, opts: GridOptions) -> list[
     cmd = [sys.executable, script(method), "--out", str(out), "--seed", str(seed),
            "--no-progress", "--eval-episodes", str(opts.eval_episodes),
            "--total-steps", str(opts.total_steps), *METHODS[method]["flags"]]
+    if script(method) == TRAIN:
+        cmd += ["--preset", "cpu"]  # this grid is the earlier learner's (64 scenes)
     if opts.backend:
         cmd += ["--backend", opts.backend]
     return cmd
