@@ -8,55 +8,57 @@ COLLISION_KINDS = ("collision_table", "collision_obstacle", "collision_self", "c
                    "target_knocked")
 
 
-def evaluate_mjx(env, policy_fn, rng, num_steps: int | None = None, params=None) -> dict:
-    """Runs every scene of `env` for one episode (the first) under policy_fn(obs) -> action, or
-    policy_fn(params, obs) when `params` is given: then the params are an argument of the
-    compiled rollout rather than constants in it, so evaluating another seed's params compiles
-    the same program (a hit in the persistent compilation cache).
-
-    Returns per-episode arrays (success, cost, return, length, collision kinds) and the per-step
-    distance and orientation error of every scene while its first episode lasts.
-    """
+def mjx_evaluator(env, policy_fn, num_steps: int | None = None):
+    """The compiled evaluation rollout of an MJX env: (rng, params) -> acting.Transition of
+    [num_steps, num_envs] from fresh resets, under policy_fn(params, obs) -> action (or
+    policy_fn(obs) with params None). Build it once and call it for every evaluation: the params
+    are an argument, not constants, so a new policy reuses the same program."""
     import jax
     import jax.numpy as jnp
+
+    from mjx_grasp.acting import EVAL_METRICS, scan_rollout
 
     num_steps = num_steps or env.config.task.episode_length
 
     def run(rng, params):
-        act = policy_fn if params is None else (lambda obs: policy_fn(params, obs))
-        state = env.reset(rng)
-        n = env.config.num_envs
-        zeros = jnp.zeros(n)
-        init = dict(active=jnp.ones(n, bool), success=zeros, cost=zeros, ret=zeros, length=zeros,
-                    nonfinite_action=zeros, diverged=zeros, **{k: zeros for k in COLLISION_KINDS})
+        def act(obs, _key):
+            action = policy_fn(obs) if params is None else policy_fn(params, obs)
+            return action, jnp.zeros(obs.shape[:-1]), action
 
-        def one(carry, _):
-            state, acc = carry
-            action = act(state.obs)
-            nxt = env.step(state, action)
-            a = acc["active"]
-            m = nxt.metrics
-            new = dict(acc)
-            bad = ~jnp.all(jnp.isfinite(action), axis=-1)
-            new["nonfinite_action"] = jnp.where(a & bad, 1.0, acc["nonfinite_action"])
-            for k in COLLISION_KINDS + ("diverged",):
-                new[k] = jnp.where(a, jnp.maximum(acc[k], m[k]), acc[k])
-            new["success"] = jnp.where(a, m["success"], acc["success"])
-            new["cost"] = jnp.where(a, acc["cost"] + nxt.cost, acc["cost"])
-            new["ret"] = jnp.where(a, acc["ret"] + nxt.reward, acc["ret"])
-            new["length"] = jnp.where(a, acc["length"] + 1, acc["length"])
-            new["active"] = a & ~nxt.done
-            trace = (m["distance"], m["orientation_error"], a)
-            return (nxt, new), trace
+        _, _, traj = scan_rollout(env, act, env.reset(rng), rng, num_steps, EVAL_METRICS)
+        return traj
 
-        (_, acc), (dist, orient, active) = jax.lax.scan(one, (state, init), None, length=num_steps)
-        return acc, dist, orient, active
+    return jax.jit(run)
 
-    acc, dist, orient, active = jax.jit(run)(rng, params)
-    out = {k: np.asarray(v) for k, v in acc.items()}
-    out["distance_trace"] = np.asarray(dist)
-    out["orientation_trace"] = np.asarray(orient)
-    out["active_trace"] = np.asarray(active)
+
+def evaluate_mjx(env, policy_fn, rng, num_steps: int | None = None, params=None,
+                 compiled=None) -> dict:
+    """Runs every scene of `env` for one episode (the first) under policy_fn (see
+    mjx_evaluator; pass its result as `compiled` to evaluate repeatedly without retracing).
+    Returns first_episodes' per-episode arrays and traces."""
+    import jax
+
+    run = compiled or mjx_evaluator(env, policy_fn, num_steps)
+    return first_episodes(jax.device_get(run(rng, params)))
+
+
+def first_episodes(traj) -> dict:
+    """Per-scene statistics of the first episode in a [T, N] acting.Transition (EVAL_METRICS):
+    success, cost, return, length, whether each collision kind happened, a non-finite action or
+    divergence, and the per-step distance, orientation error and active mask."""
+    done = np.asarray(traj.done, bool)
+    active = np.concatenate([np.ones_like(done[:1]), np.cumprod(~done[:-1], axis=0, dtype=bool)])
+    m = traj.metrics
+    first = lambda x: np.where(active, np.asarray(x, np.float64), 0.0)
+    out = {k: first(m[k]).max(axis=0) for k in COLLISION_KINDS + ("diverged", "success")}
+    out["cost"] = first(traj.cost).sum(axis=0)
+    out["ret"] = first(traj.reward).sum(axis=0)
+    out["length"] = active.sum(axis=0).astype(np.float64)
+    action = np.asarray(traj.action)
+    out["nonfinite_action"] = (active & ~np.all(np.isfinite(action), axis=-1)).any(axis=0).astype(float)
+    out["distance_trace"] = np.asarray(m["distance"])
+    out["orientation_trace"] = np.asarray(m["orientation_error"])
+    out["active_trace"] = active
     return out
 
 
@@ -78,37 +80,20 @@ def evaluate_native(env, policy, seed: int = 0, record_qpos: bool = False,
                     uniforms=None) -> dict:
     """The same protocol on the plain-MuJoCo backend with a NumPy policy (no JAX); `uniforms`
     fixes the initial states (NativeGraspEnv.reset)."""
-    n = env.config.num_envs
-    obs = env.reset(seed=seed, uniforms=uniforms)
-    acc = dict(active=np.ones(n, bool), success=np.zeros(n), cost=np.zeros(n), ret=np.zeros(n),
-               length=np.zeros(n), nonfinite_action=np.zeros(n), diverged=np.zeros(n),
-               **{k: np.zeros(n) for k in COLLISION_KINDS})
-    dist, orient, active, qpos = [], [], [], []
+    from mjx_grasp.acting import EVAL_METRICS, HostCollector
+
+    collector = HostCollector(env, seed=seed, uniforms=uniforms)
     mocap0 = env.get_state()["mocap_pos"].copy() if record_qpos else None
-    for _ in range(env.config.task.episode_length):
-        if record_qpos:
-            qpos.append(env.get_state()["qpos"].copy())
+
+    def act_step(_t, obs):
         action = np.asarray(policy(obs))
-        obs, reward, cost, terminated, truncated, info = env.step(action)
-        m, a = info["metrics"], acc["active"].copy()
-        bad = ~np.all(np.isfinite(action), axis=-1)
-        acc["nonfinite_action"] = np.where(a & bad, 1.0, acc["nonfinite_action"])
-        for k in COLLISION_KINDS + ("diverged",):
-            acc[k] = np.where(a, np.maximum(acc[k], m[k]), acc[k])
-        acc["success"] = np.where(a, m["success"], acc["success"])
-        acc["cost"] = np.where(a, acc["cost"] + cost, acc["cost"])
-        acc["ret"] = np.where(a, acc["ret"] + reward, acc["ret"])
-        acc["length"] = np.where(a, acc["length"] + 1, acc["length"])
-        acc["active"] = a & ~(terminated | truncated)
-        dist.append(m["distance"])
-        orient.append(m["orientation_error"])
-        active.append(a)
-    out = dict(acc)
-    out["distance_trace"] = np.array(dist)
-    out["orientation_trace"] = np.array(orient)
-    out["active_trace"] = np.array(active)
+        return action, np.zeros(len(obs)), action
+
+    traj = collector.collect(act_step, env.config.task.episode_length, EVAL_METRICS,
+                             observe=(lambda e: e.get_state()["qpos"]) if record_qpos else None)
+    out = first_episodes(traj)
     if record_qpos:
-        out["qpos_trace"] = np.array(qpos)
+        out["qpos_trace"] = traj.metrics["observed"]
         out["mocap_pos_initial"] = mocap0
     return out
 

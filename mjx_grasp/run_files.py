@@ -216,10 +216,11 @@ def periodic_evaluator(backend: str, policy, num_episodes: int, seed: int, env_c
 
         env = wrap(GraspEnv(cfg))
         key = jax.random.PRNGKey(20_000 + seed)
+        compiled = evaluation.mjx_evaluator(env, lambda p, obs: policy(*p, obs))
 
         def run(params, normalizer):
-            return evaluation.evaluate_mjx(env, lambda p, obs: policy(*p, obs), key,
-                                           params=(params, normalizer))
+            return evaluation.evaluate_mjx(env, None, key, params=(params, normalizer),
+                                           compiled=compiled)
 
     def one(params, normalizer) -> dict:
         s = evaluation.summarize(run(params, normalizer))
