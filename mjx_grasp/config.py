@@ -8,7 +8,9 @@ import numpy as np
 
 from mjx_grasp import task as cmdp
 
-IMPLS = ("jax", "warp")
+IMPLS = ("jax", "warp")  # MJX implementations
+BACKENDS = ("mjx", "native")  # physics: MJX, or plain MuJoCo stepped on the host
+ACTION_PROJECTIONS = ("none", "optlayer")  # optlayer: each action projected by a QP first
 
 
 @dataclasses.dataclass(frozen=True)
