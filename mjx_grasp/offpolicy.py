@@ -27,10 +27,10 @@ from typing import Any, Callable, Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optax
 from flax import struct
 
+from mjx_grasp import acting
 from mjx_grasp import networks as nets_lib
 from mjx_grasp.train import ROLLOUT_METRICS, episode_stats, strip_weak
 
@@ -449,33 +449,35 @@ def make_offpolicy(env, config: OffPolicyConfig) -> OffPolicy:
 
 
 class HostCollector:
-    """[num_steps, num_envs] transitions from a host env (NativeGraspEnv) with a jitted policy."""
+    """[num_steps, num_envs] transitions from a host env (NativeGraspEnv) with the jitted
+    exploration policy: acting.HostCollector, as host_rollout.HostCollector is for PPO."""
 
     def __init__(self, algo: OffPolicy, env, seed: int = 0):
         self.algo = algo
         self.env = env
-        self._act = jax.jit(algo.explore_action)
-        self.obs = env.reset(seed=seed)
+        self._collector = acting.HostCollector(env, seed=seed)
+
+        def act(params_and_steps, obs, key):
+            params, env_steps = params_and_steps
+            action = algo.explore_action(params, obs, key, env_steps)
+            return action, jnp.zeros(action.shape[:-1]), action
+
+        self._act = jax.jit(act)
+
+    @property
+    def obs(self):
+        return self._collector.obs
+
+    @obs.setter
+    def obs(self, value):
+        self._collector.obs = value
 
     def collect(self, state: OffPolicyState) -> tuple[dict, jax.Array]:
-        cfg = self.algo.config
-        rng, key = jax.random.split(state.rng)
-        keys = jax.random.split(key, cfg.num_steps)
-        names = ("obs", "action", "reward", "cost", "terminated", "done", "final_obs")
-        buf = {k: [] for k in names}
-        mets = {k: [] for k in EPISODE_METRICS}
-        for t in range(cfg.num_steps):
-            action = np.asarray(self._act(state.params, self.obs, keys[t], state.env_steps))
-            obs, reward, cost, terminated, truncated, info = self.env.step(action)
-            for k, v in zip(names, (self.obs, action, reward, cost, terminated,
-                                    terminated | truncated, info["final_obs"])):
-                buf[k].append(v)
-            for k in EPISODE_METRICS:
-                mets[k].append(info["metrics"][k])
-            self.obs = obs
-        traj = {k: np.stack(v).astype(np.bool_ if k in ("terminated", "done") else np.float32)
-                for k, v in buf.items()}
-        traj["metrics"] = {k: np.stack(v).astype(np.float32) for k, v in mets.items()}
+        n = self.algo.config.num_steps
+        act_step, rng = acting.jax_act_step(self._act, (state.params, state.env_steps),
+                                            state.rng, n)
+        traj = self._collector.collect(act_step, n, EPISODE_METRICS)._asdict()
+        traj.pop("log_prob")  # no log-probabilities off-policy
         return traj, rng
 
 
