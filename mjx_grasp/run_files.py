@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 from mjx_grasp import checkpoint, evaluation, plots
+from mjx_grasp.backends import make_env
 from mjx_grasp.config import EnvConfig, env_config_from_dict  # noqa: F401  (re-exported)
 
 EVAL_SEED_OFFSET = 10_000  # a run's held-out evaluation resets from seed EVAL_SEED_OFFSET + its seed
@@ -138,12 +139,12 @@ def save_seeds(ckpt_dirs: list[Path], step: int, stacked, metas: list[dict]) -> 
 
 
 def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: str, mjx_policy,
-                 wrap=None, policy_params=None, env_config: EnvConfig | None = None,
-                 boundary_episodes: int = 1000):
+                 action_projection: str = "none", policy_params=None,
+                 env_config: EnvConfig | None = None, boundary_episodes: int = 1000):
     """Evaluates a finished run: the exported policy.npz with NumPy on plain MuJoCo (backend
     "native"), or `mjx_policy(obs) -> action` in MJX (`mjx_policy(policy_params, obs)` if
-    policy_params is given, see evaluation.evaluate_mjx). `wrap` (e.g. optlayer.wrap) is applied
-    to the evaluation env, whose task is env_config's. On the native backend the boundary set
+    policy_params is given, see evaluation.evaluate_mjx), on the env backends.make_env builds
+    (with `action_projection`) for env_config's task. On the native backend the boundary set
     (evaluation.boundary_uniforms, boundary_episodes rounded to a multiple of 8; 0 for none)
     is added as summary["boundary"].
     Returns (summary, eval env)."""
@@ -151,30 +152,27 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
 
     import jax
 
-    wrap = wrap or (lambda env: env)
     base = env_config or EnvConfig()
     cfg = dataclasses.replace(base, num_envs=num_episodes)
     if backend == "native":
-        from mjx_grasp.native_env import NativeGraspEnv
         from mjx_grasp.numpy_policy import NumpyPolicy
 
         policy = NumpyPolicy.load(out / "policy.npz")
-        env = wrap(NativeGraspEnv(cfg, seed=EVAL_SEED_OFFSET + seed))
+        env = make_env(backend, cfg, EVAL_SEED_OFFSET + seed, action_projection)
         result = evaluation.evaluate_native(env, policy, seed=EVAL_SEED_OFFSET + seed)
         env.close()
         summary = evaluation.summarize(result)
         if boundary_episodes:
             uniforms = evaluation.boundary_uniforms(max(1, round(boundary_episodes / 8)),
                                                     seed=30_000 + seed)
-            benv = wrap(NativeGraspEnv(dataclasses.replace(base, num_envs=len(uniforms)),
-                                       seed=30_000 + seed))
+            benv = make_env(backend, dataclasses.replace(base, num_envs=len(uniforms)),
+                            30_000 + seed, action_projection)
             summary["boundary"] = evaluation.summarize(
                 evaluation.evaluate_native(benv, policy, seed=30_000 + seed, uniforms=uniforms))
             benv.close()
     else:
-        from mjx_grasp.env import GraspEnv
-
-        env = wrap(GraspEnv(dataclasses.replace(cfg, impl=impl)))
+        env = make_env(backend, dataclasses.replace(cfg, impl=impl),
+                       action_projection=action_projection)
         result = evaluation.evaluate_mjx(env, mjx_policy, jax.random.PRNGKey(EVAL_SEED_OFFSET + seed),
                                          params=policy_params)
         summary = evaluation.summarize(result)
@@ -190,7 +188,7 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
 
 
 def periodic_evaluator(backend: str, policy, num_episodes: int, seed: int, env_config: EnvConfig,
-                       wrap=None, seeds: int = 1):
+                       action_projection: str = "none", seeds: int = 1):
     """evaluate(state) -> eval_* statistics of the deterministic policy on `num_episodes`
     held-out resets (generator seed 20,000 + seed, the same resets every time), for
     training_loop. policy(params, normalizer, obs) -> action is the trainer's. With seeds > 1
@@ -200,21 +198,15 @@ def periodic_evaluator(backend: str, policy, num_episodes: int, seed: int, env_c
     import jax
     import numpy as np
 
-    wrap = wrap or (lambda env: env)
     cfg = dataclasses.replace(env_config, num_envs=num_episodes)
+    env = make_env(backend, cfg, 20_000 + seed, action_projection)
     if backend == "native":
-        from mjx_grasp.native_env import NativeGraspEnv
-
-        env = wrap(NativeGraspEnv(cfg, seed=20_000 + seed))
         act = jax.jit(policy)
 
         def run(params, normalizer):
             return evaluation.evaluate_native(
                 env, lambda obs: np.asarray(act(params, normalizer, obs)), seed=20_000 + seed)
     else:
-        from mjx_grasp.env import GraspEnv
-
-        env = wrap(GraspEnv(cfg))
         key = jax.random.PRNGKey(20_000 + seed)
 
         def run(params, normalizer):
