@@ -29,9 +29,10 @@ sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
 
-from mjx_grasp import checkpoint, distributed, evaluation, export, lagrange, plots, run_files  # noqa: E402
+from mjx_grasp import assembly, distributed, evaluation, export, lagrange, plots, run_files  # noqa: E402
 from mjx_grasp import task as cmdp  # noqa: E402
-from mjx_grasp.config import IMPLS, EnvConfig  # noqa: E402
+from mjx_grasp.backends import make_env  # noqa: E402
+from mjx_grasp.config import ACTION_PROJECTIONS, BACKENDS, IMPLS, EnvConfig  # noqa: E402
 from mjx_grasp.train import (ALGORITHMS, COST_ADVANTAGES, LR_SCHEDULES, PRESETS,  # noqa: E402
                              make_train, preset, preset_task)
 
@@ -113,11 +114,11 @@ def parse_args(argv=None):
     p.add_argument("--seeds", type=_seeds, default=None,
                    help="train several seeds vmapped in one compiled run (MJX backend), e.g. 0-9 or "
                         "0,3,5; --out must then hold {seed}, e.g. runs/reproduce/dwl_ppo_s{seed}")
-    p.add_argument("--backend", choices=("mjx", "native"), default="mjx" if gpu else "native",
+    p.add_argument("--backend", choices=BACKENDS, default="mjx" if gpu else "native",
                    help="physics: MJX (rollout fused into the compiled iteration) or plain MuJoCo "
                         "stepped on the host (default without a GPU)")
     p.add_argument("--impl", choices=IMPLS, default=None, help="MJX implementation (default jax)")
-    p.add_argument("--action-projection", choices=("none", "optlayer"), default="none",
+    p.add_argument("--action-projection", choices=ACTION_PROJECTIONS, default="none",
                    help="optlayer: project every action onto the joint-limit and linearised "
                         "obstacle/table-distance constraints by a QP (the OptLayer baseline)")
     p.add_argument("--out", default=None, help="output directory (default runs/<algorithm>_s<seed>)")
@@ -139,19 +140,13 @@ def parse_args(argv=None):
     p.add_argument("--compile-cache", default=str(Path.home() / ".cache" / "mjx_grasp" / "jax"),
                    help="JAX persistent compilation cache directory ('' turns it off)")
     args = p.parse_args(argv)
-    if args.seeds is not None and len(args.seeds) > 1:
-        if args.backend != "mjx":
-            p.error("--seeds vmaps the seeds inside one compiled iteration, which needs --backend mjx "
-                    "(with plain MuJoCo run one process per seed, as experiments/reproduce.py does)")
-        if args.impl not in (None, "jax"):
-            p.error("--seeds needs --impl jax (MuJoCo Warp's kernels are not vmapped over seeds "
-                    "here); run one process per seed with --impl warp")
-        if args.out is not None and "{seed}" not in args.out:
-            p.error(f"--out must hold {{seed}} with several --seeds, got {args.out!r}")
-    if args.backend == "native" and args.impl is not None:
-        p.error(f"--impl {args.impl} selects an MJX implementation; the native backend steps plain "
-                "MuJoCo (add --backend mjx, or drop --impl)")
-    args.impl = args.impl or "jax"
+    try:  # the flag combinations; main() chooses the mode once the devices are known
+        assembly.choose_mode(args.backend, len(args.seeds or ()), args.impl)
+    except ValueError as e:
+        p.error(str(e))
+    if args.seeds is not None and len(args.seeds) > 1 and args.out is not None \
+            and "{seed}" not in args.out:
+        p.error(f"--out must hold {{seed}} with several --seeds, got {args.out!r}")
     for name, lowest in (("checkpoint_every", 1), ("eval_episodes", 1), ("eval_during", 1),
                          ("num_envs", 1), ("total_steps", 1), ("eval_every", 0),
                          ("boundary_episodes", 0)):
@@ -203,13 +198,14 @@ def main(argv=None) -> dict:
     distributed.initialize_from_env(shutdown_timeout_seconds=3600)
     primary = distributed.is_primary()
     args, gpu = parse_args(argv)
-    if jax.process_count() > 1 and args.backend == "native":
-        usage_error("multi-process training needs --backend mjx")
     seeds = args.seeds or (args.seed,)
-    if len(seeds) > 1 and (jax.process_count() > 1 or len(jax.devices()) > 1):
-        usage_error(f"--seeds vmaps the seeds on one device, and this run sees "
-                         f"{len(jax.devices())} in {jax.process_count()} process(es): make one "
-                         "visible (CUDA_VISIBLE_DEVICES=0), or run one seed per process")
+    try:
+        mode = assembly.choose_mode(args.backend, len(seeds), args.impl, len(jax.devices()),
+                                    jax.process_count())
+    except ValueError as e:
+        usage_error(str(e))
+    args.impl = args.impl or "jax"
+    mjx_on_cpu = args.backend == "mjx" and not gpu
     run_files.enable_compile_cache(args.compile_cache)
     num_envs = args.num_envs or (GPU_NUM_ENVS if gpu else CPU_NUM_ENVS)
     overrides = dict(num_envs=num_envs, total_env_steps=args.total_steps, num_steps=args.num_steps,
@@ -225,7 +221,7 @@ def main(argv=None) -> dict:
                      hidden=args.hidden, pid_gains=args.pid_gains)
     if args.num_minibatches is not None and args.minibatch_size is None:
         overrides["minibatch_size"] = 0
-    if args.backend == "mjx" and not gpu and args.num_envs is None:
+    if mjx_on_cpu and args.num_envs is None:
         # MJX on a CPU steps ~70 env steps/s: a smoke run only.
         overrides.update(num_envs=8, num_steps=args.num_steps or 16, minibatch_size=0,
                          num_minibatches=args.num_minibatches or 2,
@@ -240,7 +236,7 @@ def main(argv=None) -> dict:
         env_config.validate()
     except ValueError as e:
         usage_error(str(e))
-    if args.impl == "warp" and args.backend == "mjx":
+    if args.impl == "warp":  # only with --backend mjx (choose_mode)
         from mjx_grasp.mjx_import import WARP_INSTALL_HINT, warp_installed
 
         if not warp_installed():
@@ -269,20 +265,7 @@ def main(argv=None) -> dict:
               f"{cfg.batch_size:,}-step batch ({1 / cfg.sgd_steps_per_env_step:.0f} env steps per SGD step)"
               + ("" if gpu else ". On a GPU: python experiments/train.py --num-envs 2048"), flush=True)
 
-    if args.backend == "native":
-        from mjx_grasp.host_rollout import HostCollector
-        from mjx_grasp.native_env import NativeGraspEnv
-
-        env = NativeGraspEnv(env_config, seed=cfg.seed)
-    else:
-        from mjx_grasp.env import GraspEnv
-
-        env = GraspEnv(env_config)
-    project = args.action_projection == "optlayer"
-    if project:
-        from mjx_grasp import optlayer
-
-        env = optlayer.wrap(env)
+    env = make_env(args.backend, env_config, seed=cfg.seed, action_projection=args.action_projection)
     trainer = make_train(env, cfg)
     metas = [{"train_config": dataclasses.asdict(c), "env_config": dataclasses.asdict(env.config),
               "backend": args.backend, "action_projection": args.action_projection,
@@ -290,78 +273,26 @@ def main(argv=None) -> dict:
     match = {"train_config": None, "action_projection": "none"}
 
     t_start = time.perf_counter()
-    sharded = args.backend != "native" and len(jax.devices()) > 1
-    if len(seeds) > 1:
-        # One state per seed stacked on a leading axis; each seed's directory is an ordinary run
-        # directory (its own checkpoints, metrics.jsonl, policy and evaluation).
-        # Initialised seed by seed (jit(vmap(init)) hangs in XLA:CPU with jax 0.10.2), then stacked.
-        init = jax.jit(trainer.init)
-        stacked = jax.tree.map(lambda *xs: jax.numpy.stack(xs),
-                               *[init(jax.random.PRNGKey(seed)) for seed in seeds])
-        state = run_files.resume_or_start_seeds([o / "ckpt" for o in outs],
-                                                [o / "metrics.jsonl" for o in outs],
-                                                stacked, metas, args.resume, match)
-    elif sharded:
-        mesh = distributed.data_mesh()
-        state = distributed.init_state(trainer, jax.random.PRNGKey(cfg.seed), mesh)
-    else:
-        state = jax.jit(trainer.init)(jax.random.PRNGKey(cfg.seed))
-    host_env = env if args.backend == "native" else None
-    if host_env is not None:
-        # The collector resets (and staggers) the env; a resumed run then loads its state back.
-        collector = HostCollector(trainer, env, seed=cfg.seed)
-    if len(seeds) == 1:
-        state = run_files.resume_or_start(outs[0] / "ckpt", outs[0] / "metrics.jsonl", state,
-                                          metas[0], args.resume, match=match, primary=primary,
-                                          host_env=host_env)
+    run = assembly.assemble(mode, trainer, env, seeds=seeds, run_dirs=outs, metas=metas,
+                            resume=args.resume, match=match, primary=primary)
 
     from tensorboardX import SummaryWriter
 
     writers = [SummaryWriter(str(o / "tb")) for o in outs] if primary else None
-    if args.backend == "native":
-        collector.obs = env.observations()
-        update = jax.jit(trainer.update, donate_argnums=0)
-
-        def iterate(state):
-            traj, rng = collector.collect(state)
-            return update(state.replace(rng=rng), traj, state.env_state)
-    elif sharded:
-        iterate, state = distributed.sharded_iteration(trainer, state, mesh)
-        if primary:
-            print(f"[mjx_grasp] data-parallel over {len(jax.devices())} devices in "
-                  f"{jax.process_count()} process(es)", flush=True)
-    elif len(seeds) > 1:
-        iterate = jax.jit(jax.vmap(trainer.iteration), donate_argnums=0)
-        print(f"[mjx_grasp] seeds {', '.join(map(str, seeds))} vmapped in one compiled iteration",
-              flush=True)
-    else:
-        iterate = jax.jit(trainer.iteration, donate_argnums=0)
-
-    def save(i, s):  # every process: orbax coordinates
-        if len(seeds) == 1:
-            run_files.save_run(outs[0] / "ckpt", i, s, metas[0], host_env=host_env)
-        else:
-            run_files.save_seeds([o / "ckpt" for o in outs], i, s, metas)
-
-    eval_every = args.eval_every if args.eval_every is not None else (
-        320_000 if gpu or args.backend == "native" else 0)
+    eval_every = args.eval_every if args.eval_every is not None else (0 if mjx_on_cpu else 320_000)
     evaluate = None
     if eval_every:
-        wrap_eval = None
-        if project:
-            from mjx_grasp import optlayer
-
-            wrap_eval = optlayer.wrap
         evaluate = run_files.periodic_evaluator(args.backend, trainer.policy, args.eval_during,
-                                                cfg.seed, env_config, wrap=wrap_eval,
+                                                cfg.seed, env_config,
+                                                action_projection=args.action_projection,
                                                 seeds=len(seeds))
     paths = [o / "metrics.jsonl" for o in outs]
     try:
         state, compile_s, steady_steps_per_s = run_files.training_loop(
-            iterate, state, num_iterations=cfg.num_iterations, batch_steps=cfg.batch_size,
+            run.iterate, run.state, num_iterations=cfg.num_iterations, batch_steps=cfg.batch_size,
             t_start=t_start, metrics_path=paths if len(seeds) > 1 else paths[0],
             writer=(writers if len(seeds) > 1 else writers[0]) if primary else None,
-            log_keys=LOG_KEYS, line_tail=progress_tail, save=save,
+            log_keys=LOG_KEYS, line_tail=progress_tail, save=run.save,
             checkpoint_every=args.checkpoint_every, progress=not args.no_progress,
             primary=primary, evaluate=evaluate,
             eval_every=max(1, round(eval_every / cfg.batch_size)) if eval_every else 0)
@@ -369,7 +300,9 @@ def main(argv=None) -> dict:
         print(f"train.py: {e}", file=sys.stderr)
         raise SystemExit(1)
     train_s = time.perf_counter() - t_start
-    projection_train = env.summary() if project and args.backend == "native" else None
+    # OptLayer's projection statistics over the training steps (kept by the host env's wrapper)
+    projection_train = env.summary() if mode == "native" and args.action_projection != "none" \
+        else None
     if not primary:
         return {}
     for w in writers:
@@ -378,7 +311,7 @@ def main(argv=None) -> dict:
     reports = []
     for k, (out, c, meta) in enumerate(zip(outs, cfgs, metas)):
         one = jax.tree.map(lambda x: x[k], state) if len(seeds) > 1 else state
-        reports.append(finish_run(out, c, meta, trainer, one, args, gpu, project, projection_train,
+        reports.append(finish_run(out, c, meta, trainer, one, args, mjx_on_cpu, projection_train,
                                   train_s=train_s, compile_s=compile_s,
                                   steady_steps_per_s=steady_steps_per_s))
     return reports[0] if len(seeds) == 1 else reports
@@ -405,7 +338,7 @@ def training_violations(rows: list[dict], last_fraction: float = 0.2) -> dict:
             "colliding_episodes": count(all_eps), "episodes": episodes(all_eps)}
 
 
-def finish_run(out: Path, cfg, meta: dict, trainer, state, args, gpu: bool, project: bool,
+def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: bool,
                projection_train, *, train_s: float, compile_s, steady_steps_per_s) -> dict:
     """Export, curves, the held-out evaluation and summary.json of one trained seed."""
     # Host copies (replicated across processes): the evaluation below runs in process 0 alone.
@@ -415,22 +348,17 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, gpu: bool, proj
     plots.training_curves(rows, out / "curves.png", cfg.cost_limit,
                           title=f"{cfg.algorithm}, {cfg.num_envs} envs, seed {cfg.seed}")
 
-    n_eval = args.eval_episodes or (1000 if gpu or args.backend == "native" else 16)
-    wrap = None
-    if project:
-        from mjx_grasp import optlayer
-
-        wrap = optlayer.wrap
+    n_eval = args.eval_episodes or (16 if mjx_on_cpu else 1000)
     summary, eval_env = run_files.evaluate_run(
         out, args.backend, n_eval, cfg.seed, args.impl,
-        lambda policy_params, obs: trainer.policy(*policy_params, obs), wrap=wrap,
-        policy_params=(params, normalizer), env_config=env_config_of(meta),
-        boundary_episodes=args.boundary_episodes)
+        lambda policy_params, obs: trainer.policy(*policy_params, obs),
+        action_projection=args.action_projection, policy_params=(params, normalizer),
+        env_config=env_config_of(meta), boundary_episodes=args.boundary_episodes)
     extra = {"action_projection": args.action_projection,
              "time_to_target": evaluation.time_to_target(rows),
              "training_violations": training_violations(rows),
              "provenance": run_files.provenance()}
-    if project and args.backend == "native":  # per scene step, training and evaluation
+    if projection_train is not None:  # per scene step, training and evaluation
         extra.update(projection_train=projection_train, projection_eval=eval_env.summary())
     if args.seeds is not None and len(args.seeds) > 1:
         extra["vmapped_seeds"] = list(args.seeds)  # wall_clock_s is the whole vmapped run's
