@@ -22,9 +22,10 @@ sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
 
-from mjx_grasp import checkpoint, export, plots, run_files  # noqa: E402
+from mjx_grasp import assembly, export, plots, run_files  # noqa: E402
 from mjx_grasp import networks as nets_lib  # noqa: E402
-from mjx_grasp.env import EnvConfig  # noqa: E402
+from mjx_grasp.backends import make_env  # noqa: E402
+from mjx_grasp.config import BACKENDS, IMPLS, EnvConfig  # noqa: E402
 from mjx_grasp.offpolicy import ALGORITHMS, OffPolicyConfig, export_params, make_offpolicy  # noqa: E402
 
 LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "constraint_violation_rate",
@@ -53,10 +54,10 @@ def parse_args(argv=None):
     p.add_argument("--hidden", type=run_files.hidden_sizes, default=(64, 64), help="hidden layer sizes, e.g. 256,256")
     p.add_argument("--reward-scale", type=run_files.positive(float), default=0.01,
                    help="reward factor inside the critic targets")
-    p.add_argument("--backend", choices=("mjx", "native"), default="mjx" if gpu else "native",
+    p.add_argument("--backend", choices=BACKENDS, default="mjx" if gpu else "native",
                    help="physics: MJX (rollout fused into the compiled iteration) or plain MuJoCo "
                         "stepped on the host (default without a GPU)")
-    p.add_argument("--impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
+    p.add_argument("--impl", choices=IMPLS, default="jax", help="MJX implementation")
     p.add_argument("--out", default=None, help="output directory (default runs/<algorithm>_s<seed>)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     p.add_argument("--checkpoint-every", type=run_files.positive(int), default=200,
@@ -93,6 +94,7 @@ def make_config(args, gpu: bool) -> OffPolicyConfig:
 
 def main(argv=None) -> dict:
     args, gpu = parse_args(argv)
+    mode = assembly.choose_mode(args.backend, shardable=False)
     run_files.enable_compile_cache(args.compile_cache)
     cfg = make_config(args, gpu)
     out = Path(args.out or f"runs/{args.algorithm}_s{args.seed}")
@@ -101,46 +103,28 @@ def main(argv=None) -> dict:
         print(f"[mjx_grasp] no GPU found: {cfg.algorithm} on the CPU ({cfg.num_envs} envs, "
               f"{cfg.total_env_steps:,} env steps, backend={args.backend})", flush=True)
 
-    if args.backend == "native":
-        from mjx_grasp.native_env import NativeGraspEnv
-
-        env = NativeGraspEnv(EnvConfig(num_envs=cfg.num_envs), seed=cfg.seed)
-    else:
-        from mjx_grasp.env import GraspEnv
-
-        env = GraspEnv(EnvConfig(num_envs=cfg.num_envs, impl=args.impl))
+    impl = args.impl if mode != "native" else EnvConfig.impl  # plain MuJoCo has no MJX impl
+    env = make_env(args.backend, EnvConfig(num_envs=cfg.num_envs, impl=impl), seed=cfg.seed)
     algo = make_offpolicy(env, cfg)
     meta = {"train_config": dataclasses.asdict(cfg), "env_config": dataclasses.asdict(env.config),
             "backend": args.backend, "command": " ".join(sys.argv),
             "device": jax.devices()[0].device_kind}
 
     t_start = time.perf_counter()
-    state = jax.jit(algo.init)(jax.random.PRNGKey(cfg.seed))
-    ckpt_dir = out / "ckpt"
+    run = assembly.assemble(mode, algo, env, seeds=[cfg.seed], run_dirs=[out], metas=[meta],
+                            resume=args.resume, match={"train_config": None})
     metrics_path = out / "metrics.jsonl"
-    state = run_files.resume_or_start(ckpt_dir, metrics_path, state, meta, args.resume,
-                                      match={"train_config": None})
 
     from tensorboardX import SummaryWriter
 
     writer = SummaryWriter(str(out / "tb"))
-    if args.backend == "native":
-        from mjx_grasp.offpolicy import HostCollector
-
-        collector = HostCollector(algo, env, seed=cfg.seed)
-        update = jax.jit(algo.update, donate_argnums=0)
-
-        def iterate(state):
-            traj, rng = collector.collect(state)
-            return update(state.replace(rng=rng), traj)
-    else:
-        iterate = jax.jit(algo.iteration, donate_argnums=0)
     state, compile_s, steady_steps_per_s = run_files.training_loop(
-        iterate, state, num_iterations=cfg.num_iterations, batch_steps=cfg.batch_transitions, t_start=t_start,
-        metrics_path=metrics_path, writer=writer, log_keys=LOG_KEYS,
-        line_tail=lambda m: f"Q {m['q_mean']:6.2f} | Lq {m['critic_loss']:.3f}",
-        save=lambda i, s: checkpoint.save(ckpt_dir, i, s, meta),
-        checkpoint_every=args.checkpoint_every, progress=not args.no_progress, print_every=args.print_every)
+        run.iterate, run.state, num_iterations=cfg.num_iterations,
+        batch_steps=cfg.batch_transitions, t_start=t_start, metrics_path=metrics_path,
+        writer=writer, log_keys=LOG_KEYS,
+        line_tail=lambda m: f"Q {m['q_mean']:6.2f} | Lq {m['critic_loss']:.3f}", save=run.save,
+        checkpoint_every=args.checkpoint_every, progress=not args.no_progress,
+        print_every=args.print_every)
     writer.close()
     train_s = time.perf_counter() - t_start
 
