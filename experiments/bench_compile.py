@@ -22,13 +22,16 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from mjx_grasp.config import BACKENDS, IMPLS  # noqa: E402
 
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--num-envs", type=int, default=2048)
-    p.add_argument("--impl", choices=("jax", "warp"), default="jax")
-    p.add_argument("--backend", choices=("mjx", "native"), default="mjx")
+    p.add_argument("--impl", choices=IMPLS, default="jax")
+    p.add_argument("--backend", choices=BACKENDS, default="mjx")
     p.add_argument("--num-steps", type=int, default=None)
     p.add_argument("--num-minibatches", type=int, default=None)
     p.add_argument("--total-steps", type=int, default=None,

@@ -18,6 +18,8 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
+from mjx_grasp.config import IMPLS  # noqa: E402
+
 
 def measure(impl: str, num_envs: int, steps: int, repeats: int) -> dict:
     import jax
@@ -125,7 +127,7 @@ def native_reference(seconds: float = 5.0) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--impls", nargs="+", default=["jax", "warp"], choices=["jax", "warp"])
+    p.add_argument("--impls", nargs="+", default=list(IMPLS), choices=IMPLS)
     p.add_argument("--num-envs", nargs="+", type=int, default=[1024, 4096, 16384])
     p.add_argument("--steps", type=int, default=100, help="control steps per timed rollout")
     p.add_argument("--repeats", type=int, default=3)

@@ -29,7 +29,7 @@ import jax.numpy as jnp  # noqa: E402
 
 from mjx_grasp import optlayer, scene  # noqa: E402
 from mjx_grasp import task as cmdp  # noqa: E402
-from mjx_grasp.config import EnvConfig  # noqa: E402
+from mjx_grasp.config import BACKENDS, EnvConfig  # noqa: E402
 
 
 def median_time(fn, repeats: int) -> float:
@@ -126,7 +126,7 @@ def main(argv=None) -> dict:
     gpu = jax.default_backend() == "gpu"
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--num-envs", type=int, nargs="+", default=[64, 2048])
-    p.add_argument("--backends", nargs="*", choices=("native", "mjx"),
+    p.add_argument("--backends", nargs="*", choices=BACKENDS,
                    default=["native", "mjx"] if gpu else ["native"])
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--native-steps", type=int, default=200, help="control steps timed per batch")

@@ -62,6 +62,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mjx_grasp.config import IMPLS  # noqa: E402
 from mjx_grasp.env import EnvConfig, GraspEnv, random_rollout  # noqa: E402
 from mjx_grasp.train import make_train, preset  # noqa: E402
 
@@ -232,7 +233,7 @@ def measure_brax(env: GraspEnv, total_steps: int, num_evals: int, run_evals: boo
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--impl", choices=("jax", "warp"), default="jax")
+    p.add_argument("--impl", choices=IMPLS, default="jax")
     p.add_argument("--num-envs", type=int, default=2048)
     p.add_argument("--iterations", type=int, default=10, help="timed DWL-PPO iterations (K)")
     p.add_argument("--brax-steps", type=int, default=3_000_000, help="brax num_timesteps")

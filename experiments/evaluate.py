@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from mjx_grasp import evaluation, plots  # noqa: E402
-from mjx_grasp.config import EnvConfig, env_config_from_dict  # noqa: E402
+from mjx_grasp.config import BACKENDS, IMPLS, EnvConfig, env_config_from_dict  # noqa: E402
 from mjx_grasp.errors import CheckpointError  # noqa: E402
 from mjx_grasp.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
 
@@ -116,8 +116,8 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("policy", type=Path)
     p.add_argument("--episodes", type=int, default=1000)
-    p.add_argument("--backend", choices=("native", "mjx", "both"), default="native")
-    p.add_argument("--impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
+    p.add_argument("--backend", choices=BACKENDS + ("both",), default="native")
+    p.add_argument("--impl", choices=IMPLS, default="jax", help="MJX implementation")
     p.add_argument("--seed", type=int, default=12345)
     p.add_argument("--out", type=Path, default=None,
                    help="output directory (default runs/eval/<policy name>)")

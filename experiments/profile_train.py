@@ -36,6 +36,8 @@ import traceback
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
+from mjx_grasp.config import IMPLS  # noqa: E402
+
 UNROLL = 32
 PARTS = ("iteration", "rollout", "update", "env_step", "physics", "physics_no_contact",
          "physics_iters", "policy")
@@ -193,7 +195,7 @@ def memory_child(impl: str, num_envs: int) -> dict:
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--impl", choices=("jax", "warp"), default="jax")
+    p.add_argument("--impl", choices=IMPLS, default="jax")
     p.add_argument("--num-envs", type=int, default=2048)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS))

@@ -26,6 +26,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from mjx_grasp.comparison import grid, report, schedule, stats  # noqa: E402
+from mjx_grasp.config import BACKENDS  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -41,7 +42,7 @@ def parse_args(argv=None):
     p.add_argument("--parallel", type=int, default=schedule.DEFAULT_PARALLEL, help="training subprocesses at a time")
     p.add_argument("--runs-dir", default="runs/reproduce", help="relative to the repository")
     p.add_argument("--eval-episodes", type=int, default=schedule.DEFAULT_EVAL_EPISODES)
-    p.add_argument("--backend", choices=("mjx", "native"), default=None,
+    p.add_argument("--backend", choices=BACKENDS, default=None,
                    help="passed to train.py (its default: native without a GPU)")
     p.add_argument("--vmap-seeds", action="store_true",
                    help="with --backend mjx: the PPO family's seeds of each method train vmapped in "

@@ -19,6 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import jax  # noqa: E402
 
 from mjx_grasp import scripted  # noqa: E402
+from mjx_grasp.config import IMPLS  # noqa: E402
 from mjx_grasp.env import EnvConfig, GraspEnv  # noqa: E402
 
 
@@ -26,7 +27,7 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--num-envs", type=int, default=8)
     p.add_argument("--episodes", type=int, default=1, help="episodes counted per scene")
-    p.add_argument("--impl", choices=("jax", "warp"), default="jax")
+    p.add_argument("--impl", choices=IMPLS, default="jax")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--dtheta-max", type=float, default=EnvConfig.dtheta_max,
                    help="rad per control step for a = +-1")

@@ -32,6 +32,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mjx_grasp import brax_env, plots, run_files  # noqa: E402
+from mjx_grasp.config import IMPLS  # noqa: E402
 from mjx_grasp.env import EnvConfig, GraspEnv  # noqa: E402
 
 #: metrics.jsonl key -> brax evaluator metric (per-step metrics summed over an episode by brax's
@@ -69,7 +70,7 @@ def parse_args(argv=None):
                    help="hidden layer sizes of actor and critics, e.g. 256,256")
     p.add_argument("--num-evals", type=run_files.positive(int), default=20, help="brax evaluations (log rows)")
     p.add_argument("--num-eval-envs", type=run_files.positive(int), default=128, help="episodes per brax evaluation")
-    p.add_argument("--impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
+    p.add_argument("--impl", choices=IMPLS, default="jax", help="MJX implementation")
     p.add_argument("--out", default=None, help="output directory (default runs/brax_sac_s<seed>)")
     p.add_argument("--eval-episodes", type=run_files.positive(int), default=1000,
                    help="held-out resets of the final evaluation")
