@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from flax import struct
 
-from mjx_grasp import export
+from mjx_grasp import checkpoint, export, plots
 from mjx_grasp import networks as nets_lib
 from mjx_grasp import offpolicy as op
 from mjx_grasp.numpy_policy import NumpyPolicy
@@ -300,3 +300,50 @@ def test_cli_native_run_writes_the_train_py_outputs_and_resumes(tmp_path):
     again = main(flags + ["--resume"])
     assert again["env_steps"] == report["env_steps"]
     assert len((tmp_path / "metrics.jsonl").read_text().splitlines()) == 15
+
+
+class Killed(Exception):
+    """Stands in for a kill: raised from inside the run."""
+
+
+TINY_NATIVE = ["--algorithm", "td3", "--backend", "native", "--num-envs", "4", "--num-steps", "8",
+               "--total-steps", "256", "--learning-starts", "64", "--buffer-size", "1000",
+               "--batch-size", "32", "--hidden", "16,16", "--eval-episodes", "4",
+               "--checkpoint-every", "1", "--no-progress", "--compile-cache", ""]
+TIMING = {"wall_s", "steps_per_s"}
+
+
+def test_cli_native_kill_and_resume_equals_an_uninterrupted_run(tmp_path, monkeypatch):
+    """Killed in its fourth rollout (learning started in the third), a run resumed from its
+    checkpoint (params, replay buffer, rng and the native env's own state) ends as one that
+    was never interrupted, bit for bit."""
+    main = _train_main()
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    main(TINY_NATIVE + ["--out", str(straight)])
+
+    real = op.HostCollector.collect
+    calls = {"n": 0}
+
+    def collect(self, state):
+        calls["n"] += 1
+        if calls["n"] > 3:
+            raise Killed()
+        return real(self, state)
+
+    monkeypatch.setattr(op.HostCollector, "collect", collect)
+    with pytest.raises(Killed):
+        main(TINY_NATIVE + ["--out", str(resumed)])
+    monkeypatch.undo()
+    assert checkpoint.latest_step(resumed / "ckpt") == 3
+    main(TINY_NATIVE + ["--out", str(resumed), "--resume"])
+
+    rows = [[{k: v for k, v in r.items() if k not in TIMING}
+             for r in plots.read_jsonl(out / "metrics.jsonl")] for out in (straight, resumed)]
+    assert len(rows[0]) == 8 and rows[0] == rows[1]
+    assert rows[0][2]["critic_loss"] != 0.0  # the resumed part learns
+    a, b = np.load(straight / "policy.npz"), np.load(resumed / "policy.npz")
+    for k in a.files:
+        if k != "config_json":
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert (json.loads((straight / "evaluation.json").read_text())
+            == json.loads((resumed / "evaluation.json").read_text()))
