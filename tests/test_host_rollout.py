@@ -25,13 +25,15 @@ def test_host_rollout_feeds_the_compiled_update(setup):
     cfg, env, trainer, state = setup
     collector = HostCollector(trainer, env, seed=1)
     traj, rng = collector.collect(state)
-    assert traj["raw_obs"].shape == (cfg.num_steps, cfg.num_envs, 12)
-    assert traj["raw_action"].shape == (cfg.num_steps, cfg.num_envs, 6)
-    assert np.all((traj["raw_obs"] >= 0) & (traj["raw_obs"] <= 1))
+    assert traj.obs.shape == (cfg.num_steps, cfg.num_envs, 12)
+    assert traj.action.shape == (cfg.num_steps, cfg.num_envs, 6)
+    assert np.all((traj.obs >= 0) & (traj.obs <= 1))
     update = jax.jit(trainer.update)
     new, metrics = update(state.replace(rng=rng), traj, state.env_state)
     assert int(new.env_steps) == cfg.batch_size
-    assert all(np.isfinite(float(v)) for v in metrics.values())
+    # per-episode statistics are NaN in a batch where no episode finished
+    assert all(np.isfinite(float(v)) for k, v in metrics.items()
+               if not (k.startswith("episode_") or k.endswith("_rate")))
     changed = jax.tree.map(lambda a, b: bool(np.any(np.asarray(a) != np.asarray(b))),
                            state.params, new.params)
     assert all(jax.tree.leaves(changed))
