@@ -37,6 +37,8 @@ def choose_mode(backend: str, num_seeds: int = 1, impl: str | None = None, num_d
     None: not chosen, jax) that sees `num_devices` devices in `num_processes` processes. With
     shardable False (the off-policy learners) an MJX run stays on one device whatever it
     sees. Raises ValueError, naming the flag to change, for a combination that cannot run."""
+    # What the flags alone rule out comes first, so a script can check it before it knows
+    # the devices (train.py's argument errors), then what the devices allow.
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
     if impl is not None and impl not in IMPLS:
