@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from mjx_grasp import checkpoint
 from mjx_grasp.checkpoint import CheckpointError
 from mjx_grasp.numpy_policy import NumpyPolicy
 
@@ -74,7 +75,7 @@ def test_vmapped_seeds_write_one_run_per_seed_and_resume_together(tmp_path):
     for s in (0, 1):
         lines = (tmp_path / f"run_s{s}" / "metrics.jsonl").read_text().splitlines()
         assert [json.loads(l)["iteration"] for l in lines] == [0, 1]
-        assert sorted(p.name for p in (tmp_path / f"run_s{s}" / "ckpt").iterdir()) == ["1", "2", "meta.json"]
+        assert checkpoint.all_steps(tmp_path / f"run_s{s}" / "ckpt") == [1, 2]
 
 
 def test_vmapped_seeds_refuse_the_native_backend_and_an_out_without_seed(tmp_path):
