@@ -22,11 +22,11 @@ run() {
   local name=$1; shift
   local dir=/tmp/mjx_grasp_gpu/$name
   rm -rf "$dir"
-  local t0; t0=$(date +%s.%N)
+  local t0; t0=$(date +%s)
   python experiments/train.py --num-envs 2048 --out "$dir" --no-progress "$@" > "$out/$name.log" 2>&1
   local rc=$?
-  local t1; t1=$(date +%s.%N)
-  python - "$dir/summary.json" "$out/$name.json" "$rc" "$(echo "$t1 - $t0" | bc)" "$*" <<'PY'
+  local t1; t1=$(date +%s)
+  python - "$dir/summary.json" "$out/$name.json" "$rc" "$((t1 - t0))" "$*" <<'PY'
 import json, sys
 src, dst, rc, wall, flags = sys.argv[1:]
 try:
