@@ -62,6 +62,10 @@ class TrainConfig:
     # once it has been.
     cost_limit_final: float | None = None
     cost_limit_anneal: float = 0.5
+    # With cost_limit_gate > 0 the tightening waits until the training episodes' success rate
+    # (averaged like J_c) first reaches it, and then takes cost_limit_anneal of the budget: the
+    # limit tightens once the target has been found, however long that takes a seed.
+    cost_limit_gate: float = 0.0
     lambda_init: float = 0.001
     lambda_lr: float = 0.035
     lambda_method: str = "adam"
@@ -152,16 +156,23 @@ class TrainConfig:
                 raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
         if self.cost_limit_final is not None and self.cost_limit_final < 0:
             raise ValueError(f"cost_limit_final cannot be negative, got {self.cost_limit_final}")
+        if not 0.0 <= self.cost_limit_gate <= 1.0:
+            raise ValueError(f"cost_limit_gate is a success rate in [0, 1], got {self.cost_limit_gate}")
         if not 0.0 < self.cost_limit_anneal <= 1.0:
             raise ValueError(f"cost_limit_anneal must be in (0, 1], got {self.cost_limit_anneal}")
         if self.clip <= 0 or self.entropy_coef < 0 or self.value_coef <= 0:
             raise ValueError("clip and value_coef must be positive and entropy_coef >= 0")
 
-    def cost_limit_at(self, progress):
-        """d_max at progress = t / T in [0, 1]."""
+    def cost_limit_at(self, progress, gated_at=None):
+        """d_max at progress = t / T in [0, 1]; with cost_limit_gate, gated_at is the progress
+        at which the success gate opened (negative while it is shut)."""
         if self.cost_limit_final is None:
             return self.cost_limit
-        left = jnp.clip(1.0 - progress / self.cost_limit_anneal, 0.0, 1.0)
+        if self.cost_limit_gate > 0:
+            moved = jnp.where(gated_at >= 0, (progress - gated_at) / self.cost_limit_anneal, 0.0)
+        else:
+            moved = progress / self.cost_limit_anneal
+        left = jnp.clip(1.0 - moved, 0.0, 1.0)
         return self.cost_limit_final + (self.cost_limit - self.cost_limit_final) * left
 
     def weights(self) -> tuple[float, float]:
@@ -250,6 +261,8 @@ class TrainState:
     cost_estimate: jax.Array  # J_c used by the last multiplier step
     cost_sum: jax.Array  # decayed sums over finished episodes behind J_c (cost_window)
     cost_count: jax.Array
+    success_sum: jax.Array  # the same for successes (cost_limit_gate)
+    gated_at: jax.Array  # progress at which the success gate opened; -1 while shut
     lr_scale: jax.Array  # step-size factor of lr_schedule "kl" / "linear"
 
 
@@ -299,13 +312,14 @@ def make_train(env, config: TrainConfig) -> Trainer:
         lo, hi = (r / cfg.learning_rate for r in KL_LR_RANGE)
         return jnp.clip(lr_scale, lo, hi).astype(jnp.float32)
 
+    cost_decay = math.exp(-cfg.batch_size / cfg.cost_window) if cfg.cost_window else 0.0
+
     def cost_average(state: TrainState, stats: dict):
         """(cost_sum, cost_count, J_c): finished episodes' costs, older ones down-weighted by
         exp(-env steps / cost_window); J_c keeps its last value while no episode has finished."""
         n = stats["episodes"]
-        decay = math.exp(-cfg.batch_size / cfg.cost_window) if cfg.cost_window else 0.0
-        cost_sum = decay * state.cost_sum + stats["episode_cost_sum"]
-        cost_count = decay * state.cost_count + n
+        cost_sum = cost_decay * state.cost_sum + stats["episode_cost_sum"]
+        cost_count = cost_decay * state.cost_count + n
         estimate = jnp.where(cost_count > 0, cost_sum / jnp.maximum(cost_count, 1e-8),
                              state.cost_estimate)
         return cost_sum, cost_count, estimate
@@ -330,6 +344,7 @@ def make_train(env, config: TrainConfig) -> Trainer:
             env_state=reset_env(k_env) if fused else jnp.zeros(()), rng=rng,
             iteration=jnp.zeros((), jnp.int32), env_steps=jnp.zeros((), jnp.int32),
             cost_estimate=jnp.zeros(()), cost_sum=jnp.zeros(()), cost_count=jnp.zeros(()),
+            success_sum=jnp.zeros(()), gated_at=-jnp.ones(()),
             lr_scale=jnp.ones(()))
         return strip_weak(state)
 
@@ -368,9 +383,14 @@ def make_train(env, config: TrainConfig) -> Trainer:
                                                 traj.done, cfg.gamma, cfg.gae_lambda)
         stats = episode_stats(traj.metrics)
         cost_sum, cost_count, cost_estimate = cost_average(state, stats)
+        success_sum = (cost_decay * state.success_sum
+                       + jnp.nan_to_num(stats["success_rate"]) * stats["episodes"])
+        success_estimate = success_sum / jnp.maximum(cost_count, 1e-8)
         lam_state = state.lagrange
         progress = state.iteration.astype(jnp.float32) / cfg.num_iterations
-        cost_limit = cfg.cost_limit_at(progress)
+        gated_at = jnp.where((state.gated_at < 0) & (success_estimate >= cfg.cost_limit_gate)
+                             & (cost_count > 0), progress, state.gated_at)
+        cost_limit = cfg.cost_limit_at(progress, gated_at)
         if use_lambda:
             n_steps = lambda_steps(state.env_steps, cfg.batch_size, cfg.lambda_update_every)
             stepped = jax.lax.fori_loop(
@@ -421,11 +441,13 @@ def make_train(env, config: TrainConfig) -> Trainer:
             params=params, opt_state=opt_state, normalizer=normalizer, lagrange=lam_state,
             env_state=env_state, rng=rng, iteration=state.iteration + 1,
             env_steps=state.env_steps + cfg.batch_size, cost_estimate=cost_estimate,
-            cost_sum=cost_sum, cost_count=cost_count, lr_scale=lr_scale)
+            cost_sum=cost_sum, cost_count=cost_count, success_sum=success_sum,
+            gated_at=gated_at.astype(jnp.float32), lr_scale=lr_scale)
         stats.pop("episode_cost_sum")
         metrics = {**stats, **jax.tree.map(jnp.mean, loss_metrics),
                    "lambda": lam_state.value, "weight": weight, "cost_estimate": cost_estimate,
                    "cost_limit": jnp.asarray(cost_limit, jnp.float32),
+                   "success_estimate": success_estimate,
                    "learning_rate": cfg.learning_rate * lr_scale,
                    "step_reward": jnp.mean(traj.reward), "step_cost": jnp.mean(traj.cost),
                    "env_steps": new_state.env_steps}
