@@ -54,7 +54,7 @@ def env_config_for(policy: NumpyPolicy, num_envs: int) -> EnvConfig:
     recorded = policy.config.get("env_config") if isinstance(policy.config, dict) else None
     if recorded:
         try:
-            return dataclasses.replace(env_config_from_dict(recorded), num_envs=num_envs)
+            return evaluation_config(env_config_from_dict(recorded), num_envs)
         except (TypeError, ValueError):
             print("[evaluate] the policy's recorded env config is of another version: using the "
                   "default task")

@@ -34,7 +34,7 @@ from mjx_grasp import task as cmdp  # noqa: E402
 from mjx_grasp.backends import make_env  # noqa: E402
 from mjx_grasp.config import ACTION_PROJECTIONS, BACKENDS, IMPLS, EnvConfig  # noqa: E402
 from mjx_grasp.train import (ALGORITHMS, COST_ADVANTAGES, LR_SCHEDULES, PRESETS,  # noqa: E402
-                             make_train, preset, preset_task)
+                             make_train, preset, preset_reset, preset_task)
 
 LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "constraint_violation_rate",
             "collision_table_rate", "collision_obstacle_rate", "collision_self_rate",
@@ -112,6 +112,9 @@ def parse_args(argv=None):
     p.add_argument("--task", action="append", default=[], metavar="NAME=VALUE",
                    help="override a field of task.TaskConfig (reward, cost, termination), e.g. "
                         "--task shaping=paper; repeatable")
+    p.add_argument("--edge-fraction", type=float, default=None,
+                   help="training resets: probability that each reset coordinate is drawn at an "
+                        "end of its range (evaluation always resets uniformly)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--seeds", type=_seeds, default=None,
                    help="train several seeds vmapped in one compiled run (MJX backend), e.g. 0-9 or "
@@ -236,7 +239,8 @@ def main(argv=None) -> dict:
         for c in cfgs:
             c.validate()
         env_config = EnvConfig(num_envs=cfgs[0].num_envs, impl=args.impl,
-                               task=preset_task(args.preset, **args.task_overrides))
+                               task=preset_task(args.preset, **args.task_overrides),
+                               reset=preset_reset(args.preset, edge_fraction=args.edge_fraction))
         env_config.validate()
     except ValueError as e:
         usage_error(str(e))

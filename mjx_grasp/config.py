@@ -36,6 +36,16 @@ class EnvConfig:
         if self.n_substeps < 1:
             raise ValueError(f"n_substeps must be at least 1, got {self.n_substeps!r}")
         self.task.validate()
+        if not 0.0 <= self.reset.edge_fraction <= 1.0:
+            raise ValueError(f"reset.edge_fraction is a probability, got {self.reset.edge_fraction}")
+
+
+def evaluation_config(config: EnvConfig, num_envs: int | None = None) -> EnvConfig:
+    """The env an evaluation runs on: the training env's task and ranges, drawn uniformly
+    (no edge-biased resets), with num_envs scenes."""
+    reset = dataclasses.replace(config.reset, edge_fraction=0.0)
+    return dataclasses.replace(config, reset=reset,
+                               num_envs=config.num_envs if num_envs is None else num_envs)
 
 
 def env_config_from_dict(d: dict) -> EnvConfig:

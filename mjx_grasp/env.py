@@ -105,6 +105,9 @@ class GraspEnv:
         ids, cfg = self.ids, self.config
         rng, key = jax.random.split(rng)
         u = jax.random.uniform(key, (cmdp.N_RESET_UNIFORMS,))
+        if cfg.reset.edge_fraction > 0:
+            v = jax.random.uniform(jax.random.fold_in(key, 1), u.shape)
+            u = cmdp.edge_biased(u, v, cfg.reset.edge_fraction)
         arm_q, obstacle_xy, target_xy = cmdp.reset_from_uniforms(
             u, self._home, ids.target_radius, ids.obstacle_radius, cfg.reset)
         target_pos = jnp.concatenate([target_xy, jnp.array([ids.target_half_height])])

@@ -210,7 +210,11 @@ class NativeGraspEnv:
         """Fresh initial states (task.reset_from_uniforms) for scenes `ids`, from `uniforms`
         (len(ids), N_RESET_UNIFORMS) or else from the env's generator."""
         i, k = self.ids, len(ids)
-        u = self.rng.random((k, cmdp.N_RESET_UNIFORMS)) if uniforms is None else uniforms
+        u = uniforms
+        if u is None:
+            u = self.rng.random((k, cmdp.N_RESET_UNIFORMS))
+            if self.config.reset.edge_fraction > 0:
+                u = cmdp.edge_biased(u, self.rng.random(u.shape), self.config.reset.edge_fraction)
         arm_q, obstacle_xy, target_xy = cmdp.reset_from_uniforms(
             u, scene.HOME_QPOS, i.target_radius, i.obstacle_radius, self.config.reset)
         qpos = np.tile(self._qpos0, (k, 1))

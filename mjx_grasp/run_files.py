@@ -9,7 +9,7 @@ from pathlib import Path
 
 from mjx_grasp import checkpoint, evaluation, plots
 from mjx_grasp.backends import make_env
-from mjx_grasp.config import EnvConfig, env_config_from_dict  # noqa: F401  (re-exported)
+from mjx_grasp.config import EnvConfig, env_config_from_dict, evaluation_config  # noqa: F401
 
 EVAL_SEED_OFFSET = 10_000  # a run's held-out evaluation resets from seed EVAL_SEED_OFFSET + its seed
 
@@ -153,7 +153,7 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
     import jax
 
     base = env_config or EnvConfig()
-    cfg = dataclasses.replace(base, num_envs=num_episodes)
+    cfg = evaluation_config(base, num_episodes)
     if backend == "native":
         from mjx_grasp.numpy_policy import NumpyPolicy
 
@@ -165,7 +165,7 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
         if boundary_episodes:
             uniforms = evaluation.boundary_uniforms(max(1, round(boundary_episodes / 8)),
                                                     seed=30_000 + seed)
-            benv = make_env(backend, dataclasses.replace(base, num_envs=len(uniforms)),
+            benv = make_env(backend, evaluation_config(base, len(uniforms)),
                             30_000 + seed, action_projection)
             summary["boundary"] = evaluation.summarize(
                 evaluation.evaluate_native(benv, policy, seed=30_000 + seed, uniforms=uniforms))
@@ -198,7 +198,7 @@ def periodic_evaluator(backend: str, policy, num_episodes: int, seed: int, env_c
     import jax
     import numpy as np
 
-    cfg = dataclasses.replace(env_config, num_envs=num_episodes)
+    cfg = evaluation_config(env_config, num_episodes)
     env = make_env(backend, cfg, 20_000 + seed, action_projection)
     if backend == "native":
         act = jax.jit(policy)

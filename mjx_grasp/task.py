@@ -234,9 +234,19 @@ class ResetConfig:
     obstacle_x: tuple[float, float] = (0.48, 0.62)
     obstacle_y: tuple[float, float] = (-0.15, 0.15)
     target_arc_deg: float = 20.0
+    # Training only: each of a reset's uniforms goes to the nearer end of its range with this
+    # probability (edge_biased), so the edges of the ranges come up far more often than a
+    # uniform draw brings them. Evaluation always draws from the ranges as they are.
+    edge_fraction: float = 0.0
 
 
 N_RESET_UNIFORMS = 9
+
+
+def edge_biased(u, v, fraction: float):
+    """Uniforms u with each entry moved to the nearer of 0 and 1 where v < fraction."""
+    xp = _xp(u, v)
+    return xp.where(v < fraction, xp.round(u), u)
 
 
 def reset_from_uniforms(u, home_q, target_radius, obstacle_radius, cfg: ResetConfig):

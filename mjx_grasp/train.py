@@ -231,6 +231,20 @@ def preset_task(name: str, **overrides):
     return cmdp.TaskConfig(**{**TASK_PRESETS[name], **overrides})
 
 
+# Reset-distribution fields each preset sets on top of task.ResetConfig's defaults.
+RESET_PRESETS: dict[str, dict[str, Any]] = {"default": {}, "paper": {}, "gpu": {}, "cpu": {}}
+
+
+def preset_reset(name: str, **overrides):
+    """The task.ResetConfig of a preset's training env (evaluation always resets uniformly)."""
+    from mjx_grasp import task as cmdp
+
+    if name not in RESET_PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {tuple(RESET_PRESETS)}")
+    return cmdp.ResetConfig(**{**RESET_PRESETS[name],
+                               **{k: v for k, v in overrides.items() if v is not None}})
+
+
 def preset(name: str, **overrides) -> TrainConfig:
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {tuple(PRESETS)}")
