@@ -194,11 +194,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     # The default at any num_envs: the update schedule is set in samples (rollouts of 16 steps,
     # 4 epochs of 128-sample minibatches: 32 env steps per SGD step), the multiplier steps
     # once per 20,000 env steps on J_c averaged over the last ~20,000 env steps of episodes,
-    # and d_max tightens from the paper's 25 to 2 (about 2 % colliding episodes) over the
-    # first half of training, against standardised cost advantages.
+    # and d_max tightens from the paper's 25 to 2 (about 2 % colliding episodes) over a
+    # quarter of the budget once 20 % of the training episodes succeed, against standardised
+    # cost advantages.
     "default": dict(num_steps=16, update_epochs=4, minibatch_size=128, cost_window=20_000,
                     stagger_episodes=True, cost_limit=25.0, cost_limit_final=2.0,
-                    cost_limit_anneal=0.5, cost_advantage="standardize",
+                    cost_limit_gate=0.2, cost_limit_anneal=0.25, cost_advantage="standardize",
                     total_env_steps=4_000_000),
     # Table 1 of the paper: 20,000 steps per update, minibatch 64, 40 update iterations.
     "paper": dict(num_steps=10, update_epochs=40, learning_rate=3e-4, entropy_coef=0.0,
