@@ -73,3 +73,22 @@ def edit_scene(env):
 
     return edit
 
+
+
+# ---- tiers ------------------------------------------------------------------------------------
+# The quick tier (pytest -m "not slow") leaves out what compiles MJX programs beyond the shared
+# env step or trains for minutes; it keeps one compiled MJX step (QUICK_MJX), the native
+# backend, compiled updates on it, export and the fault suite.
+MJX_FIXTURES = {"env", "reset_fn", "step_fn", "step_one_fn", "initial_state", "edit_scene",
+                "shared_env"}
+QUICK_MJX = {"test_free_motion_has_no_cost_and_moves_joint_targets"}
+SLOW_FILES = {"test_train_cli.py", "test_multiprocess.py", "test_distributed.py", "test_brax.py",
+              "test_scripted.py", "test_train.py", "test_optlayer.py"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        name = item.originalname if hasattr(item, "originalname") else item.name
+        uses_mjx = bool(MJX_FIXTURES & set(getattr(item, "fixturenames", ())))
+        if item.path.name in SLOW_FILES or (uses_mjx and name not in QUICK_MJX):
+            item.add_marker(pytest.mark.slow)

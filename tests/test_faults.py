@@ -28,8 +28,15 @@ from mjx_grasp.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
 TINY = ["--num-envs", "8", "--num-steps", "16", "--minibatch-size", "64", "--update-epochs", "2",
         "--total-steps", "512", "--checkpoint-every", "1", "--eval-every", "256",
         "--eval-during", "4", "--eval-episodes", "8", "--boundary-episodes", "8",
-        "--hidden", "16,16", "--no-progress", "--compile-cache", ""]
+        "--hidden", "16,16", "--no-progress"]
 TIMING = {"wall_s", "steps_per_s", "eval_s", "eval_total_s"}
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compile_cache(tmp_path_factory):
+    """One persistent JAX compilation cache for every tiny run: each run traces its own
+    trainer, but the XLA programs compile once."""
+    TINY.extend(["--compile-cache", str(tmp_path_factory.mktemp("jax_cache"))])
 
 
 def tiny_run(out: Path, *extra: str):

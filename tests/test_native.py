@@ -274,6 +274,24 @@ def test_parity_metrics(parity_log):
                                        rtol=PARITY_REWARD_RTOL, err_msg=f"{key} @ {k}")
 
 
+def test_parity_every_reward_and_cost_term(parity_log):
+    """Parity by construction: each term of task.REWARD_TERMS and task.COST_TERMS (the term
+    definitions, not a hand list) comes out of both backends with the same values, and both
+    report exactly METRIC_KEYS."""
+    seen = {f"reward_{t}" for t in cmdp.REWARD_TERMS} | {f"cost_{t}" for t in cmdp.COST_TERMS}
+    assert seen <= set(METRIC_KEYS)
+    for k, entry in enumerate(parity_log):
+        mjx_m, nat_m = entry["mjx"].metrics, entry["native"][5]["metrics"]
+        assert set(nat_m) == set(mjx_m) == set(METRIC_KEYS)
+        for term in cmdp.REWARD_TERMS:
+            np.testing.assert_allclose(nat_m[f"reward_{term}"], np.asarray(mjx_m[f"reward_{term}"]),
+                                       atol=PARITY_REWARD_ATOL, rtol=PARITY_REWARD_RTOL,
+                                       err_msg=f"reward term {term} @ {k}")
+        for term in cmdp.COST_TERMS:
+            np.testing.assert_array_equal(nat_m[f"cost_{term}"], np.asarray(mjx_m[f"cost_{term}"]),
+                                          err_msg=f"cost term {term} @ {k}")
+
+
 def test_parity_rollout_covers_the_events(parity_log):
     """The scenarios above really exercise the grasp, both cost groups and auto-reset."""
     m = {key: np.stack([np.asarray(e["mjx"].metrics[key]) for e in parity_log]) for key in METRIC_KEYS}
