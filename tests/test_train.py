@@ -39,7 +39,7 @@ METRIC_KEYS = {
     "collision_target_rate", "target_knocked_rate", "constraint_violation_rate", "diverged",
     "policy_loss", "value_loss", "cost_value_loss", "surrogate_reward", "surrogate_cost",
     "entropy", "approx_kl", "clip_fraction", "lambda", "weight", "cost_estimate", "step_reward",
-    "step_cost", "env_steps",
+    "step_cost", "env_steps", "learning_rate", "cost_limit", "success_estimate",
 }
 
 
@@ -105,12 +105,20 @@ def _assert_trees_close(a, b, **kw):
 
 # ---- one iteration ----------------------------------------------------------------------------
 
+PER_EPISODE = {"episode_return", "episode_cost", "episode_length"} | {
+    k for k in METRIC_KEYS if k.endswith("_rate")}
+
+
 def test_iteration_metrics_finite_with_documented_keys(dwl_run, dwl_initial):
     for k, (state, metrics) in enumerate(dwl_run, start=1):
         assert set(metrics) == METRIC_KEYS
+        finished = float(metrics["episodes"]) > 0
         for name, v in metrics.items():
             assert np.shape(v) == (), name
-            assert np.isfinite(float(v)), name
+            if name in PER_EPISODE and not finished:
+                assert np.isnan(float(v)), name  # undefined, never a made-up 0
+            else:
+                assert np.isfinite(float(v)), name
         assert int(state.iteration) == k
         assert int(metrics["env_steps"]) == int(state.env_steps) == k * DWL.batch_size
     assert int(dwl_initial.env_steps) == 0
