@@ -24,7 +24,8 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from mjx_grasp import evaluation, plots  # noqa: E402
-from mjx_grasp.config import BACKENDS, IMPLS, EnvConfig, env_config_from_dict  # noqa: E402
+from mjx_grasp.config import (BACKENDS, IMPLS, EnvConfig, env_config_from_dict,  # noqa: E402
+                              evaluation_config)
 from mjx_grasp.errors import CheckpointError  # noqa: E402
 from mjx_grasp.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
 

@@ -470,7 +470,8 @@ def make_train(env, config: TrainConfig) -> Trainer:
 
     def train(rng):
         if not fused:
-            raise ValueError("train(rng) needs a JAX env; use host_rollout.train_host for this env")
+            raise ValueError("train(rng) needs a JAX env; a host env (the native backend) trains "
+                             "through host_rollout.HostCollector and update, as assembly.assemble does")
         state = init(rng)
         return jax.lax.scan(lambda s, _: iteration(s), state, None, length=cfg.num_iterations)
 

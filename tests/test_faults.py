@@ -194,6 +194,17 @@ def test_resume_into_an_empty_directory_says_it_starts_fresh(straight, tmp_path,
     assert_same_run(straight, out)
 
 
+def test_summary_records_time_to_target_and_provenance(straight):
+    summary = json.loads((straight / "summary.json").read_text())
+    t = summary["time_to_target"]
+    assert t["success"] == 0.95 and t["collisions"] == 0.01 and t["evaluations"] == 2
+    assert t["reached"] is False and t["env_steps"] == 512  # censored at the budget
+    prov = summary["provenance"]
+    assert prov["packages"]["jax"] and prov["packages"]["mujoco"] and prov["host"]
+    assert "git_commit" in prov and "boundary" in summary
+    assert summary["training_violations"]["episodes"] >= 0
+
+
 # ---- export ---------------------------------------------------------------------------------
 
 def test_export_works_on_a_native_run(straight, tmp_path):
