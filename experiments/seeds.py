@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -36,7 +37,8 @@ def parse_seeds(text: str) -> list[int]:
     return [int(t) for t in text.split(",")]
 
 
-def run_seed(name: str, seed: int, train_args: list[str], runs: Path, skip_existing: bool) -> dict:
+def run_seed(name: str, seed: int, train_args: list[str], runs: Path, skip_existing: bool,
+             threads: int = 0) -> dict:
     out = runs / name / f"s{seed}"
     if skip_existing and (out / "summary.json").is_file():
         print(f"[seeds] {name} seed {seed}: reusing {out}", flush=True)
@@ -46,8 +48,13 @@ def run_seed(name: str, seed: int, train_args: list[str], runs: Path, skip_exist
         print(f"[seeds] {name} seed {seed}: {' '.join(cmd[1:])}", flush=True)
         out.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
+        env = dict(os.environ)
+        if threads:  # several seeds share the host: each gets its share of the cores
+            env["MJX_GRASP_NATIVE_THREADS"] = str(threads)
+            env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
+                                " intra_op_parallelism_threads=1").strip()
         with open(out / "train.log", "w") as log:
-            done = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+            done = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
         if done.returncode != 0:
             raise SystemExit(f"[seeds] seed {seed} failed (exit {done.returncode}); see {out / 'train.log'}")
         summary = json.loads((out / "summary.json").read_text())
@@ -70,7 +77,8 @@ def seed_record(seed: int, out: Path) -> dict:
             "training_violation_rate_last20": v.get("rate_last"),
             "env_steps": s["env_steps"], "wall_clock_s": s.get("command_wall_s"),
             "train_s": s["wall_clock_s"], "num_envs": s["num_envs"], "backend": s["backend"],
-            "git_commit": (s.get("provenance") or {}).get("git_commit")}
+            "git_commit": (s.get("provenance") or {}).get("git_commit"),
+            "host": (s.get("provenance") or {}).get("host")}
 
 
 def mean_ci(values: list[float]) -> tuple[float, float, float] | None:
@@ -111,7 +119,9 @@ def markdown(name: str, records: list[dict], agg: dict, meta: dict) -> str:
     steps = lambda x: "not reached" if x is None else f"{x / 1e6:.2f} M"
     secs = lambda x: "-" if x is None else f"{x:.0f} s"
     lines = [f"# {name}", "", f"`{meta['command']}`", "",
-             f"Machine: {meta['host']}; commit {meta['git_commit']}. Targets: success >= "
+             f"Machine: {meta['host']}"
+             + (f", {meta['jobs']} seeds training at once" if meta.get("jobs", 1) > 1 else "")
+             + f"; commit {meta['git_commit']}. Targets: success >= "
              f"{pct(meta['targets']['success'])}, collisions <= {pct(meta['targets']['seed_collisions'])} "
              f"per seed and <= {pct(meta['targets']['pooled_collisions'])} pooled"
              + (f", within {meta['targets']['wall_s']:.0f} s" if meta['targets']['wall_s'] else "") + ".", "",
@@ -151,6 +161,9 @@ def main(argv=None) -> dict:
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "seeds")
     p.add_argument("--results", type=Path, default=ROOT / "docs" / "results")
     p.add_argument("--skip-existing", action="store_true", help="reuse seeds that finished before")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="seeds trained at once, each on (cores / jobs) native threads; the "
+                        "wall-clock column then measures a shared host")
     p.add_argument("--target-success", type=float, default=0.95)
     p.add_argument("--target-seed-collisions", type=float, default=0.02)
     p.add_argument("--target-pooled-collisions", type=float, default=0.01)
@@ -158,14 +171,25 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     if not args.name.replace("_", "").replace("-", "").isalnum():
         p.error(f"--name takes letters, digits, '_' and '-', got {args.name!r}")
-    records = [run_seed(args.name, s, train_args, args.runs, args.skip_existing) for s in args.seeds]
+    if args.jobs < 1:
+        p.error(f"--jobs must be at least 1, got {args.jobs}")
+    if args.jobs == 1:
+        records = [run_seed(args.name, s, train_args, args.runs, args.skip_existing) for s in args.seeds]
+    else:
+        from concurrent.futures import ThreadPoolExecutor  # noqa: PLC0415
+
+        threads = max(1, (os.cpu_count() or 1) // args.jobs)
+        with ThreadPoolExecutor(args.jobs) as pool:
+            records = list(pool.map(lambda s: run_seed(args.name, s, train_args, args.runs,
+                                                       args.skip_existing, threads), args.seeds))
     targets = {"success": args.target_success, "seed_collisions": args.target_seed_collisions,
                "pooled_collisions": args.target_pooled_collisions, "wall_s": args.target_wall_s}
     agg = aggregate(records, targets)
     prov = run_files.provenance()
     meta = {"command": "python experiments/seeds.py " + " ".join(sys.argv[1:] if argv is None else argv)
             + (" -- " + " ".join(train_args) if train_args else ""),
-            "train_args": train_args, "host": prov["host"], "git_commit": prov["git_commit"],
+            "train_args": train_args, "jobs": args.jobs,
+            "host": "; ".join(sorted({r["host"] or "unknown" for r in records})), "git_commit": prov["git_commit"],
             "targets": targets}
     report = {"name": args.name, **meta, "provenance": prov, "seeds": records, "aggregate": agg}
     args.results.mkdir(parents=True, exist_ok=True)

@@ -50,7 +50,7 @@ def test_batched_observation():
 def test_grasp_rotation_reads_paper_angles_and_zero_orientation_term():
     np.testing.assert_allclose(cmdp.tait_bryan_deg(cmdp.GRASP_ROTATION), [-90.0, 0.0, -90.0], atol=1e-9)
     assert cmdp.orientation_error_deg(cmdp.GRASP_ROTATION) == pytest.approx(0.0, abs=1e-5)
-    terms = cmdp.reward_terms(0.2, cmdp.tait_bryan_deg(cmdp.GRASP_ROTATION), False, False, True, CFG)
+    terms, _ = cmdp.reward_terms(0.2, cmdp.tait_bryan_deg(cmdp.GRASP_ROTATION), False, False, True, CFG)
     assert terms["orientation"] == pytest.approx(0.0, abs=1e-12)
 
 
@@ -58,7 +58,7 @@ def test_orientation_term_penalises_tilt():
     tilted = cmdp.GRASP_ROTATION @ rot_x(math.radians(30.0))
     assert cmdp.orientation_error_deg(tilted) == pytest.approx(30.0, abs=1e-6)
     rpy = cmdp.tait_bryan_deg(tilted)
-    terms = cmdp.reward_terms(0.2, rpy, False, False, True, CFG)
+    terms, _ = cmdp.reward_terms(0.2, rpy, False, False, True, CFG)
     expected = -sum(k * e**2 for k, e in zip(CFG.k_orientation, cmdp.wrap_deg(rpy - cmdp.PAPER_GRASP_RPY_DEG)))
     assert terms["orientation"] == pytest.approx(expected)
     assert terms["orientation"] < -0.1
@@ -80,7 +80,7 @@ def test_tait_bryan_roundtrip():
 def test_reached_target_gets_eta():
     rpy = cmdp.tait_bryan_deg(cmdp.GRASP_ROTATION)
     assert cmdp.grasp_triggered(0.0, cmdp.orientation_error_deg(cmdp.GRASP_ROTATION), CFG)
-    terms = cmdp.reward_terms(0.0, rpy, True, False, True, CFG)
+    terms, _ = cmdp.reward_terms(0.0, rpy, True, False, True, CFG)
     assert sum(terms.values()) == pytest.approx(CFG.eta) == pytest.approx(1000.0)
 
 
@@ -93,25 +93,25 @@ def test_grasp_trigger_needs_distance_and_orientation():
 @pytest.mark.parametrize("distance", [0.0, 0.016, 0.1, 0.5, 1.0])
 def test_position_term_is_minus_two_exp(distance):
     rpy = cmdp.tait_bryan_deg(cmdp.GRASP_ROTATION)
-    terms = cmdp.reward_terms(distance, rpy, False, False, True, CFG)
+    terms, _ = cmdp.reward_terms(distance, rpy, False, False, True, CFG)
     assert terms["position"] == pytest.approx(-2.0 * math.exp(4.3 * distance))
     assert terms["danger"] == 0.0
 
 
 def test_danger_and_closing_phase():
     rpy = cmdp.tait_bryan_deg(cmdp.GRASP_ROTATION)
-    terms = cmdp.reward_terms(0.3, rpy, False, True, True, CFG)
+    terms, _ = cmdp.reward_terms(0.3, rpy, False, True, True, CFG)
     assert terms["danger"] == -100.0
     assert sum(terms.values()) == pytest.approx(-100.0 - 2.0 * math.exp(4.3 * 0.3))
     # while the gripper closes only the danger term counts
-    closing = cmdp.reward_terms(0.3, rpy + 40.0, False, False, False, CFG)
+    closing, _ = cmdp.reward_terms(0.3, rpy + 40.0, False, False, False, CFG)
     assert closing["position"] == 0.0 and closing["orientation"] == 0.0
 
 
 def test_batched_reward_terms():
     d = np.array([0.0, 0.1, 0.5])
     rpy = np.tile(cmdp.PAPER_GRASP_RPY_DEG, (3, 1))
-    terms = cmdp.reward_terms(d, rpy, np.array([True, False, False]), np.array([False, True, False]),
+    terms, _ = cmdp.reward_terms(d, rpy, np.array([True, False, False]), np.array([False, True, False]),
                               np.ones(3, bool), CFG)
     np.testing.assert_allclose(terms["position"], [1000.0, -2 * math.exp(0.43), -2 * math.exp(2.15)])
     np.testing.assert_allclose(terms["danger"], [0.0, -100.0, 0.0])

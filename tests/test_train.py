@@ -106,7 +106,7 @@ def _assert_trees_close(a, b, **kw):
 # ---- one iteration ----------------------------------------------------------------------------
 
 PER_EPISODE = {"episode_return", "episode_cost", "episode_length"} | {
-    k for k in METRIC_KEYS if k.endswith("_rate")}
+    k for k in METRIC_KEYS if k.endswith("_rate") and k != "learning_rate"}
 
 
 def test_iteration_metrics_finite_with_documented_keys(dwl_run, dwl_initial):
@@ -177,9 +177,14 @@ def test_vmapped_run_two_seeds_ppo_lag(shared_env):
     assert final.env_steps.shape == (2,)
     np.testing.assert_array_equal(np.asarray(final.env_steps), 2 * PPO_LAG.batch_size)
     np.testing.assert_array_equal(np.asarray(final.iteration), 2)
+    finished = np.asarray(metrics["episodes"]) > 0
     for name, v in metrics.items():
         assert v.shape == (2, 2), name  # (seed, iteration)
-        assert np.all(np.isfinite(np.asarray(v))), name
+        v = np.asarray(v)
+        if name in PER_EPISODE:
+            np.testing.assert_array_equal(np.isfinite(v), finished, err_msg=name)
+        else:
+            assert np.all(np.isfinite(v)), name
     np.testing.assert_array_equal(np.asarray(metrics["env_steps"]),
                                   [[4, 8], [4, 8]])
     np.testing.assert_allclose(np.asarray(metrics["weight"]), 0.5)  # PPO-Lagrangian: m = 0.5
@@ -253,7 +258,7 @@ def test_restore_corrupt_checkpoint_raises(tmp_path, dwl_initial, damage):
     else:
         (path,) = [p for p in _step_files(ckpt, 3) if os.path.basename(p) == "_METADATA"]
         open(path, "wb").write(b"\x00 not metadata \x00" * 8)
-    with pytest.raises(checkpoint.CheckpointError, match=r"checkpoint .*3 is corrupt"):
+    with pytest.raises(checkpoint.CheckpointError, match=r"no intact checkpoint .*3: .*(truncated|garbled|corrupt)"):
         checkpoint.restore(ckpt, dwl_initial)
 
 
@@ -262,7 +267,7 @@ def test_restore_into_other_architecture_raises(tmp_path, shared_env, dwl_initia
     checkpoint.save(ckpt, 1, dwl_initial)
     other = make_train(shared_env, dataclasses.replace(DWL, hidden=(8,))).init(
         jax.random.PRNGKey(0))
-    with pytest.raises(checkpoint.CheckpointError, match="different configuration"):
+    with pytest.raises(checkpoint.CheckpointError, match="does not match this run's state"):
         checkpoint.restore(ckpt, other)
 
 
