@@ -7,7 +7,8 @@ POLICY is a policy.npz (experiments/export.py) or a run directory (its policy.np
 latest checkpoint). The native backend runs the NumPy policy on mujoco.batch and never imports
 JAX. Reports success rate, mean episode cost, collision rate by kind and steps to success as
 JSON and text, plots position and orientation error over one successful episode (paper Fig. 5)
-and, where an offscreen GL context exists, saves frames of that grasp (Fig. 6).
+and, where an offscreen GL context exists, saves frames of that grasp (--frames, Fig. 6) and a
+video of the first few evaluation episodes (--video: MP4 with the `video` extra, else GIF).
 """
 
 from __future__ import annotations
@@ -15,11 +16,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+if {"--video", "--frames"} & set(sys.argv):
+    os.environ.setdefault("MUJOCO_GL", "egl")  # read once, when mujoco is first imported
 
 import numpy as np  # noqa: E402
 
@@ -83,34 +87,32 @@ def report_backend(name: str, res: dict, title: str, out: Path, report: dict):
     return i
 
 
-def render_frames(qpos_trace, mocap_pos, scene_index: int, steps: int, out_dir: Path,
-                  every: int = 8) -> list[str]:
-    """PNG frames of one episode with mujoco.Renderer; [] where no offscreen GL context exists."""
-    try:
-        import mujoco
-        from PIL import Image
+def render_outputs(res: dict, grasp_index, args, out: Path, report: dict):
+    """--frames: PNGs of the first successful grasp; --video: the first --video-episodes
+    episodes of the evaluation, in order (not picked), each captioned with its outcome."""
+    from mjx_grasp import render
 
-        from mjx_grasp import scene
-
-        m = scene.load_model()
-        d = mujoco.MjData(m)
-        renderer = mujoco.Renderer(m, 480, 640)
-    except Exception as e:  # no GL context: skip frames, say why
-        print(f"[evaluate] no frames: offscreen rendering unavailable ({type(e).__name__}: {e})")
-        return []
-    paths = []
     try:
-        d.mocap_pos[:] = mocap_pos[scene_index]
-        for t in list(range(0, steps, every)) + [steps - 1]:
-            d.qpos[:] = qpos_trace[t][scene_index]
-            mujoco.mj_forward(m, d)
-            renderer.update_scene(d, camera="front")
-            path = out_dir / f"grasp_frame_{t:03d}.png"
-            Image.fromarray(renderer.render()).save(path)
-            paths.append(str(path))
+        renderer = render.EpisodeRenderer(args.model_path)
+    except render.RenderUnavailable as e:
+        print(f"[evaluate] no frames or video: {e}")
+        return
+    try:
+        if args.frames and grasp_index is not None:
+            report["frames"] = render.save_frames(renderer, res["qpos_trace"], res["mocap_pos_initial"],
+                                                  grasp_index, int(res["length"][grasp_index]), out)
+        if args.video:
+            frames = []
+            for i in range(min(args.video_episodes, len(res["success"]))):
+                caption = f"episode {i + 1}: {render.episode_outcome(res, i)}"
+                frames += render.episode_clip(renderer, res["qpos_trace"], res["mocap_pos_initial"],
+                                              i, int(res["length"][i]), caption)
+            fps = round(1.0 / res["control_dt"]) if "control_dt" in res else 50
+            path = render.write_video(frames, out / "episodes", fps)
+            report["video"] = str(path)
+            print(f"[evaluate] wrote {path} ({len(frames)} frames, {fps} fps)")
     finally:
         renderer.close()
-    return paths
 
 
 def main(argv=None) -> dict:
@@ -126,15 +128,19 @@ def main(argv=None) -> dict:
                    help="evaluate on the boundary set instead (8 corners of the reset ranges x "
                         "joints at +-joint_noise; --episodes is rounded to a multiple of 8)")
     p.add_argument("--frames", action="store_true",
-                   help="render frames of one successful grasp (native backend); offscreen GL: "
-                        "MUJOCO_GL=osmesa (Debian: libosmesa6, the default here) or egl")
+                   help="render frames of one successful grasp (native backend); offscreen GL "
+                        "through MUJOCO_GL (egl unless set; osmesa needs libosmesa6)")
+    p.add_argument("--video", action="store_true",
+                   help="write episodes.mp4 (with the `video` extra; else episodes.gif) of the first "
+                        "--video-episodes evaluation episodes, rendered offscreen (native backend)")
+    p.add_argument("--video-episodes", type=int, default=4)
     args = p.parse_args(argv)
-    if args.frames:
-        import os
-
-        os.environ.setdefault("MUJOCO_GL", "osmesa")
     if args.episodes <= 0:
         p.error(f"--episodes must be positive, got {args.episodes}")
+    if args.video and args.video_episodes <= 0:
+        p.error(f"--video-episodes must be positive, got {args.video_episodes}")
+    if (args.video or args.frames) and args.backend == "mjx":
+        p.error("--video and --frames render the native backend's episodes: use --backend native or both")
     if args.boundary:
         if args.backend != "native":
             p.error("--boundary runs on the native backend")
@@ -154,13 +160,14 @@ def main(argv=None) -> dict:
 
         env = NativeGraspEnv(cfg, seed=args.seed)
         uniforms = evaluation.boundary_uniforms(args.episodes // 8, args.seed) if args.boundary else None
-        res = evaluation.evaluate_native(env, policy, seed=args.seed, record_qpos=args.frames,
-                                         uniforms=uniforms)
+        res = evaluation.evaluate_native(env, policy, seed=args.seed,
+                                         record_qpos=args.frames or args.video, uniforms=uniforms)
         i = report_backend("native", res, f"plain MuJoCo (NumPy policy, no JAX), {args.episodes} "
                            "episodes:", out, report)
-        if i is not None and args.frames:
-            report["frames"] = render_frames(res["qpos_trace"], res["mocap_pos_initial"], i,
-                                             int(res["length"][i]), out)
+        if args.frames or args.video:
+            res["control_dt"] = float(env.mj_model.opt.timestep) * cfg.n_substeps
+            args.model_path = cfg.model_path
+            render_outputs(res, i, args, out, report)
         env.close()
 
     if args.backend in ("mjx", "both"):

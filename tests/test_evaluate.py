@@ -34,3 +34,48 @@ def test_missing_policy_is_a_clear_error(tmp_path):
                           capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode != 0
     assert "nope.npz" in proc.stderr
+
+
+def test_video_of_the_first_episodes_without_jax(tmp_path):
+    """--video replays the first episodes offscreen; where no GL context exists it says so."""
+    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "evaluate.py"),
+                           str(ROOT / "policies" / "dwl_ppo.npz"), "--episodes", "2", "--video",
+                           "--video-episodes", "1", "--frames", "--out", str(tmp_path)],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    if "no frames or video" in proc.stdout:
+        import pytest
+
+        pytest.skip("no offscreen GL context on this machine")
+    report = json.loads((tmp_path / "evaluation.json").read_text())
+    video = Path(report["video"])
+    assert video.suffix in (".mp4", ".gif") and video.stat().st_size > 10_000
+    assert report["frames"] and all(Path(f).is_file() for f in report["frames"])
+
+
+def test_video_falls_back_to_gif_without_ffmpeg(tmp_path, monkeypatch):
+    import numpy as np
+    from PIL import Image
+
+    from mjx_grasp import render
+
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import now raises ImportError
+    frames = [np.full((48, 64, 3), 40 * k, np.uint8) for k in range(5)]
+    path = render.write_video(frames, tmp_path / "clip.mp4", fps=50)
+    assert path.suffix == ".gif"
+    with Image.open(path) as im:
+        assert im.n_frames == 5 and im.size == (64, 48)
+
+
+def test_episode_outcome_names_what_ended_it():
+    import numpy as np
+
+    from mjx_grasp import render
+    from mjx_grasp.evaluation import COLLISION_KINDS
+
+    res = {"success": np.array([1, 0, 0])}
+    for k in COLLISION_KINDS:
+        res[k] = np.zeros(3)
+    res["collision_obstacle"][1] = 1
+    assert [render.episode_outcome(res, i) for i in range(3)] == [
+        "success", "collision: obstacle", "no grasp"]
