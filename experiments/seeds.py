@@ -74,6 +74,7 @@ def seed_record(seed: int, out: Path) -> dict:
             "time_to_95_env_steps": t.get("env_steps") if t.get("reached") else None,
             "time_to_95_train_s": t.get("train_s") if t.get("reached") else None,
             "time_to_95_reached": bool(t.get("reached")),
+            "kept_policy_env_steps": (s.get("policy_selection") or {}).get("env_steps"),
             "training_violation_rate_last20": v.get("rate_last"),
             "env_steps": s["env_steps"], "wall_clock_s": s.get("command_wall_s"),
             "train_s": s["wall_clock_s"], "num_envs": s["num_envs"], "backend": s["backend"],

@@ -11,8 +11,10 @@
 Several hosts: set JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID and run the same
 command on each (docs/distributed.md); process 0 writes everything but the checkpoints.
 
-Writes to --out: metrics.jsonl, TensorBoard events (tb/), checkpoints (ckpt/), policy.npz,
-curves.png, evaluation.json, and summary.json (final and boundary-set evaluation, time-to-95 %,
+Writes to --out: metrics.jsonl, TensorBoard events (tb/), checkpoints (ckpt/), the policy of
+every periodic evaluation (evals/), policy.npz (by default the periodic evaluations' best, see
+--select; policy_last.npz is the last iterate), curves.png, evaluation.json, and summary.json
+(final and boundary-set evaluation of policy.npz, which policy it is, time-to-95 %,
 training-time violations, provenance).
 """
 
@@ -141,6 +143,10 @@ def parse_args(argv=None):
                         "native backend or a GPU, 0 (none) for MJX on a CPU)")
     p.add_argument("--eval-during", type=int, default=256,
                    help="held-out episodes per evaluation during training")
+    p.add_argument("--select", choices=("best", "last"), default="best",
+                   help="policy.npz: 'best', the periodic evaluation with the highest success "
+                        "among those with <= 1 %% collisions (held-out resets of their own, not "
+                        "the final evaluation's), else the last iterate; 'last': the last iterate")
     p.add_argument("--no-progress", action="store_true", help="plain log lines instead of a progress bar")
     p.add_argument("--compile-cache", default=str(Path.home() / ".cache" / "mjx_grasp" / "jax"),
                    help="JAX persistent compilation cache directory ('' turns it off)")
@@ -293,7 +299,7 @@ def main(argv=None) -> dict:
         evaluate = run_files.periodic_evaluator(args.backend, trainer.policy, args.eval_during,
                                                 cfg.seed, env_config,
                                                 action_projection=args.action_projection,
-                                                seeds=len(seeds))
+                                                seeds=len(seeds), run_dirs=outs if primary else None)
     paths = [o / "metrics.jsonl" for o in outs]
     try:
         state, compile_s, steady_steps_per_s = run_files.training_loop(
@@ -346,13 +352,39 @@ def training_violations(rows: list[dict], last_fraction: float = 0.2) -> dict:
             "colliding_episodes": count(all_eps), "episodes": episodes(all_eps)}
 
 
+def select_policy(out: Path, rows: list[dict], params, normalizer, rule: str, last_env_steps: int):
+    """The params of the policy a run keeps (evaluation.select_policy under rule 'best') and
+    what was chosen."""
+    chosen = evaluation.select_policy(rows) if rule == "best" else None
+    if chosen is not None and not run_files.snapshot_path(out, chosen["env_steps"]).is_file():
+        print(f"[mjx_grasp] the snapshot of the evaluation at {int(chosen['env_steps']):,} env "
+              "steps is missing: keeping the last iterate")
+        chosen = None
+    selection = {"rule": rule, "env_steps": last_env_steps, "last_iterate": chosen is None}
+    if chosen is None:
+        return params, normalizer, selection
+    actor, normalizer = run_files.load_snapshot(out, chosen["env_steps"], params["actor"], normalizer)
+    selection.update(env_steps=int(chosen["env_steps"]),
+                     last_iterate=int(chosen["env_steps"]) == last_env_steps,
+                     eval_success_rate=chosen["eval_success_rate"],
+                     eval_collision_rate=chosen["eval_collision_rate"])
+    print(f"[mjx_grasp] policy.npz: the policy evaluated at {selection['env_steps']:,} env steps "
+          f"(held-out success {chosen['eval_success_rate']:.3f}, collisions "
+          f"{chosen['eval_collision_rate']:.3f}); the last iterate is policy_last.npz")
+    return {**params, "actor": actor}, normalizer, selection
+
+
 def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: bool,
                projection_train, *, train_s: float, compile_s, steady_steps_per_s) -> dict:
     """Export, curves, the held-out evaluation and summary.json of one trained seed."""
     # Host copies (replicated across processes): the evaluation below runs in process 0 alone.
     params, normalizer = jax.device_get((state.params, state.normalizer))
-    export.export_policy(out / "policy.npz", params["actor"], normalizer, cfg.normalize_obs, meta)
+    export.export_policy(out / "policy_last.npz", params["actor"], normalizer, cfg.normalize_obs, meta)
     rows = plots.read_jsonl(out / "metrics.jsonl")
+    params, normalizer, selection = select_policy(out, rows, params, normalizer, args.select,
+                                                  int(state.env_steps))
+    export.export_policy(out / "policy.npz", params["actor"], normalizer, cfg.normalize_obs,
+                         {**meta, "policy_selection": selection})
     plots.training_curves(rows, out / "curves.png", cfg.cost_limit,
                           title=f"{cfg.algorithm}, {cfg.num_envs} envs, seed {cfg.seed}")
 
@@ -362,7 +394,7 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: boo
         lambda policy_params, obs: trainer.policy(*policy_params, obs),
         action_projection=args.action_projection, policy_params=(params, normalizer),
         env_config=env_config_of(meta), boundary_episodes=args.boundary_episodes)
-    extra = {"action_projection": args.action_projection,
+    extra = {"action_projection": args.action_projection, "policy_selection": selection,
              "time_to_target": evaluation.time_to_target(rows),
              "training_violations": training_violations(rows),
              "provenance": run_files.provenance()}

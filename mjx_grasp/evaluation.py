@@ -155,6 +155,18 @@ def time_to_target(rows: list[dict], success: float = TARGET_SUCCESS,
     return out
 
 
+def select_policy(rows: list[dict], collisions: float = TARGET_COLLISIONS) -> dict | None:
+    """The periodic evaluation whose policy a run keeps: the highest held-out success among
+    evaluations with collision rate <= `collisions`, the latest on ties; None where none
+    qualifies (the run then keeps its last iterate). The periodic resets (generator 20,000 +
+    seed) are not the final evaluation's, so the final figures stay unbiased by this choice."""
+    evals = [r for r in rows if r.get("eval_success_rate") is not None
+             and r.get("eval_collision_rate") is not None and r["eval_collision_rate"] <= collisions]
+    if not evals:
+        return None
+    return max(reversed(evals), key=lambda r: r["eval_success_rate"])
+
+
 def format_summary(summary: dict, title: str = "") -> str:
     lines = [title] if title else []
     for k, v in summary.items():

@@ -92,9 +92,10 @@ def clear_run(out: Path) -> None:
     """Deletes a run's outputs in `out` (checkpoints, logs, policy, results), nothing else."""
     import shutil
 
-    for name in ("ckpt", "tb"):
+    for name in ("ckpt", "tb", SNAPSHOTS):
         shutil.rmtree(out / name, ignore_errors=True)
-    for name in ("metrics.jsonl", "policy.npz", "curves.png", "evaluation.json", "summary.json"):
+    for name in ("metrics.jsonl", "policy.npz", "policy_last.npz", "curves.png", "evaluation.json",
+                 "summary.json"):
         (out / name).unlink(missing_ok=True)
 
 
@@ -187,12 +188,41 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
     return summary, env
 
 
+SNAPSHOTS = "evals"  # the policy of every periodic evaluation, by env steps
+
+
+def snapshot_path(run_dir: Path, env_steps: int) -> Path:
+    return Path(run_dir) / SNAPSHOTS / f"{int(env_steps)}.msgpack"
+
+
+def save_snapshot(run_dir: Path, env_steps: int, actor_params, normalizer) -> None:
+    """The evaluated policy (actor and observation normaliser), written atomically. A resumed
+    run writes the snapshots after its checkpoint again, so they always match metrics.jsonl."""
+    from flax import serialization
+
+    path = snapshot_path(run_dir, env_steps)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(serialization.to_bytes({"actor": actor_params, "normalizer": normalizer}))
+    tmp.replace(path)
+
+
+def load_snapshot(run_dir: Path, env_steps: int, actor_params, normalizer):
+    """(actor_params, normalizer) of the snapshot, shaped like the given ones."""
+    from flax import serialization
+
+    data = snapshot_path(run_dir, env_steps).read_bytes()
+    snap = serialization.from_bytes({"actor": actor_params, "normalizer": normalizer}, data)
+    return snap["actor"], snap["normalizer"]
+
+
 def periodic_evaluator(backend: str, policy, num_episodes: int, seed: int, env_config: EnvConfig,
-                       action_projection: str = "none", seeds: int = 1):
+                       action_projection: str = "none", seeds: int = 1, run_dirs=None):
     """evaluate(state) -> eval_* statistics of the deterministic policy on `num_episodes`
     held-out resets (generator seed 20,000 + seed, the same resets every time), for
     training_loop. policy(params, normalizer, obs) -> action is the trainer's. With seeds > 1
-    the state is stacked over seeds and a list (one dict per seed) comes back."""
+    the state is stacked over seeds and a list (one dict per seed) comes back. With run_dirs
+    (one per seed) each evaluated policy is saved there (save_snapshot) for select_policy."""
     import dataclasses
 
     import jax
@@ -223,10 +253,17 @@ def periodic_evaluator(backend: str, policy, num_episodes: int, seed: int, env_c
                 "eval_episodes": s["episodes"]}
 
     def evaluate(state):
-        params, normalizer = jax.device_get((state.params, state.normalizer))
-        if seeds == 1:
-            return one(params, normalizer)
-        return [one(*jax.tree.map(lambda x: x[k], (params, normalizer))) for k in range(seeds)]
+        params, normalizer, env_steps = jax.device_get((state.params, state.normalizer,
+                                                        state.env_steps))
+        per_seed = ([(params, normalizer, env_steps)] if seeds == 1 else
+                    [jax.tree.map(lambda x: x[k], (params, normalizer, env_steps))
+                     for k in range(seeds)])
+        results = []
+        for k, (p, n, steps) in enumerate(per_seed):
+            if run_dirs is not None:
+                save_snapshot(run_dirs[k], int(steps), p["actor"], n)
+            results.append(one(p, n))
+        return results[0] if seeds == 1 else results
 
     return evaluate
 

@@ -205,12 +205,35 @@ def test_summary_records_time_to_target_and_provenance(straight):
     assert summary["training_violations"]["episodes"] >= 0
 
 
+def test_policy_npz_is_the_snapshot_of_the_selected_evaluation(straight):
+    from mjx_grasp import run_files
+
+    summary = json.loads((straight / "summary.json").read_text())
+    chosen = summary["policy_selection"]
+    evals = [r for r in plots.read_jsonl(straight / "metrics.jsonl") if r.get("eval_success_rate") is not None]
+    assert [r["env_steps"] for r in evals] == [256, 512]
+    for r in evals:  # every evaluated policy was kept
+        assert run_files.snapshot_path(straight, r["env_steps"]).is_file()
+    assert chosen["rule"] == "best" and chosen["env_steps"] in (256, 512)
+    kept = np.load(straight / "policy.npz")
+    last = np.load(straight / "policy_last.npz")
+    same = all(np.array_equal(kept[k], last[k]) for k in kept.files if k != "config_json")
+    assert same == chosen["last_iterate"]
+    assert json.loads(str(kept["config_json"]))["policy_selection"] == chosen
+
+
+def test_select_last_keeps_the_last_iterate(tmp_path):
+    tiny_run(tmp_path / "run", "--select", "last")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["policy_selection"] == {"rule": "last", "env_steps": 512, "last_iterate": True}
+
+
 # ---- export ---------------------------------------------------------------------------------
 
 def test_export_works_on_a_native_run(straight, tmp_path):
     path, step = export_from_run(straight, tmp_path / "again.npz")
     assert step == 4
-    a, b = NumpyPolicy.load(path), NumpyPolicy.load(straight / "policy.npz")
+    a, b = NumpyPolicy.load(path), NumpyPolicy.load(straight / "policy_last.npz")
     obs = np.random.default_rng(0).uniform(0, 1, (5, 12))
     np.testing.assert_array_equal(a(obs), b(obs))
 

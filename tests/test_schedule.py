@@ -110,3 +110,14 @@ def test_boundary_uniforms_cover_every_corner():
     arm_q, obstacle_xy, _ = cmdp.reset_from_uniforms(u, np.zeros(6), 0.02, 0.05, cmdp.ResetConfig())
     np.testing.assert_allclose(np.abs(arm_q), 0.15)
     assert set(np.round(obstacle_xy[:, 0], 6)) == {0.48, 0.62}
+
+
+def test_select_policy_takes_the_best_safe_evaluation_and_the_latest_on_ties():
+    from mjx_grasp.evaluation import select_policy
+
+    row = lambda steps, s, c: {"env_steps": steps, "eval_success_rate": s, "eval_collision_rate": c}
+    rows = [row(1, 0.50, 0.0), {"env_steps": 2}, row(3, 0.99, 0.02), row(4, 0.97, 0.01),
+            row(5, 0.90, 0.0), row(6, 0.97, 0.0)]
+    assert select_policy(rows)["env_steps"] == 6  # 0.99 collides too often; 4 and 6 tie
+    assert select_policy(rows, collisions=0.05)["env_steps"] == 3
+    assert select_policy([row(1, 1.0, 0.5), {"env_steps": 2}]) is None  # none safe: last iterate

@@ -1,0 +1,439 @@
+"""Perturbations of the grasping task for robustness evaluation, NumPy and plain MuJoCo only.
+
+One perturbation at a time (a family and a magnitude, FAMILIES), evaluated on the native
+backend with fixed reset uniforms:
+
+  * obs_noise_joints, obs_noise_target: i.i.d. Gaussian noise, drawn every control step, added
+    to the joint-angle part (entries 0-5) or the target-position part (entries 9-11) of the
+    observation the policy sees (the TCP part, 6-8, and the env itself are untouched). The
+    magnitude is in the policy's normalised units: per-entry std = magnitude * reference std,
+    the reference being a policy's obs_std (its normaliser: each entry's spread in training),
+    so 0.05 is 5 % of that spread. Noisy observations are not clipped to [0, 1].
+  * latency: the action applied at control step t is the one the policy computed at t - k; the
+    first k steps apply the zero action (the arm holds its servo targets).
+  * servo_gain: kp of the six arm position servos (gainprm[0] and biasprm[1]) scaled, kv kept.
+  * joint_damping: the six arm joints' damping scaled.
+  * friction: the friction of the pad-target contact pairs scaled (all five coefficients). All
+    contacts in the scene are explicit <pair>s, which take their own friction (default 1), not
+    the geoms' friction attribute; the target's pairs with the table and the obstacle are kept.
+  * target_mass: the target's mass and inertia scaled.
+  * target_radius: the target cylinder's radius changed (metres); the reset places it touching
+    the obstacle at its new radius (the env reads the radius from the edited model).
+  * standoff: the target reset this far (metres) off the obstacle, radially away from its axis.
+  * beyond_box: the obstacle (and the target standing against it) reset outside the training
+    box: every obstacle centre lies on the outline of the box grown by the magnitude (metres)
+    on each side, so each scene is exactly that far beyond the box (in x and y at the corners);
+    the place along the outline comes from the obstacle-x uniform, the rest of the reset is
+    unchanged. The target's arc around the obstacle stays as in training.
+
+Magnitude IDENTITY[kind] (0, or a scale of 1) leaves the task untouched: evaluate() is then
+bit for bit evaluation.evaluate_native.
+
+Success is reported as the task's own (evaluation.summarize) and as lift-and-hold: from the
+state at each first-episode success, a scripted phase raises the TCP by LiftConfig.height over
+raise_steps control steps along a vertical line (joint targets from damped least-squares IK,
+orientation held, gripper kept closed), holds for hold_steps, and passes if the target rose by
+min_rise or more and both pads still touch it. It runs on the perturbed model, without the
+policy (no noise or latency there), twice: "lift" on the model as it is, and "lift_flat" with
+the pads swapped for flat boxes of the same thickness for the lift only (flat_pads). Each
+capsule pad meets the cylinder in one contact point, so a held target pivots about the line
+between the two points and slips or falls, even from a centred scripted grasp; the flat pads
+show what the grasp pose itself would hold.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import zlib
+from typing import Callable
+
+import mujoco
+import mujoco.batch
+import numpy as np
+
+from mjx_grasp import scene
+from mjx_grasp.config import EnvConfig
+from mjx_grasp.native_env import NativeGraspEnv
+
+
+@dataclasses.dataclass(frozen=True)
+class Family:
+    kind: str  # noise | latency | scale | offset | standoff | beyond
+    magnitudes: tuple
+    moderate: float
+    unit: str
+    label: str
+
+
+IDENTITY = {"noise": 0.0, "latency": 0, "scale": 1.0, "offset": 0.0, "standoff": 0.0,
+            "beyond": 0.0}
+
+FAMILIES = {
+    "obs_noise_joints": Family("noise", (0.005, 0.01, 0.02, 0.05), 0.01, "std x policy obs_std",
+                               "observation noise on the joint angles"),
+    "obs_noise_target": Family("noise", (0.005, 0.01, 0.02, 0.05), 0.01, "std x policy obs_std",
+                               "observation noise on the target position"),
+    "latency": Family("latency", (1, 2, 3), 2, "control steps (20 ms)", "action latency"),
+    "servo_gain": Family("scale", (0.5, 0.75, 1.25, 1.5), 0.75, "x kp", "arm servo gain kp"),
+    "joint_damping": Family("scale", (0.5, 0.75, 1.25, 1.5), 0.75, "x damping",
+                            "arm joint damping"),
+    "friction": Family("scale", (0.5, 2.0), 2.0, "x friction", "pad and target friction"),
+    "target_mass": Family("scale", (0.5, 2.0, 4.0), 2.0, "x mass", "target mass"),
+    "target_radius": Family("offset", (-0.004, -0.002, 0.002, 0.004), -0.002, "m",
+                            "target radius change"),
+    "standoff": Family("standoff", (0.002, 0.005, 0.010), 0.005, "m",
+                       "target standing off the obstacle"),
+    "beyond_box": Family("beyond", (0.01, 0.025, 0.05), 0.025, "m",
+                         "obstacle beyond the training box"),
+}
+
+def _found(sensordata: np.ndarray, adr: np.ndarray) -> np.ndarray:
+    return np.any(sensordata[:, adr] > 0, axis=1) if adr.size else np.zeros(len(sensordata), bool)
+
+
+NOISE_COLUMNS = {"obs_noise_joints": slice(0, 6), "obs_noise_target": slice(9, 12)}
+ARM_ACTUATORS = tuple(f"a{i + 1}" for i in range(6))
+
+
+@dataclasses.dataclass(frozen=True)
+class Perturbation:
+    family: str | None = None  # None: nominal
+    magnitude: float = 0.0
+
+    def __post_init__(self):
+        if self.family is not None and self.family not in FAMILIES:
+            raise ValueError(f"unknown perturbation family {self.family!r}; choose from "
+                             f"{', '.join(FAMILIES)}")
+
+    @property
+    def kind(self) -> str | None:
+        return FAMILIES[self.family].kind if self.family else None
+
+    @property
+    def is_nominal(self) -> bool:
+        return self.family is None or self.magnitude == IDENTITY[self.kind]
+
+
+NOMINAL = Perturbation()
+
+
+# ---- model edits ----------------------------------------------------------------------------
+
+def edit_spec(spec: mujoco.MjSpec, p: Perturbation) -> None:
+    """Applies a model family's edit to an MjSpec of models/fr5.xml (other families: none)."""
+    if p.is_nominal:
+        return
+    m = p.magnitude
+    if p.family == "servo_gain":
+        for name in ARM_ACTUATORS:
+            a = spec.actuator(name)
+            a.gainprm[0] *= m
+            a.biasprm[1] *= m
+    elif p.family == "joint_damping":
+        for name in scene.ARM_JOINTS:
+            spec.joint(name).damping = spec.joint(name).damping * m
+    elif p.family == "friction":
+        for pair in spec.pairs:
+            names = {pair.geomname1, pair.geomname2}
+            if "target" in names and names & set(scene.PADS):
+                pair.friction = pair.friction * m
+    elif p.family == "target_mass":
+        body = spec.body("target")
+        body.mass *= m
+        body.inertia = body.inertia * m
+    elif p.family == "target_radius":
+        geom = spec.geom("target")
+        if geom.size[0] + m <= 0:
+            raise ValueError(f"target radius {geom.size[0]} + {m} is not positive")
+        geom.size[0] += m
+
+
+def flat_pads(spec: mujoco.MjSpec) -> None:
+    """The gripper pads as boxes whose inner faces lie where the capsules' surfaces are (a
+    flat face gives a patch of contacts, a capsule on the cylinder a single point)."""
+    for name in scene.PADS:
+        g = spec.geom(name)
+        g.type = mujoco.mjtGeom.mjGEOM_BOX
+        g.fromto = np.full(6, np.nan)
+        g.size = np.array([PAD_RADIUS, PAD_RADIUS, 0.045])
+        g.pos = np.array([0.0, 0.0, 0.05])
+
+
+PAD_RADIUS = 0.01  # of the capsule pads in models/fr5.xml (fromto z 0.005 to 0.095)
+MODEL_FAMILIES = ("servo_gain", "joint_damping", "friction", "target_mass", "target_radius")
+
+
+def perturbed_spec(p: Perturbation, model_path=None) -> mujoco.MjSpec:
+    spec = mujoco.MjSpec.from_file(str(scene.model_path(model_path)))
+    edit_spec(spec, p)
+    return spec
+
+
+def perturbed_model(p: Perturbation, model_path=None) -> mujoco.MjModel | None:
+    """The scene compiled with p's edit, or None where p edits no model."""
+    if p.is_nominal or p.family not in MODEL_FAMILIES:
+        return None
+    return perturbed_spec(p, model_path).compile()
+
+
+# ---- observations, actions, resets -----------------------------------------------------------
+
+def add_noise(obs: np.ndarray, rng: np.random.Generator, columns: slice,
+              std: np.ndarray) -> np.ndarray:
+    """obs (N, D) with Gaussian noise of per-column std (len of columns) added to `columns`."""
+    out = np.array(obs, np.float64)
+    part = out[:, columns]
+    out[:, columns] = part + rng.standard_normal(part.shape) * std
+    return out
+
+
+class ActionDelay:
+    """A k-step delay line: push(a_t) returns a_{t-k}; zeros for the first k pushes."""
+
+    def __init__(self, k: int, shape: tuple):
+        if k < 0:
+            raise ValueError(f"latency must be >= 0, got {k}")
+        self.k = int(k)
+        self._queue = [np.zeros(shape) for _ in range(self.k)]
+
+    def push(self, action) -> np.ndarray:
+        if self.k == 0:
+            return np.asarray(action)
+        self._queue.append(np.array(action, np.float64))
+        return self._queue.pop(0)
+
+
+def widened_reset(reset, beyond: float):
+    """The ResetConfig with the obstacle box grown by `beyond` on every side."""
+    (x0, x1), (y0, y1) = reset.obstacle_x, reset.obstacle_y
+    return dataclasses.replace(reset, obstacle_x=(x0 - beyond, x1 + beyond),
+                               obstacle_y=(y0 - beyond, y1 + beyond))
+
+
+def outline_uniforms(u: np.ndarray, reset, beyond: float) -> np.ndarray:
+    """Uniforms that, under widened_reset(reset, beyond), put each obstacle on the outline of the
+    widened box, at arc length u[:, 6] of its perimeter (u[:, 7] unused); the rest unchanged."""
+    wide = widened_reset(reset, beyond)
+    (x0, x1), (y0, y1) = wide.obstacle_x, wide.obstacle_y
+    w, h = x1 - x0, y1 - y0
+    s = np.asarray(u[:, 6], np.float64) * 2.0 * (w + h)
+    x = np.select([s < w, s < w + h, s < 2 * w + h], [x0 + s, x1, x1 - (s - w - h)], x0)
+    y = np.select([s < w, s < w + h, s < 2 * w + h], [y0, y0 + (s - w), y1],
+                  y1 - (s - 2 * w - h))
+    out = np.array(u, np.float64)
+    out[:, 6] = np.clip((x - x0) / w, 0.0, 1.0)
+    out[:, 7] = np.clip((y - y0) / h, 0.0, 1.0)
+    return out
+
+
+def box_distance(xy: np.ndarray, reset) -> np.ndarray:
+    """How far each point lies outside the obstacle box of `reset` per axis, max over x and y."""
+    (x0, x1), (y0, y1) = reset.obstacle_x, reset.obstacle_y
+    dx = np.maximum(np.maximum(x0 - xy[:, 0], xy[:, 0] - x1), 0.0)
+    dy = np.maximum(np.maximum(y0 - xy[:, 1], xy[:, 1] - y1), 0.0)
+    return np.maximum(dx, dy)
+
+
+# ---- the env ---------------------------------------------------------------------------------
+
+class PerturbedGraspEnv(NativeGraspEnv):
+    """NativeGraspEnv on an edited model (`model`, same layout as the scene), with the target
+    reset `standoff` metres off the obstacle, keeping in grasp_states the integration state
+    (mjSTATE_INTEGRATION) of every scene at its first episode's success, for lift_and_hold."""
+
+    def __init__(self, config: EnvConfig = EnvConfig(), seed: int = 0, nthread: int | None = None,
+                 model: mujoco.MjModel | None = None, standoff: float = 0.0):
+        super().__init__(config, seed, nthread)
+        if model is not None:
+            self.mj_model = model
+            self.ids = scene.scene_ids(model)
+            self.batch.set_models(model)
+        self.standoff = float(standoff)
+        self._final = np.zeros_like(self.batch.state)
+        self._first = np.ones(self.num_envs, bool)
+        self.grasp_states: dict[int, np.ndarray] = {}
+
+    def _reset_ids(self, ids, uniforms=None) -> None:
+        self._final[ids] = self.batch.state[ids]
+        super()._reset_ids(ids, uniforms)
+        if self.standoff:
+            i, t = self.ids, self.ids.target_qpos
+            qpos, mocap = self._qpos[ids].copy(), self._mocap_pos[ids].copy()
+            away = qpos[:, t:t + 2] - mocap[:, i.obstacle_mocap, :2]
+            away /= np.linalg.norm(away, axis=1, keepdims=True)
+            qpos[:, t:t + 2] += self.standoff * away
+            self.set_state(qpos, mocap_pos=mocap, ids=ids)
+
+    def reset(self, seed=None, uniforms=None):
+        obs = super().reset(seed, uniforms)
+        self._first[:] = True
+        self.grasp_states = {}
+        return obs
+
+    def step(self, actions):
+        out = super().step(actions)
+        success = out[5]["metrics"]["success"] > 0
+        for k in np.flatnonzero(success & self._first):
+            self.grasp_states[int(k)] = self._final[k].copy()
+        self._first &= ~(out[3] | out[4])
+        return out
+
+
+def make_env(config: EnvConfig, p: Perturbation = NOMINAL, seed: int = 0,
+             nthread: int | None = None) -> PerturbedGraspEnv:
+    if p.kind == "beyond" and not p.is_nominal:
+        config = dataclasses.replace(config, reset=widened_reset(config.reset, p.magnitude))
+    standoff = p.magnitude if p.kind == "standoff" else 0.0
+    return PerturbedGraspEnv(config, seed, nthread, perturbed_model(p, config.model_path),
+                             standoff)
+
+
+def reset_uniforms(p: Perturbation, uniforms: np.ndarray, reset) -> np.ndarray:
+    """The uniforms a perturbation's resets use, from the shared ones (`reset`: the training
+    ResetConfig)."""
+    if p.kind == "beyond" and not p.is_nominal:
+        return outline_uniforms(uniforms, reset, p.magnitude)
+    return uniforms
+
+
+# ---- lift and hold ---------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class LiftConfig:
+    height: float = 0.04  # m the TCP rises
+    raise_steps: int = 50  # control steps of the rise (1 s at 50 Hz)
+    hold_steps: int = 25  # control steps held at the top
+    min_rise: float = 0.02  # m the target must rise
+    damping: float = 1e-4  # of the least-squares IK
+
+
+def lift_path(model: mujoco.MjModel, qpos: np.ndarray, lift: LiftConfig = LiftConfig(),
+              nthread: int | None = None) -> np.ndarray:
+    """Arm joint angles (raise_steps, K, 6) that move each scene's TCP straight up by
+    lift.height in raise_steps equal steps, holding its orientation (damped least squares,
+    two iterations per step, kinematics only)."""
+    ids = scene.scene_ids(model)
+    k = len(qpos)
+    kin = mujoco.batch.Batch(model, k, nthread=0 if nthread is None else nthread)
+    q = kin.bind("qpos")
+    q[:] = qpos
+    xpos, xmat = kin.bind("site_xpos"), kin.bind("site_xmat")
+    kin.forward(stage=mujoco.mjtStage.mjSTAGE_POS)
+    p0 = xpos[:, ids.tcp_site].copy()
+    r0 = xmat[:, ids.tcp_site].reshape(k, 3, 3).copy()
+    body = int(model.site_bodyid[ids.tcp_site])
+    eye = lift.damping * np.eye(6)
+    path = []
+    for t in range(1, lift.raise_steps + 1):
+        goal = p0 + np.array([0.0, 0.0, lift.height * t / lift.raise_steps])
+        for _ in range(2):
+            kin.forward(stage=mujoco.mjtStage.mjSTAGE_POS)
+            p, r = xpos[:, ids.tcp_site].copy(), xmat[:, ids.tcp_site].reshape(k, 3, 3)
+            jacp, jacr = kin.jac(body, p)
+            jac = np.concatenate([jacp, jacr], axis=1)[:, :, ids.arm_dof]
+            err = np.concatenate([goal - p, 0.5 * np.cross(r, r0, axis=1).sum(axis=2)], axis=1)
+            jt = np.swapaxes(jac, 1, 2)
+            dq = np.linalg.solve(jt @ jac + eye, (jt @ err[:, :, None]))[:, :, 0]
+            q[:, ids.arm_qpos] += dq
+        path.append(q[:, ids.arm_qpos].copy())
+    return np.stack(path)
+
+
+def lift_and_hold(model: mujoco.MjModel, states: np.ndarray, n_substeps: int,
+                  lift: LiftConfig = LiftConfig(), nthread: int | None = None) -> dict:
+    """Runs the scripted lift from integration states (K, nstate) of grasped scenes. Returns
+    rise (K,) of the target's z, held (both pads touch it at the end), passed (rise >=
+    min_rise and held, and no state gone bad)."""
+    k = len(states)
+    if k == 0:
+        return {"rise": np.zeros(0), "held": np.zeros(0, bool), "passed": np.zeros(0, bool)}
+    ids = scene.scene_ids(model)
+    nthread = 0 if nthread is None else nthread
+    b = mujoco.batch.Batch(model, k, nthread=nthread)
+    b.state[:] = states
+    qpos, ctrl, sensors = b.bind("qpos"), b.bind("ctrl"), b.bind("sensordata")
+    q0, c0 = qpos[:, ids.arm_qpos].copy(), ctrl[:, ids.arm_actuators].copy()
+    z0 = qpos[:, ids.target_qpos + 2].copy()
+    path = lift_path(model, qpos.copy(), lift, nthread)
+    warnings = b.warning[:, :, 1].copy()
+    ctrl[:, ids.finger_actuators] = scene.FINGER_CLOSED
+    for t in range(lift.raise_steps + lift.hold_steps):
+        ctrl[:, ids.arm_actuators] = c0 + (path[min(t, lift.raise_steps - 1)] - q0)
+        b.step(nstep=n_substeps)
+    b.forward()  # sensors of the final state
+    held = _found(sensors, ids.sensor_pad_left) & _found(sensors, ids.sensor_pad_right)
+    rise = qpos[:, ids.target_qpos + 2] - z0
+    sound = np.all(b.warning[:, :, 1] == warnings, axis=1) & np.all(np.isfinite(qpos), axis=1)
+    return {"rise": rise, "held": held, "passed": (rise >= lift.min_rise) & held & sound}
+
+
+# ---- evaluation ------------------------------------------------------------------------------
+
+def noise_generator(seed: int, p: Perturbation) -> np.random.Generator:
+    """The noise draws of (seed, family, magnitude): the same for every policy."""
+    key = [seed, zlib.crc32(p.family.encode()), int(round(p.magnitude * 1e6))]
+    return np.random.default_rng(np.random.SeedSequence(key))
+
+
+LIFT_VARIANTS = ("lift", "lift_flat")  # the model's capsule pads; flat_pads for the lift only
+
+
+def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.ndarray,
+             seed: int = 0, noise_reference: np.ndarray | None = None,
+             lift: LiftConfig | None = LiftConfig(), nthread: int | None = None) -> dict:
+    """One episode per row of `uniforms` (config.num_envs rows) under perturbation p: the
+    per-episode arrays of evaluation.evaluate_native, plus for each of LIFT_VARIANTS
+    <variant>_success (1 where the task succeeded and lift-and-hold passed) and <variant>_rise
+    (the target's rise, NaN where the task failed). noise_reference: the per-entry std that the
+    noise magnitude multiplies (default policy.obs_std). lift None skips lift-and-hold."""
+    from mjx_grasp.acting import EVAL_METRICS, HostCollector
+    from mjx_grasp.evaluation import first_episodes
+
+    n = config.num_envs
+    env = make_env(config, p, seed, nthread)
+    u = reset_uniforms(p, uniforms, config.reset)
+    delay = ActionDelay(int(p.magnitude) if p.kind == "latency" else 0, (n, env.action_size))
+    noisy = p.kind == "noise" and not p.is_nominal
+    if noisy:
+        ref = np.asarray(policy.obs_std if noise_reference is None else noise_reference)
+        columns = NOISE_COLUMNS[p.family]
+        std = p.magnitude * ref[columns]
+        rng = noise_generator(seed, p)
+
+    def act_step(_t, obs):
+        seen = add_noise(obs, rng, columns, std) if noisy else obs
+        action = np.asarray(policy(seen))
+        return action, np.zeros(len(obs)), delay.push(action)
+
+    collector = HostCollector(env, seed=seed, uniforms=u)
+    traj = collector.collect(act_step, config.task.episode_length, EVAL_METRICS)
+    out = first_episodes(traj)
+    if lift is not None:
+        success = (out["success"] > 0) & ~(out["nonfinite_action"] > 0)
+        scenes = np.array(sorted(k for k in env.grasp_states if success[k]), np.int64)
+        states = np.array([env.grasp_states[k] for k in scenes]).reshape(len(scenes), env.batch.nstate)
+        flat = perturbed_spec(p, config.model_path)
+        flat_pads(flat)
+        for name, model in zip(LIFT_VARIANTS, (env.mj_model, flat.compile())):
+            res = lift_and_hold(model, states, config.n_substeps, lift, env.batch.nthread)
+            out[f"{name}_success"] = np.zeros(n)
+            out[f"{name}_success"][scenes] = res["passed"]
+            out[f"{name}_rise"] = np.full(n, np.nan)
+            out[f"{name}_rise"][scenes] = res["rise"]
+    env.close()
+    return out
+
+
+def summarize(result: dict) -> dict:
+    """evaluation.summarize plus, per lift variant, <variant>_success_rate (over all episodes)
+    and mean_<variant>_rise_m (over the task's successes)."""
+    from mjx_grasp.evaluation import summarize as task_summary
+
+    s = task_summary(result)
+    for name in LIFT_VARIANTS:
+        if f"{name}_success" not in result:
+            continue
+        s[f"{name}_success_rate"] = float((result[f"{name}_success"] > 0).mean())
+        rise = result[f"{name}_rise"][np.isfinite(result[f"{name}_rise"])]
+        s[f"mean_{name}_rise_m"] = float(rise.mean()) if rise.size else None
+    return s

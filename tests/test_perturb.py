@@ -1,0 +1,322 @@
+"""Perturbations for the robustness evaluation (mjx_grasp.perturb, experiments/robustness.py)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_grasp import evaluation, perturb, scene
+from mjx_grasp import task as cmdp
+from mjx_grasp.config import EnvConfig
+from mjx_grasp.native_env import NativeGraspEnv
+from mjx_grasp.numpy_policy import NumpyPolicy
+
+ROOT = Path(__file__).resolve().parent.parent
+POLICY = ROOT / "policies" / "dwl_ppo.npz"
+sys.path.insert(0, str(ROOT / "experiments"))
+
+
+def uniforms(n, seed=30000):
+    return np.random.default_rng(seed).random((n, cmdp.N_RESET_UNIFORMS))
+
+
+@pytest.fixture(scope="module")
+def policy():
+    return NumpyPolicy.load(POLICY)
+
+
+class ZeroPolicy:
+    """Zero actions, recording what it saw; obs_std as a policy's normaliser."""
+
+    def __init__(self, obs_std):
+        self.obs_std = np.asarray(obs_std)
+        self.seen = []
+
+    def __call__(self, obs):
+        self.seen.append(np.array(obs, np.float64))
+        return np.zeros((len(obs), 6))
+
+
+def test_noise_has_the_set_scale_on_its_part_only():
+    std_ref = np.linspace(0.01, 0.12, 12)
+    for family, cols in perturb.NOISE_COLUMNS.items():
+        clean, noisy = ZeroPolicy(std_ref), ZeroPolicy(std_ref)
+        cfg = EnvConfig(num_envs=8)
+        perturb.evaluate(clean, cfg, perturb.NOMINAL, uniforms(8), lift=None)
+        perturb.evaluate(noisy, cfg, perturb.Perturbation(family, 0.05), uniforms(8), lift=None)
+        diff = np.stack(noisy.seen) - np.stack(clean.seen)  # zero actions: same states
+        other = np.ones(12, bool)
+        other[cols] = False
+        assert np.all(diff[..., other] == 0.0)
+        measured = diff[..., cols].reshape(-1, diff[..., cols].shape[-1]).std(axis=0)
+        np.testing.assert_allclose(measured, 0.05 * std_ref[cols], rtol=0.1)
+
+
+def test_noise_draws_are_the_same_for_every_policy():
+    p = perturb.Perturbation("obs_noise_target", 0.01)
+    a = perturb.noise_generator(30000, p).standard_normal(5)
+    b = perturb.noise_generator(30000, p).standard_normal(5)
+    c = perturb.noise_generator(30000, perturb.Perturbation("obs_noise_target", 0.02)).standard_normal(5)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_delay_line():
+    delay = perturb.ActionDelay(2, (1, 6))
+    out = [delay.push(np.full((1, 6), t + 1.0))[0, 0] for t in range(5)]
+    assert out == [0.0, 0.0, 1.0, 2.0, 3.0]
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_latency_applies_the_action_of_k_steps_before(k, monkeypatch):
+    applied = []
+    step = perturb.PerturbedGraspEnv.step
+
+    def recording_step(self, actions):
+        applied.append(np.array(actions))
+        return step(self, actions)
+
+    monkeypatch.setattr(perturb.PerturbedGraspEnv, "step", recording_step)
+    outputs = []
+
+    class CountingPolicy(ZeroPolicy):
+        def __call__(self, obs):
+            a = np.full((len(obs), 6), 0.01 * (len(outputs) + 1))
+            outputs.append(a)
+            return a
+
+    perturb.evaluate(CountingPolicy(np.ones(12)), EnvConfig(num_envs=2),
+                     perturb.Perturbation("latency", k), uniforms(2), lift=None)
+    applied, outputs = np.stack(applied), np.stack(outputs)
+    assert np.all(applied[:k] == 0.0)
+    assert np.array_equal(applied[k:], outputs[:-k])
+
+
+def one_step_motion(p: perturb.Perturbation) -> np.ndarray:
+    env = perturb.make_env(EnvConfig(num_envs=1), p)
+    env.reset(uniforms=np.full((1, cmdp.N_RESET_UNIFORMS), 0.5))
+    q0 = env.get_state()["qpos"][0, env.ids.arm_qpos]
+    env.step(np.ones((1, 6)))
+    return env.get_state()["qpos"][0, env.ids.arm_qpos] - q0
+
+
+def test_servo_gain_changes_the_response_to_the_same_action():
+    nominal = np.abs(one_step_motion(perturb.NOMINAL))
+    low = np.abs(one_step_motion(perturb.Perturbation("servo_gain", 0.5)))
+    high = np.abs(one_step_motion(perturb.Perturbation("servo_gain", 1.5)))
+    assert np.all(low < nominal) and np.all(high > nominal)
+    model = perturb.make_env(EnvConfig(num_envs=1), perturb.Perturbation("servo_gain", 0.5)).batch.get_model(0)
+    ref = scene.load_model()
+    arm = scene.scene_ids(ref).arm_actuators
+    np.testing.assert_allclose(model.actuator_gainprm[arm, 0], 0.5 * ref.actuator_gainprm[arm, 0])
+    np.testing.assert_allclose(model.actuator_biasprm[arm, 1], 0.5 * ref.actuator_biasprm[arm, 1])
+    np.testing.assert_array_equal(model.actuator_biasprm[arm, 2], ref.actuator_biasprm[arm, 2])
+    fingers = scene.scene_ids(ref).finger_actuators
+    np.testing.assert_array_equal(model.actuator_gainprm[fingers], ref.actuator_gainprm[fingers])
+
+
+def test_model_edits_land_in_the_batch():
+    ref = scene.load_model()
+    ids = scene.scene_ids(ref)
+    get = lambda family, m: perturb.make_env(EnvConfig(num_envs=1), perturb.Perturbation(family, m)).batch.get_model(0)
+    target = ref.body("target").id
+    m = get("target_mass", 4.0)
+    assert m.body_mass[target] == pytest.approx(4 * ref.body_mass[target])
+    np.testing.assert_allclose(m.body_inertia[target], 4 * ref.body_inertia[target])
+    m = get("joint_damping", 1.5)
+    np.testing.assert_allclose(m.dof_damping[ids.arm_dof], 1.5 * ref.dof_damping[ids.arm_dof])
+    np.testing.assert_array_equal(m.dof_damping[ids.target_dof:], ref.dof_damping[ids.target_dof:])
+    m = get("friction", 0.5)
+    pads = {ref.geom(n).id for n in scene.PADS}
+    for p in range(ref.npair):
+        pair = {ref.pair_geom1[p], ref.pair_geom2[p]}
+        scale = 0.5 if ref.geom("target").id in pair and pair & pads else 1.0
+        np.testing.assert_allclose(m.pair_friction[p], scale * ref.pair_friction[p])
+    g = ref.geom("target").id
+    m = get("target_radius", 0.004)
+    assert m.geom_size[g, 0] == pytest.approx(ref.geom_size[g, 0] + 0.004)
+    assert m.geom_rbound[g] > ref.geom_rbound[g]
+
+
+@pytest.mark.parametrize("delta", [-0.004, 0.004])
+def test_radius_edit_resets_the_target_touching_the_obstacle(delta):
+    env = perturb.make_env(EnvConfig(num_envs=4), perturb.Perturbation("target_radius", delta))
+    env.reset(uniforms=uniforms(4))
+    i = env.ids
+    assert i.target_radius == pytest.approx(0.02 + delta)
+    start = env.get_state()
+    gap = np.linalg.norm(start["qpos"][:, i.target_qpos:i.target_qpos + 2]
+                         - start["mocap_pos"][:, i.obstacle_mocap, :2], axis=1)
+    np.testing.assert_allclose(gap, i.target_radius + i.obstacle_radius, atol=1e-12)
+    for _ in range(10):
+        env.step(np.zeros((4, 6)))
+    moved = env.get_state()["qpos"][:, i.target_qpos:i.target_qpos + 2] - \
+        start["qpos"][:, i.target_qpos:i.target_qpos + 2]
+    assert np.abs(moved).max() < 5e-4  # touching, not pushed out of an overlap
+
+
+@pytest.mark.parametrize("standoff", [0.002, 0.01])
+def test_standoff_moves_the_target_away_from_the_obstacle(standoff):
+    n = 8
+    near = perturb.make_env(EnvConfig(num_envs=n))
+    far = perturb.make_env(EnvConfig(num_envs=n), perturb.Perturbation("standoff", standoff))
+    near.reset(uniforms=uniforms(n))
+    far.reset(uniforms=uniforms(n))
+    i = far.ids
+    gap = lambda e: np.linalg.norm(e.get_state()["qpos"][:, i.target_qpos:i.target_qpos + 2]
+                                   - e.get_state()["mocap_pos"][:, i.obstacle_mocap, :2], axis=1)
+    np.testing.assert_allclose(gap(far) - gap(near), standoff, atol=1e-12)
+    np.testing.assert_allclose(far.get_state()["target_start"][:, :2],
+                               far.get_state()["qpos"][:, i.target_qpos:i.target_qpos + 2])
+
+
+@pytest.mark.parametrize("beyond", [0.01, 0.05])
+def test_beyond_box_resets_on_the_outline_of_the_grown_box(beyond):
+    n = 64
+    cfg = EnvConfig(num_envs=n)
+    p = perturb.Perturbation("beyond_box", beyond)
+    env = perturb.make_env(cfg, p)
+    env.reset(uniforms=perturb.reset_uniforms(p, uniforms(n), cfg.reset))
+    xy = env.get_state()["mocap_pos"][:, env.ids.obstacle_mocap, :2]
+    np.testing.assert_allclose(perturb.box_distance(xy, cfg.reset), beyond, atol=1e-12)
+    assert len(np.unique(np.round(xy, 6), axis=0)) == n
+
+
+def assert_same(a: dict, b: dict):
+    for k in b:
+        assert np.array_equal(a[k], b[k], equal_nan=True), k
+
+
+def test_nominal_and_zero_magnitudes_are_bit_identical_to_evaluate_native(policy):
+    n = 16
+    cfg = EnvConfig(num_envs=n)
+    u = uniforms(n)
+    ref = evaluation.evaluate_native(NativeGraspEnv(cfg, seed=5), policy, seed=5, uniforms=u)
+    cases = [perturb.NOMINAL] + [perturb.Perturbation(f, perturb.IDENTITY[fam.kind])
+                                 for f, fam in perturb.FAMILIES.items()]
+    for p in cases:
+        assert_same(perturb.evaluate(policy, cfg, p, u, seed=5, lift=None), ref)
+    # the edited-model path itself (an MjSpec compiled without edits, set into the batch)
+    env = perturb.PerturbedGraspEnv(cfg, seed=5, model=perturb.perturbed_spec(perturb.NOMINAL).compile())
+    assert_same(evaluation.evaluate_native(env, policy, seed=5, uniforms=u), ref)
+
+
+def scripted_grasp(model: mujoco.MjModel, above: float = 0.0) -> np.ndarray:
+    """Integration state of a centred top-down grasp (IK to `above` over the target centre,
+    fingers closed for 9 control steps) from a mid-range reset."""
+    env = perturb.PerturbedGraspEnv(EnvConfig(num_envs=1), model=model)
+    env.reset(uniforms=np.full((1, cmdp.N_RESET_UNIFORMS), 0.5))
+    ids = env.ids
+    d = mujoco.MjData(model)
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    mujoco.mj_setState(model, d, env.batch.state[0], spec)
+    goal = d.qpos[ids.target_qpos:ids.target_qpos + 3] + np.array([0.0, 0.0, above])
+    for _ in range(100):
+        mujoco.mj_kinematics(model, d)
+        mujoco.mj_comPos(model, d)
+        jp, jr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+        mujoco.mj_jacSite(model, d, jp, jr, ids.tcp_site)
+        r = d.site_xmat[ids.tcp_site].reshape(3, 3)
+        err = np.concatenate([goal - d.site_xpos[ids.tcp_site],
+                              0.5 * np.cross(r.T, cmdp.GRASP_ROTATION.T).sum(0)])
+        jac = np.vstack([jp, jr])[:, ids.arm_dof]
+        d.qpos[ids.arm_qpos] += np.linalg.solve(jac.T @ jac + 1e-6 * np.eye(6), jac.T @ err)
+    d.ctrl[ids.arm_actuators] = d.qpos[ids.arm_qpos]
+    d.ctrl[ids.finger_actuators] = scene.FINGER_CLOSED
+    mujoco.mj_forward(model, d)
+    mujoco.mj_step(model, d, 45)
+    state = np.zeros(mujoco.mj_stateSize(model, spec))
+    mujoco.mj_getState(model, d, state, spec)
+    return state
+
+
+def test_lift_and_hold():
+    spec = perturb.perturbed_spec(perturb.NOMINAL)
+    perturb.flat_pads(spec)
+    flat = spec.compile()
+    lifted = perturb.lift_and_hold(flat, scripted_grasp(flat)[None], 5)
+    assert lifted["passed"][0] and lifted["held"][0] and lifted["rise"][0] > 0.03
+    missed = perturb.lift_and_hold(flat, scripted_grasp(flat, above=0.06)[None], 5)
+    assert not missed["passed"][0] and not missed["held"][0] and abs(missed["rise"][0]) < 0.002
+    none = perturb.lift_and_hold(flat, np.zeros((0, flat.nq)), 5)
+    assert none["passed"].shape == (0,)
+
+
+def test_lift_path_raises_the_tcp_straight_up():
+    model = scene.load_model()
+    ids = scene.scene_ids(model)
+    d = mujoco.MjData(model)
+    d.qpos[ids.arm_qpos] = scene.HOME_QPOS
+    path = perturb.lift_path(model, d.qpos[None].copy(), perturb.LiftConfig(height=0.04))
+    mujoco.mj_kinematics(model, d)
+    p0, r0 = d.site_xpos[ids.tcp_site].copy(), d.site_xmat[ids.tcp_site].copy()
+    d.qpos[ids.arm_qpos] = path[-1, 0]
+    mujoco.mj_kinematics(model, d)
+    np.testing.assert_allclose(d.site_xpos[ids.tcp_site] - p0, [0, 0, 0.04], atol=1e-5)
+    np.testing.assert_allclose(d.site_xmat[ids.tcp_site], r0, atol=1e-4)
+
+
+# ---- the command line ---------------------------------------------------------------------------
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, str(ROOT / "experiments" / "robustness.py"), *args],
+                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+
+
+@pytest.mark.parametrize("args", [
+    ["--episodes", "0"],
+    ["--families", "latency,wind"],
+    ["--seed", "-1"],
+    ["--compare", "nope.npz"],
+])
+def test_cli_refuses_bad_input(args, tmp_path):
+    out = tmp_path / "r.json"
+    proc = run_cli(str(POLICY), *args, "--out-json", str(out), "--figures", str(tmp_path))
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().splitlines()[-1].startswith("robustness.py: error:")
+    assert not out.exists() and not list(tmp_path.glob("*.png"))
+
+
+def test_cli_refuses_a_broken_policy_file(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    proc = run_cli(str(bad), "--out-json", str(tmp_path / "r.json"))
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1 and "bad.npz" in proc.stderr
+
+
+CLI_SCRIPT = """
+import sys
+sys.path.insert(0, {exp!r})
+import robustness
+robustness.start_provenance = lambda: None
+robustness.finish_provenance = lambda child: {{}}
+robustness.main([{policy!r}, "--compare", {policy2!r}, "--episodes", "4", "--families",
+                 "latency", "target_mass", "--out-json", {out!r}, "--figures", {fig!r}])
+assert "jax" not in sys.modules, "the robustness evaluation imported JAX"
+"""
+
+
+def test_cli_writes_json_and_figures_without_jax(tmp_path):
+    other = tmp_path / "other.npz"
+    other.write_bytes(POLICY.read_bytes())
+    out = tmp_path / "r.json"
+    code = CLI_SCRIPT.format(exp=str(ROOT / "experiments"), policy=str(POLICY),
+                             policy2=str(other), out=str(out), fig=str(tmp_path))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads(out.read_text())
+    assert report["seed"] == 30000 and report["episodes"] == 4
+    assert set(report["families"]) == {"latency", "target_mass"}
+    rows = report["families"]["latency"]["results"]
+    assert [r["magnitude"] for r in rows["dwl_ppo"]] == [1, 2, 3]
+    for key in ("success_rate", "lift_success_rate", "lift_flat_success_rate", "collision_rate"):
+        assert all(0.0 <= r[key] <= 1.0 for r in rows["other"])
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
+    assert strip(rows["dwl_ppo"]) == strip(rows["other"])  # same policy, same scenes
+    assert (tmp_path / "robustness_dwl_ppo_latency.png").stat().st_size > 10_000
+    assert (tmp_path / "robustness_dwl_ppo_target_mass.png").is_file()
