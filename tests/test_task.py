@@ -150,3 +150,38 @@ def test_reset_mapping_ranges():
     np.testing.assert_allclose(hi[1], [cfg.obstacle_x[1], cfg.obstacle_y[1]])
     mid = cmdp.reset_from_uniforms(np.full(cmdp.N_RESET_UNIFORMS, 0.5), scene.HOME_QPOS, 0.02, 0.05, cfg)
     np.testing.assert_allclose(mid[2], mid[1] - [0.07, 0.0], atol=1e-12)
+
+
+def test_edge_biased_moves_the_chosen_uniforms_to_the_ends():
+    rng = np.random.default_rng(0)
+    u, v = rng.random((20_000, cmdp.N_RESET_UNIFORMS)), rng.random((20_000, cmdp.N_RESET_UNIFORMS))
+    e = cmdp.edge_biased(u, v, 0.25)
+    moved = v < 0.25
+    np.testing.assert_array_equal(e[~moved], u[~moved])
+    assert set(np.unique(e[moved])) <= {0.0, 1.0}
+    assert abs(moved.mean() - 0.25) < 0.01
+    np.testing.assert_array_equal(cmdp.edge_biased(u, v, 0.0), u)
+
+
+def test_edge_fraction_reaches_native_training_resets_but_never_evaluation():
+    import dataclasses
+
+    from mjx_grasp.config import EnvConfig, evaluation_config
+    from mjx_grasp.native_env import NativeGraspEnv
+
+    def obstacle_x(cfg):
+        env = NativeGraspEnv(cfg, seed=3)
+        env.reset(seed=3)
+        x = env.get_state()["mocap_pos"][:, env.ids.obstacle_mocap, 0].copy()
+        env.close()
+        return x
+
+    base = EnvConfig(num_envs=256)
+    lo, hi = base.reset.obstacle_x
+    at_end = lambda x: np.isclose(x, lo) | np.isclose(x, hi)
+    biased = dataclasses.replace(base, reset=dataclasses.replace(base.reset, edge_fraction=0.5))
+    assert 0.35 < at_end(obstacle_x(biased)).mean() < 0.65
+    assert at_end(obstacle_x(base)).mean() == 0.0
+    assert at_end(obstacle_x(evaluation_config(biased))).mean() == 0.0
+    with pytest.raises(ValueError, match="edge_fraction"):
+        dataclasses.replace(base, reset=dataclasses.replace(base.reset, edge_fraction=1.5)).validate()
