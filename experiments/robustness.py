@@ -4,17 +4,20 @@ MuJoCo with NumPy alone (no JAX import).
     python experiments/robustness.py policies/dwl_ppo.npz --episodes 500
     python experiments/robustness.py policies/dwl_ppo.npz --compare runs/robust/policy.npz
     python experiments/robustness.py policies/dwl_ppo.npz --families latency servo_gain
+    python experiments/robustness.py policies/dwl_ppo.npz --update --families obs_noise_target
 
 Every family and magnitude runs the same --episodes resets (reset uniforms from --seed), so two
 policies evaluated with the same seed see the same scenes, and observation noise is drawn from
 (seed, family, magnitude), the same for every policy. The families, their magnitudes and the
-lift-and-hold check are defined in mjx_grasp/perturb.py. Noise magnitudes multiply the obs_std
-of POLICY (also for --compare, so both see the same noise).
+lift-and-hold check are defined in mjx_grasp/perturb.py. Noise magnitudes are the std in the
+observation's own normalised units (Eq. 1's [0, 1] scaling), independent of any policy.
 
 Writes docs/results/robustness_<policy>.json (per family and magnitude: success_rate,
 lift_success_rate, lift_flat_success_rate, collision_rate, episodes, and the rest of the
 evaluation summary; the nominal row; seed, command, provenance) and
-docs/figures/robustness_<policy>_<family>.png.
+docs/figures/robustness_<policy>_<family>.png. With --update, the families run replace theirs
+in the existing JSON (same seed, episodes and policies; the nominal row must come out the
+same), the other families' rows are kept, and the run is recorded under "updates".
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ sys.path.insert(0, str(ROOT / "experiments"))
 import numpy as np  # noqa: E402
 
 from evaluate import env_config_for  # noqa: E402
-from mjx_grasp import perturb, scene  # noqa: E402
+from mjx_grasp import perturb  # noqa: E402
 from mjx_grasp import task as cmdp  # noqa: E402
 from mjx_grasp.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
 
@@ -81,10 +84,12 @@ def magnitude_text(family: str, m) -> str:
 
 def definitions() -> dict:
     return {
-        "observation_noise": "Gaussian, i.i.d. per control step, std = magnitude * obs_std of the "
-                             "reference policy per entry (its normaliser: units of each entry's "
-                             "training spread); joints: observation entries 0-5, target: 9-11; "
-                             "not clipped; the env itself is unperturbed",
+        "observation_noise": "Gaussian, i.i.d. per control step, std = magnitude for every entry, "
+                             "in the observation's own normalised units (Eq. 1 maps joint angles "
+                             "by their limits and positions by the workspace box to [0, 1]; "
+                             "noise_units gives one unit in rad / m per entry), the same for "
+                             "every policy; joints: observation entries 0-5, target: 9-11; not "
+                             "clipped; the env itself is unperturbed",
         "latency": "the action applied at step t is the policy's action of step t - k; the first "
                    "k steps apply the zero action (the arm holds its servo targets)",
         "servo_gain": "kp of the six arm position servos scaled (gainprm[0], biasprm[1]); kv kept",
@@ -110,7 +115,7 @@ def definitions() -> dict:
 
 
 def evaluate_all(policies: dict, families: list[str], episodes: int, seed: int,
-                 noise_reference: np.ndarray, say=print) -> tuple[dict, dict]:
+                 say=print) -> tuple[dict, dict]:
     """(nominal, results): nominal[policy] the summary without perturbation, results[family]
     [policy] a row per magnitude."""
     uniforms = np.random.default_rng(seed).random((episodes, cmdp.N_RESET_UNIFORMS))
@@ -122,8 +127,7 @@ def evaluate_all(policies: dict, families: list[str], episodes: int, seed: int,
         for family, m in cases:
             t = time.perf_counter()
             p = perturb.Perturbation(family, m)
-            s = perturb.summarize(perturb.evaluate(policy, config, p, uniforms, seed,
-                                                   noise_reference))
+            s = perturb.summarize(perturb.evaluate(policy, config, p, uniforms, seed))
             s["wall_s"] = round(time.perf_counter() - t, 2)
             label = "nominal" if family is None else f"{family} {magnitude_text(family, m)}"
             say(f"[robustness] {name} {label}: success {s['success_rate']:.1%}, lift "
@@ -218,6 +222,9 @@ def parse_args(argv):
                    help="default docs/results/robustness_<policy>.json")
     p.add_argument("--figures", type=Path, default=None,
                    help="figure directory (default docs/figures)")
+    p.add_argument("--update", action="store_true",
+                   help="merge into the existing --out-json: replace only the families run, keep "
+                        "the others (same --seed, --episodes and policies required)")
     args = p.parse_args(argv)
     if args.episodes <= 0:
         p.error(f"--episodes must be positive, got {args.episodes}")
@@ -247,7 +254,45 @@ def parse_args(argv):
     stem = next(iter(args.loaded))
     args.out_json = args.out_json or ROOT / "docs" / "results" / f"robustness_{stem}.json"
     args.figures = args.figures or ROOT / "docs" / "figures"
+    args.existing = None
+    if args.update:
+        try:
+            args.existing = json.loads(args.out_json.read_text())
+        except (OSError, ValueError) as e:
+            p.error(f"--update needs a readable report at {shown(args.out_json)}: {e}")
+        paths = [args.policy] + ([args.compare] if args.compare else [])
+        want = {"seed": args.seed, "episodes": args.episodes,
+                "policies": {n: shown(q) for n, q in zip(args.loaded, paths)}}
+        for key, value in want.items():
+            if args.existing.get(key) != value:
+                p.error(f"--update: {shown(args.out_json)} has {key} "
+                        f"{args.existing.get(key)!r}, this run {value!r}")
     return args
+
+
+def without_wall(rows: dict) -> dict:
+    """The summaries of rows (per policy), as JSON would store them, less wall_s."""
+    rows = json.loads(json.dumps(rows))
+    return {n: {k: v for k, v in r.items() if k != "wall_s"} for n, r in rows.items()}
+
+
+def merge(report: dict, existing: dict, families: list[str]) -> dict:
+    """report (of `families`) merged into the existing one: the families run replace theirs,
+    the others, the nominal row, the first run's command, wall time and provenance are kept,
+    and this run is appended to "updates"."""
+    order = [f for f in perturb.FAMILIES if f in existing["families"] or f in families]
+    merged = dict(report)
+    merged["families"] = {f: report["families"][f] if f in families else existing["families"][f]
+                          for f in order}
+    merged["nominal"] = existing["nominal"]
+    merged["below_80_percent_at_moderate"] = below(merged)
+    merged["figures"] = list(dict.fromkeys(existing.get("figures", []) + report["figures"]))
+    for key in ("command", "wall_s", "provenance", "provenance_note"):
+        merged[key] = existing.get(key)
+    merged["updates"] = existing.get("updates", []) + [
+        {"command": report["command"], "families": families, "wall_s": report["wall_s"],
+         "provenance": report["provenance"]}]
+    return merged
 
 
 def main(argv=None) -> dict:
@@ -256,23 +301,26 @@ def main(argv=None) -> dict:
     start = time.perf_counter()
     child = start_provenance()
     paths = [args.policy] + ([args.compare] if args.compare else [])
-    reference = next(iter(args.loaded.values())).obs_std
-    nominal, results = evaluate_all(args.loaded, args.families, args.episodes, args.seed,
-                                    reference)
+    nominal, results = evaluate_all(args.loaded, args.families, args.episodes, args.seed)
+    if args.existing is not None and \
+            without_wall(nominal) != without_wall(args.existing["nominal"]):
+        child.kill()
+        sys.exit(f"robustness.py: error: --update: the nominal rows differ from those in "
+                 f"{shown(args.out_json)} (another model or code?); nothing written")
     names = list(args.loaded)
-    joint_range = np.diff(scene.scene_ids(scene.load_model()).arm_range, axis=1)[:, 0]
-    workspace = cmdp.WORKSPACE_HIGH - cmdp.WORKSPACE_LOW
+    units = perturb.noise_units()
     report = {
         "command": "python experiments/robustness.py " + shlex.join(argv),
         "seed": args.seed,
         "episodes": args.episodes,
         "policies": {n: shown(p) for n, p in zip(names, paths)},
         "definitions": definitions(),
-        "noise_reference": {
-            "policy": shown(args.policy),
-            "obs_std": reference.tolist(),
-            "joint_rad_per_unit_magnitude": (reference[:6] * joint_range).tolist(),
-            "target_m_per_unit_magnitude": (reference[9:12] * workspace).tolist()},
+        "noise_units": {
+            "std": "magnitude, in the observation's normalised units (Eq. 1), every entry",
+            "joint_rad_per_unit_magnitude": units[perturb.NOISE_COLUMNS["obs_noise_joints"]]
+            .tolist(),
+            "target_m_per_unit_magnitude": units[perturb.NOISE_COLUMNS["obs_noise_target"]]
+            .tolist()},
         "lift": dataclasses.asdict(perturb.LiftConfig()),
         "nominal": nominal,
         "families": {f: {"label": perturb.FAMILIES[f].label, "kind": perturb.FAMILIES[f].kind,
@@ -290,17 +338,19 @@ def main(argv=None) -> dict:
         plot_family(report, family, png)
         figures.append(shown(png))
     report["figures"] = figures
-    report["wall_s"] = round(time.perf_counter() - start, 1)
+    report["wall_s"] = wall = round(time.perf_counter() - start, 1)
     report["provenance"] = finish_provenance(child)
     report["provenance_note"] = ("collected in a child process, so that the evaluation process "
                                  "never imports JAX")
+    if args.existing is not None:
+        report = merge(report, args.existing, args.families)
     args.out_json.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out_json.with_name(args.out_json.name + ".tmp")
     tmp.write_text(json.dumps(report, indent=2) + "\n")
     tmp.replace(args.out_json)
     print(markdown_table(report))
-    print(f"[robustness] wrote {shown(args.out_json)} and {len(figures)} figures "
-          f"({report['wall_s']:.0f} s)")
+    print(f"[robustness] {'updated' if args.update else 'wrote'} {shown(args.out_json)} and "
+          f"{len(figures)} figures ({wall:.0f} s)")
     return report
 
 

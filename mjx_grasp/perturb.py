@@ -6,9 +6,12 @@ backend with fixed reset uniforms:
   * obs_noise_joints, obs_noise_target: i.i.d. Gaussian noise, drawn every control step, added
     to the joint-angle part (entries 0-5) or the target-position part (entries 9-11) of the
     observation the policy sees (the TCP part, 6-8, and the env itself are untouched). The
-    magnitude is in the policy's normalised units: per-entry std = magnitude * reference std,
-    the reference being a policy's obs_std (its normaliser: each entry's spread in training),
-    so 0.05 is 5 % of that spread. Noisy observations are not clipped to [0, 1].
+    magnitude is the std itself, the same for every entry, in the observation's own normalised
+    units: Eq. 1 (task.observation) maps each joint angle by its limits and each position by the
+    workspace box to [0, 1], so a std of 0.01 is 1 % of each joint's range, or 1.2 cm in x and y
+    and 0.8 cm in z of the target (noise_units gives one unit per entry in radians / metres). It
+    does not depend on any policy (not on a policy's normaliser obs_std), so every policy sees
+    the same noise. Noisy observations are not clipped to [0, 1].
   * latency: the action applied at control step t is the one the policy computed at t - k; the
     first k steps apply the zero action (the arm holds its servo targets).
   * servo_gain: kp of the six arm position servos (gainprm[0] and biasprm[1]) scaled, kv kept.
@@ -69,9 +72,11 @@ IDENTITY = {"noise": 0.0, "latency": 0, "scale": 1.0, "offset": 0.0, "standoff":
             "beyond": 0.0}
 
 FAMILIES = {
-    "obs_noise_joints": Family("noise", (0.005, 0.01, 0.02, 0.05), 0.01, "std x policy obs_std",
+    "obs_noise_joints": Family("noise", (0.005, 0.01, 0.02, 0.05), 0.01,
+                               "std in obs units (x joint range)",
                                "observation noise on the joint angles"),
-    "obs_noise_target": Family("noise", (0.005, 0.01, 0.02, 0.05), 0.01, "std x policy obs_std",
+    "obs_noise_target": Family("noise", (0.005, 0.01, 0.02, 0.05), 0.01,
+                               "std in obs units (x workspace size)",
                                "observation noise on the target position"),
     "latency": Family("latency", (1, 2, 3), 2, "control steps (20 ms)", "action latency"),
     "servo_gain": Family("scale", (0.5, 0.75, 1.25, 1.5), 0.75, "x kp", "arm servo gain kp"),
@@ -86,13 +91,12 @@ FAMILIES = {
     "beyond_box": Family("beyond", (0.01, 0.025, 0.05), 0.025, "m",
                          "obstacle beyond the training box"),
 }
+NOISE_COLUMNS = {"obs_noise_joints": slice(0, 6), "obs_noise_target": slice(9, 12)}
+ARM_ACTUATORS = tuple(f"a{i + 1}" for i in range(6))
+
 
 def _found(sensordata: np.ndarray, adr: np.ndarray) -> np.ndarray:
     return np.any(sensordata[:, adr] > 0, axis=1) if adr.size else np.zeros(len(sensordata), bool)
-
-
-NOISE_COLUMNS = {"obs_noise_joints": slice(0, 6), "obs_noise_target": slice(9, 12)}
-ARM_ACTUATORS = tuple(f"a{i + 1}" for i in range(6))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,9 +182,22 @@ def perturbed_model(p: Perturbation, model_path=None) -> mujoco.MjModel | None:
 
 # ---- observations, actions, resets -----------------------------------------------------------
 
+def noise_units(model: mujoco.MjModel | None = None) -> np.ndarray:
+    """What one unit of noise magnitude is per observation entry (12,), from Eq. 1's scaling:
+    each arm joint's range (rad, entries 0-5), then the workspace box's size (m) for the TCP
+    (6-8) and the target (9-11). `model`: the scene (default models/fr5.xml)."""
+    from mjx_grasp import task
+
+    model = scene.load_model() if model is None else model
+    joint_range = np.diff(scene.scene_ids(model).arm_range, axis=1)[:, 0]
+    box = task.WORKSPACE_HIGH - task.WORKSPACE_LOW
+    return np.concatenate([joint_range, box, box])
+
+
 def add_noise(obs: np.ndarray, rng: np.random.Generator, columns: slice,
-              std: np.ndarray) -> np.ndarray:
-    """obs (N, D) with Gaussian noise of per-column std (len of columns) added to `columns`."""
+              std) -> np.ndarray:
+    """obs (N, D) with Gaussian noise of std `std` (a scalar, or one per column of `columns`)
+    added to `columns`, in the observation's own units."""
     out = np.array(obs, np.float64)
     part = out[:, columns]
     out[:, columns] = part + rng.standard_normal(part.shape) * std
@@ -379,13 +396,14 @@ LIFT_VARIANTS = ("lift", "lift_flat")  # the model's capsule pads; flat_pads for
 
 
 def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.ndarray,
-             seed: int = 0, noise_reference: np.ndarray | None = None,
-             lift: LiftConfig | None = LiftConfig(), nthread: int | None = None) -> dict:
+             seed: int = 0, lift: LiftConfig | None = LiftConfig(),
+             nthread: int | None = None) -> dict:
     """One episode per row of `uniforms` (config.num_envs rows) under perturbation p: the
     per-episode arrays of evaluation.evaluate_native, plus for each of LIFT_VARIANTS
     <variant>_success (1 where the task succeeded and lift-and-hold passed) and <variant>_rise
-    (the target's rise, NaN where the task failed). noise_reference: the per-entry std that the
-    noise magnitude multiplies (default policy.obs_std). lift None skips lift-and-hold."""
+    (the target's rise, NaN where the task failed). Observation noise has std p.magnitude in the
+    observation's normalised units, drawn from noise_generator(seed, p): the same for every
+    policy. lift None skips lift-and-hold."""
     from mjx_grasp.acting import EVAL_METRICS, HostCollector
     from mjx_grasp.evaluation import first_episodes
 
@@ -395,9 +413,8 @@ def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.
     delay = ActionDelay(int(p.magnitude) if p.kind == "latency" else 0, (n, env.action_size))
     noisy = p.kind == "noise" and not p.is_nominal
     if noisy:
-        ref = np.asarray(policy.obs_std if noise_reference is None else noise_reference)
         columns = NOISE_COLUMNS[p.family]
-        std = p.magnitude * ref[columns]
+        std = float(p.magnitude)
         rng = noise_generator(seed, p)
 
     def act_step(_t, obs):
@@ -411,7 +428,8 @@ def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.
     if lift is not None:
         success = (out["success"] > 0) & ~(out["nonfinite_action"] > 0)
         scenes = np.array(sorted(k for k in env.grasp_states if success[k]), np.int64)
-        states = np.array([env.grasp_states[k] for k in scenes]).reshape(len(scenes), env.batch.nstate)
+        states = np.array([env.grasp_states[k] for k in scenes])
+        states = states.reshape(len(scenes), env.batch.nstate)
         flat = perturbed_spec(p, config.model_path)
         flat_pads(flat)
         for name, model in zip(LIFT_VARIANTS, (env.mj_model, flat.compile())):

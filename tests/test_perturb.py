@@ -30,10 +30,11 @@ def policy():
 
 
 class ZeroPolicy:
-    """Zero actions, recording what it saw; obs_std as a policy's normaliser."""
+    """Zero actions, recording what it saw (no normaliser unless obs_std is given)."""
 
-    def __init__(self, obs_std):
-        self.obs_std = np.asarray(obs_std)
+    def __init__(self, obs_std=None):
+        if obs_std is not None:
+            self.obs_std = np.asarray(obs_std)
         self.seen = []
 
     def __call__(self, obs):
@@ -42,25 +43,54 @@ class ZeroPolicy:
 
 
 def test_noise_has_the_set_scale_on_its_part_only():
-    std_ref = np.linspace(0.01, 0.12, 12)
+    """The std is the magnitude itself in the observation's units, on every entry of its part."""
     for family, cols in perturb.NOISE_COLUMNS.items():
-        clean, noisy = ZeroPolicy(std_ref), ZeroPolicy(std_ref)
-        cfg = EnvConfig(num_envs=8)
-        perturb.evaluate(clean, cfg, perturb.NOMINAL, uniforms(8), lift=None)
-        perturb.evaluate(noisy, cfg, perturb.Perturbation(family, 0.05), uniforms(8), lift=None)
-        diff = np.stack(noisy.seen) - np.stack(clean.seen)  # zero actions: same states
-        other = np.ones(12, bool)
-        other[cols] = False
-        assert np.all(diff[..., other] == 0.0)
-        measured = diff[..., cols].reshape(-1, diff[..., cols].shape[-1]).std(axis=0)
-        np.testing.assert_allclose(measured, 0.05 * std_ref[cols], rtol=0.1)
+        for magnitude in (0.01, 0.05):
+            clean, noisy = ZeroPolicy(), ZeroPolicy()
+            cfg = EnvConfig(num_envs=8)
+            perturb.evaluate(clean, cfg, perturb.NOMINAL, uniforms(8), lift=None)
+            perturb.evaluate(noisy, cfg, perturb.Perturbation(family, magnitude), uniforms(8),
+                             lift=None)
+            diff = np.stack(noisy.seen) - np.stack(clean.seen)  # zero actions: same states
+            other = np.ones(12, bool)
+            other[cols] = False
+            assert np.all(diff[..., other] == 0.0)
+            part = diff[..., cols].reshape(-1, diff[..., cols].shape[-1])
+            np.testing.assert_allclose(part.std(axis=0), magnitude, rtol=0.1)
+            np.testing.assert_allclose(part.mean(axis=0), 0.0, atol=0.1 * magnitude)
+
+
+def test_noise_does_not_depend_on_the_policy_normaliser():
+    p = perturb.Perturbation("obs_noise_target", 0.02)
+    seen = []
+    for obs_std in (None, np.full(12, 1e-3), np.linspace(0.01, 0.12, 12)):
+        policy = ZeroPolicy(obs_std)
+        perturb.evaluate(policy, EnvConfig(num_envs=4), p, uniforms(4), seed=7, lift=None)
+        seen.append(np.stack(policy.seen))
+    assert all(np.array_equal(seen[0], s) for s in seen[1:])
+
+
+def test_noise_units_follow_the_observation_scaling():
+    model = scene.load_model()
+    ids = scene.scene_ids(model)
+    units = perturb.noise_units(model)
+    np.testing.assert_allclose(units[:6], ids.arm_range[:, 1] - ids.arm_range[:, 0])
+    np.testing.assert_allclose(units[9:], [1.2, 1.2, 0.8])
+    # one unit of magnitude per entry is a change of 1 in Eq. 1 (inside the clipping range)
+    q = ids.arm_range.mean(axis=1)
+    tcp, target = np.array([0.5, 0.0, 0.3]), np.array([0.55, 0.05, 0.05])
+    base = cmdp.observation(q, tcp, target, ids.arm_range)
+    moved = cmdp.observation(q + 0.01 * units[:6], tcp, target + 0.01 * units[9:], ids.arm_range)
+    np.testing.assert_allclose((moved - base)[perturb.NOISE_COLUMNS["obs_noise_joints"]], 0.01)
+    np.testing.assert_allclose((moved - base)[perturb.NOISE_COLUMNS["obs_noise_target"]], 0.01)
 
 
 def test_noise_draws_are_the_same_for_every_policy():
     p = perturb.Perturbation("obs_noise_target", 0.01)
     a = perturb.noise_generator(30000, p).standard_normal(5)
     b = perturb.noise_generator(30000, p).standard_normal(5)
-    c = perturb.noise_generator(30000, perturb.Perturbation("obs_noise_target", 0.02)).standard_normal(5)
+    other = perturb.Perturbation("obs_noise_target", 0.02)
+    c = perturb.noise_generator(30000, other).standard_normal(5)
     assert np.array_equal(a, b) and not np.array_equal(a, c)
 
 
@@ -88,7 +118,7 @@ def test_latency_applies_the_action_of_k_steps_before(k, monkeypatch):
             outputs.append(a)
             return a
 
-    perturb.evaluate(CountingPolicy(np.ones(12)), EnvConfig(num_envs=2),
+    perturb.evaluate(CountingPolicy(), EnvConfig(num_envs=2),
                      perturb.Perturbation("latency", k), uniforms(2), lift=None)
     applied, outputs = np.stack(applied), np.stack(outputs)
     assert np.all(applied[:k] == 0.0)
@@ -108,7 +138,8 @@ def test_servo_gain_changes_the_response_to_the_same_action():
     low = np.abs(one_step_motion(perturb.Perturbation("servo_gain", 0.5)))
     high = np.abs(one_step_motion(perturb.Perturbation("servo_gain", 1.5)))
     assert np.all(low < nominal) and np.all(high > nominal)
-    model = perturb.make_env(EnvConfig(num_envs=1), perturb.Perturbation("servo_gain", 0.5)).batch.get_model(0)
+    env = perturb.make_env(EnvConfig(num_envs=1), perturb.Perturbation("servo_gain", 0.5))
+    model = env.batch.get_model(0)
     ref = scene.load_model()
     arm = scene.scene_ids(ref).arm_actuators
     np.testing.assert_allclose(model.actuator_gainprm[arm, 0], 0.5 * ref.actuator_gainprm[arm, 0])
@@ -121,7 +152,11 @@ def test_servo_gain_changes_the_response_to_the_same_action():
 def test_model_edits_land_in_the_batch():
     ref = scene.load_model()
     ids = scene.scene_ids(ref)
-    get = lambda family, m: perturb.make_env(EnvConfig(num_envs=1), perturb.Perturbation(family, m)).batch.get_model(0)
+
+    def get(family, m):
+        env = perturb.make_env(EnvConfig(num_envs=1), perturb.Perturbation(family, m))
+        return env.batch.get_model(0)
+
     target = ref.body("target").id
     m = get("target_mass", 4.0)
     assert m.body_mass[target] == pytest.approx(4 * ref.body_mass[target])
@@ -200,7 +235,8 @@ def test_nominal_and_zero_magnitudes_are_bit_identical_to_evaluate_native(policy
     for p in cases:
         assert_same(perturb.evaluate(policy, cfg, p, u, seed=5, lift=None), ref)
     # the edited-model path itself (an MjSpec compiled without edits, set into the batch)
-    env = perturb.PerturbedGraspEnv(cfg, seed=5, model=perturb.perturbed_spec(perturb.NOMINAL).compile())
+    model = perturb.perturbed_spec(perturb.NOMINAL).compile()
+    env = perturb.PerturbedGraspEnv(cfg, seed=5, model=model)
     assert_same(evaluation.evaluate_native(env, policy, seed=5, uniforms=u), ref)
 
 
@@ -271,6 +307,7 @@ def run_cli(*args):
     ["--families", "latency,wind"],
     ["--seed", "-1"],
     ["--compare", "nope.npz"],
+    ["--update"],  # no report to update
 ])
 def test_cli_refuses_bad_input(args, tmp_path):
     out = tmp_path / "r.json"
@@ -320,3 +357,50 @@ def test_cli_writes_json_and_figures_without_jax(tmp_path):
     assert strip(rows["dwl_ppo"]) == strip(rows["other"])  # same policy, same scenes
     assert (tmp_path / "robustness_dwl_ppo_latency.png").stat().st_size > 10_000
     assert (tmp_path / "robustness_dwl_ppo_target_mass.png").is_file()
+
+
+UPDATE_SCRIPT = """
+import sys
+sys.path.insert(0, {exp!r})
+import robustness
+robustness.start_provenance = lambda: None
+robustness.finish_provenance = lambda child: {{"run": {tag!r}}}
+robustness.main({argv!r})
+"""
+
+
+def run_main(tmp_path, tag, *args):
+    argv = [str(POLICY), "--episodes", "3", "--out-json", str(tmp_path / "r.json"),
+            "--figures", str(tmp_path), *args]
+    code = UPDATE_SCRIPT.format(exp=str(ROOT / "experiments"), tag=tag, argv=argv)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                          timeout=300)
+
+
+def test_cli_update_replaces_only_the_families_run(tmp_path):
+    out = tmp_path / "r.json"
+    proc = run_main(tmp_path, "first", "--families", "latency", "obs_noise_target")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    first = json.loads(out.read_text())
+    assert "noise_reference" not in first
+    assert first["noise_units"]["target_m_per_unit_magnitude"] == pytest.approx([1.2, 1.2, 0.8])
+    # another seed: refused, nothing touched
+    proc = run_main(tmp_path, "bad", "--update", "--seed", "1", "--families", "obs_noise_target")
+    assert proc.returncode == 2 and "seed" in proc.stderr.strip().splitlines()[-1]
+    assert json.loads(out.read_text()) == first
+    proc = run_main(tmp_path, "second", "--update", "--families", "obs_noise_target",
+                    "obs_noise_joints")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    merged = json.loads(out.read_text())
+    assert list(merged["families"]) == ["obs_noise_joints", "obs_noise_target", "latency"]
+    assert merged["families"]["latency"] == first["families"]["latency"]
+    assert merged["nominal"] == first["nominal"]
+    strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
+    assert strip(merged["families"]["obs_noise_target"]["results"]["dwl_ppo"]) == \
+        strip(first["families"]["obs_noise_target"]["results"]["dwl_ppo"])  # same draws
+    assert merged["command"] == first["command"] and merged["provenance"] == {"run": "first"}
+    assert [u["families"] for u in merged["updates"]] == [["obs_noise_target",
+                                                           "obs_noise_joints"]]
+    assert merged["updates"][0]["provenance"] == {"run": "second"}
+    assert len(merged["figures"]) == 3 and len(set(merged["figures"])) == 3
+    assert (tmp_path / "robustness_dwl_ppo_obs_noise_joints.png").is_file()
