@@ -49,8 +49,8 @@ class EpisodeRenderer:
         self._mujoco.mj_forward(self.model, self.data)
 
     def framing_camera(self, qpos, mocap_pos):
-        """A free camera looking at the middle of gripper, target and obstacle, from the front
-        left, far enough to hold all three."""
+        """A free camera looking at the middle of gripper, target and obstacle, from the
+        side with the target nearer the camera than the obstacle, far enough to hold all three."""
         self._set(qpos, mocap_pos)
         points = np.stack([self.data.site_xpos[self._tcp], self.data.xpos[self._target],
                            self.data.xpos[self._obstacle]])
@@ -58,7 +58,7 @@ class EpisodeRenderer:
         cam.type = self._mujoco.mjtCamera.mjCAMERA_FREE
         cam.lookat[:] = points.mean(axis=0)
         cam.distance = max(0.6, 2.6 * float(np.max(np.linalg.norm(points - points.mean(0), axis=1))))
-        cam.azimuth, cam.elevation = 235.0, -22.0
+        cam.azimuth, cam.elevation = 270.0, -30.0
         return cam
 
     def frame(self, qpos, mocap_pos, camera, caption: str | None = None) -> np.ndarray:
