@@ -50,7 +50,7 @@ class EpisodeRenderer:
 
     def framing_camera(self, qpos, mocap_pos):
         """A free camera looking at the middle of gripper, target and obstacle, from the
-        side with the target nearer the camera than the obstacle, far enough to hold all three."""
+        side, where target and obstacle stand side by side; far enough to hold all three."""
         self._set(qpos, mocap_pos)
         points = np.stack([self.data.site_xpos[self._tcp], self.data.xpos[self._target],
                            self.data.xpos[self._obstacle]])
