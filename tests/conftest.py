@@ -3,13 +3,22 @@ GraspEnv (2 scenes, impl="jax") and one jitted reset / step / step_one."""
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import pytest
 
 from mjx_grasp.env import EnvConfig, GraspEnv
+from mjx_grasp.run_files import enable_compile_cache
 
 NUM_ENVS = 2
+
+# JAX's persistent compilation cache, as train.py uses it: a second session on one machine skips
+# the XLA compiles of the first. MJX_GRASP_TEST_CACHE='' turns it off.
+enable_compile_cache(os.environ.get("MJX_GRASP_TEST_CACHE",
+                                    str(Path.home() / ".cache" / "mjx_grasp" / "jax-tests")))
 
 
 @pytest.fixture(scope="session")
