@@ -360,14 +360,13 @@ def select_policy(out: Path, rows: list[dict], params, normalizer, rule: str, la
         print(f"[mjx_grasp] the snapshot of the evaluation at {int(chosen['env_steps']):,} env "
               "steps is missing: keeping the last iterate")
         chosen = None
-    selection = {"rule": rule, "env_steps": last_env_steps, "last_iterate": chosen is None}
     if chosen is None:
-        return params, normalizer, selection
+        return params, normalizer, {"rule": rule, "env_steps": last_env_steps, "last_iterate": True}
     actor, normalizer = run_files.load_snapshot(out, chosen["env_steps"], params["actor"], normalizer)
-    selection.update(env_steps=int(chosen["env_steps"]),
-                     last_iterate=int(chosen["env_steps"]) == last_env_steps,
-                     eval_success_rate=chosen["eval_success_rate"],
-                     eval_collision_rate=chosen["eval_collision_rate"])
+    selection = {"rule": rule, "env_steps": int(chosen["env_steps"]),
+                 "last_iterate": int(chosen["env_steps"]) == last_env_steps,
+                 "eval_success_rate": chosen["eval_success_rate"],
+                 "eval_collision_rate": chosen["eval_collision_rate"]}
     print(f"[mjx_grasp] policy.npz: the policy evaluated at {selection['env_steps']:,} env steps "
           f"(held-out success {chosen['eval_success_rate']:.3f}, collisions "
           f"{chosen['eval_collision_rate']:.3f}); the last iterate is policy_last.npz")

@@ -202,9 +202,7 @@ def save_snapshot(run_dir: Path, env_steps: int, actor_params, normalizer) -> No
 
     path = snapshot_path(run_dir, env_steps)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(serialization.to_bytes({"actor": actor_params, "normalizer": normalizer}))
-    tmp.replace(path)
+    write_atomic(path, serialization.to_bytes({"actor": actor_params, "normalizer": normalizer}))
 
 
 def load_snapshot(run_dir: Path, env_steps: int, actor_params, normalizer):
@@ -455,11 +453,15 @@ def provenance() -> dict:
             "device": device}
 
 
-def write_json(path: Path, obj) -> None:
-    """JSON written atomically: a kill or a full disk leaves the old file or the new one."""
+def write_atomic(path: Path, data: bytes) -> None:
+    """A kill or a full disk leaves the old file or the new one, never a part."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
+    tmp.write_bytes(data)
     tmp.replace(path)
+
+
+def write_json(path: Path, obj) -> None:
+    write_atomic(path, (json.dumps(obj, indent=2) + "\n").encode())
 
 
 def host_cpu() -> str:
