@@ -108,6 +108,9 @@ def parse_args(argv=None):
     p.add_argument("--m0", type=float, default=None)
     p.add_argument("--mf", type=float, default=None)
     p.add_argument("--entropy-coef", type=float, default=None)
+    p.add_argument("--log-std-final", type=float, default=None,
+                   help="cap on the actor's log-std, moving linearly from its initial -0.5 to this "
+                        "over training")
     p.add_argument("--gamma", type=float, default=None)
     p.add_argument("--hidden", type=run_files.hidden_sizes, default=None,
                    help="hidden layer widths, e.g. 64,64")
@@ -117,6 +120,9 @@ def parse_args(argv=None):
     p.add_argument("--edge-fraction", type=float, default=None,
                    help="training resets: probability that each reset coordinate is drawn at an "
                         "end of its range (evaluation always resets uniformly)")
+    p.add_argument("--reset-margin", type=float, default=None,
+                   help="training resets: widen every reset range by this fraction of its width "
+                        "on each side (evaluation uses the ranges as they are)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--seeds", type=_seeds, default=None,
                    help="train several seeds vmapped in one compiled run (MJX backend), e.g. 0-9 or "
@@ -230,7 +236,8 @@ def main(argv=None) -> dict:
                      cost_limit_gate=args.cost_limit_gate,
                      cost_advantage=args.cost_advantage, lambda_method=args.lambda_method,
                      lambda_lr=args.lambda_lr, lambda_init=args.lambda_init, m0=args.m0,
-                     mf=args.mf, entropy_coef=args.entropy_coef, gamma=args.gamma,
+                     mf=args.mf, entropy_coef=args.entropy_coef,
+                     log_std_final=args.log_std_final, gamma=args.gamma,
                      hidden=args.hidden, pid_gains=args.pid_gains)
     if args.num_minibatches is not None and args.minibatch_size is None:
         overrides["minibatch_size"] = 0
@@ -246,7 +253,8 @@ def main(argv=None) -> dict:
             c.validate()
         env_config = EnvConfig(num_envs=cfgs[0].num_envs, impl=args.impl,
                                task=preset_task(args.preset, **args.task_overrides),
-                               reset=preset_reset(args.preset, edge_fraction=args.edge_fraction))
+                               reset=preset_reset(args.preset, edge_fraction=args.edge_fraction,
+                                                  range_margin=args.reset_margin))
         env_config.validate()
     except ValueError as e:
         usage_error(str(e))

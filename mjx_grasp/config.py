@@ -38,12 +38,15 @@ class EnvConfig:
         self.task.validate()
         if not 0.0 <= self.reset.edge_fraction <= 1.0:
             raise ValueError(f"reset.edge_fraction is a probability, got {self.reset.edge_fraction}")
+        if not 0.0 <= self.reset.range_margin <= 0.5:
+            raise ValueError(f"reset.range_margin is a fraction of each range's width in [0, 0.5], "
+                             f"got {self.reset.range_margin}")
 
 
 def evaluation_config(config: EnvConfig, num_envs: int | None = None) -> EnvConfig:
     """The env an evaluation runs on: the training env's task and ranges, drawn uniformly
-    (no edge-biased resets), with num_envs scenes."""
-    reset = dataclasses.replace(config.reset, edge_fraction=0.0)
+    (no edge-biased resets, no widened ranges), with num_envs scenes."""
+    reset = dataclasses.replace(config.reset, edge_fraction=0.0, range_margin=0.0)
     return dataclasses.replace(config, reset=reset,
                                num_envs=config.num_envs if num_envs is None else num_envs)
 

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 from flax import struct
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
+INIT_LOG_STD = -0.5
 
 
 class MLP(nn.Module):
@@ -31,7 +32,7 @@ class Actor(nn.Module):
 
     action_size: int
     hidden: Sequence[int] = (64, 64)
-    init_log_std: float = -0.5
+    init_log_std: float = INIT_LOG_STD
 
     @nn.compact
     def __call__(self, obs):

@@ -238,6 +238,10 @@ class ResetConfig:
     # probability (edge_biased), so the edges of the ranges come up far more often than a
     # uniform draw brings them. Evaluation always draws from the ranges as they are.
     edge_fraction: float = 0.0
+    # Training only: every range above is widened by this fraction of its width on each side
+    # (joint_noise and target_arc_deg likewise), so the ends of the ranges evaluation draws
+    # from lie inside what training saw. Evaluation always uses the ranges as they are.
+    range_margin: float = 0.0
 
 
 N_RESET_UNIFORMS = 9
@@ -255,6 +259,8 @@ def reset_from_uniforms(u, home_q, target_radius, obstacle_radius, cfg: ResetCon
     Each backend draws the uniforms with its own generator; the mapping is shared.
     """
     xp = _xp(u)
+    if cfg.range_margin:
+        u = 0.5 + (u - 0.5) * (1.0 + 2.0 * cfg.range_margin)
     arm_q = home_q + (2.0 * u[..., :6] - 1.0) * cfg.joint_noise
     ox = cfg.obstacle_x[0] + u[..., 6] * (cfg.obstacle_x[1] - cfg.obstacle_x[0])
     oy = cfg.obstacle_y[0] + u[..., 7] * (cfg.obstacle_y[1] - cfg.obstacle_y[0])

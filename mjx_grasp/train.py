@@ -50,6 +50,10 @@ class TrainConfig:
     gae_lambda: float = 0.95
     clip: float = 0.2
     entropy_coef: float = 0.0
+    # With log_std_final set, the actor's log-std parameters are held at or below a cap that
+    # moves linearly from networks.INIT_LOG_STD to it over training: exploration noise, and
+    # with it the training policy's collisions, shrinks as the policy converges.
+    log_std_final: float | None = None
     value_coef: float = 0.5
     max_grad_norm: float = 0.5
     hidden: tuple[int, ...] = (64, 64)
@@ -160,6 +164,10 @@ class TrainConfig:
             raise ValueError(f"cost_limit_gate is a success rate in [0, 1], got {self.cost_limit_gate}")
         if not 0.0 < self.cost_limit_anneal <= 1.0:
             raise ValueError(f"cost_limit_anneal must be in (0, 1], got {self.cost_limit_anneal}")
+        if self.log_std_final is not None and not (nets_lib.LOG_STD_MIN <= self.log_std_final
+                                                   <= nets_lib.INIT_LOG_STD):
+            raise ValueError(f"log_std_final must be in [{nets_lib.LOG_STD_MIN}, "
+                             f"{nets_lib.INIT_LOG_STD}] (the initial log-std), got {self.log_std_final}")
         if self.clip <= 0 or self.entropy_coef < 0 or self.value_coef <= 0:
             raise ValueError("clip and value_coef must be positive and entropy_coef >= 0")
 
@@ -174,6 +182,10 @@ class TrainConfig:
             moved = progress / self.cost_limit_anneal
         left = jnp.clip(1.0 - moved, 0.0, 1.0)
         return self.cost_limit_final + (self.cost_limit - self.cost_limit_final) * left
+
+    def log_std_cap_at(self, progress):
+        """The most the actor's log-std may be at progress = t / T (log_std_final set)."""
+        return nets_lib.INIT_LOG_STD + (self.log_std_final - nets_lib.INIT_LOG_STD) * progress
 
     def weights(self) -> tuple[float, float]:
         """(m0, mf) after the algorithm's special case: PPO m = 1, PPO-Lagrangian m = 0.5."""
@@ -196,11 +208,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     # once per 20,000 env steps on J_c averaged over the last ~20,000 env steps of episodes,
     # and d_max tightens from the paper's 25 to 2 (about 2 % colliding episodes) over a
     # quarter of the budget once 20 % of the training episodes succeed, against standardised
-    # cost advantages.
+    # cost advantages. The exploration noise's log-std is capped on a line from -0.5 to -2.
     "default": dict(num_steps=16, update_epochs=4, minibatch_size=128, cost_window=20_000,
                     stagger_episodes=True, cost_limit=25.0, cost_limit_final=2.0,
                     cost_limit_gate=0.2, cost_limit_anneal=0.25, cost_advantage="standardize",
-                    total_env_steps=4_000_000),
+                    log_std_final=-2.0, total_env_steps=4_000_000),
     # Table 1 of the paper: 20,000 steps per update, minibatch 64, 40 update iterations.
     "paper": dict(num_steps=10, update_epochs=40, learning_rate=3e-4, entropy_coef=0.0,
                   clip=0.2, gamma=0.99, gae_lambda=0.95, cost_limit=25.0, lambda_init=0.001,
@@ -233,7 +245,9 @@ def preset_task(name: str, **overrides):
 
 
 # Reset-distribution fields each preset sets on top of task.ResetConfig's defaults.
-RESET_PRESETS: dict[str, dict[str, Any]] = {"default": {}, "paper": {}, "gpu": {}, "cpu": {}}
+# The default trains on ranges widened by 10 % of their width on each side.
+RESET_PRESETS: dict[str, dict[str, Any]] = {"default": dict(range_margin=0.1), "paper": {},
+                                            "gpu": {}, "cpu": {}}
 
 
 def preset_reset(name: str, **overrides):
@@ -449,6 +463,11 @@ def make_train(env, config: TrainConfig) -> Trainer:
         (params, opt_state, lr_scale), loss_metrics = jax.lax.scan(
             epoch, (params, state.opt_state, lr_scale), jax.random.split(key, cfg.update_epochs))
 
+        if cfg.log_std_final is not None:
+            cap = cfg.log_std_cap_at((state.iteration + 1).astype(jnp.float32) / cfg.num_iterations)
+            actor = dict(params["actor"])
+            actor["log_std"] = jnp.minimum(actor["log_std"], cap).astype(actor["log_std"].dtype)
+            params = {**params, "actor": actor}
         normalizer = state.normalizer
         if cfg.normalize_obs:
             normalizer = nets_lib.normalizer_update(normalizer, traj.obs)

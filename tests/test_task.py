@@ -185,3 +185,30 @@ def test_edge_fraction_reaches_native_training_resets_but_never_evaluation():
     assert at_end(obstacle_x(evaluation_config(biased))).mean() == 0.0
     with pytest.raises(ValueError, match="edge_fraction"):
         dataclasses.replace(base, reset=dataclasses.replace(base.reset, edge_fraction=1.5)).validate()
+
+
+def test_range_margin_widens_every_training_range_but_never_evaluation():
+    import dataclasses
+
+    from mjx_grasp.config import EnvConfig, evaluation_config
+
+    cfg = cmdp.ResetConfig(range_margin=0.1)
+    lo = cmdp.reset_from_uniforms(np.zeros(cmdp.N_RESET_UNIFORMS), scene.HOME_QPOS, 0.02, 0.05, cfg)
+    hi = cmdp.reset_from_uniforms(np.ones(cmdp.N_RESET_UNIFORMS), scene.HOME_QPOS, 0.02, 0.05, cfg)
+    np.testing.assert_allclose(lo[0] - scene.HOME_QPOS, -1.2 * cfg.joint_noise)
+    np.testing.assert_allclose(hi[0] - scene.HOME_QPOS, 1.2 * cfg.joint_noise)
+    width = cfg.obstacle_x[1] - cfg.obstacle_x[0]
+    np.testing.assert_allclose([lo[1][0], hi[1][0]],
+                               [cfg.obstacle_x[0] - 0.1 * width, cfg.obstacle_x[1] + 0.1 * width])
+    gap = 0.07
+    arc = np.arcsin((hi[2][1] - hi[1][1]) / gap)
+    np.testing.assert_allclose(np.degrees(arc), 1.2 * cfg.target_arc_deg)
+    mid = cmdp.reset_from_uniforms(np.full(cmdp.N_RESET_UNIFORMS, 0.5), scene.HOME_QPOS, 0.02, 0.05, cfg)
+    plain = cmdp.reset_from_uniforms(np.full(cmdp.N_RESET_UNIFORMS, 0.5), scene.HOME_QPOS, 0.02,
+                                     0.05, cmdp.ResetConfig())
+    for a, b in zip(mid, plain):
+        np.testing.assert_allclose(a, b)
+    widened = EnvConfig(reset=cfg)
+    assert evaluation_config(widened).reset == cmdp.ResetConfig()
+    with pytest.raises(ValueError, match="range_margin"):
+        dataclasses.replace(widened, reset=cmdp.ResetConfig(range_margin=0.8)).validate()
