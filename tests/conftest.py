@@ -108,3 +108,6 @@ def pytest_collection_modifyitems(config, items):
         if (item.path.name in SLOW_FILES or name in SLOW_TESTS
                 or (uses_mjx and name not in QUICK_MJX)):
             item.add_marker(pytest.mark.slow)
+        # pytest-xdist's loadgroup: one worker compiles the shared MJX env step, and a file's
+        # module-scoped fixtures are built once
+        item.add_marker(pytest.mark.xdist_group("mjx_env" if uses_mjx else item.path.name))

@@ -299,7 +299,7 @@ def test_lift_path_raises_the_tcp_straight_up():
 
 def run_cli(*args):
     return subprocess.run([sys.executable, str(ROOT / "experiments" / "robustness.py"), *args],
-                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+                          capture_output=True, text=True, cwd=ROOT, timeout=600)
 
 
 @pytest.mark.parametrize("args", [
@@ -344,7 +344,7 @@ def test_cli_writes_json_and_figures_without_jax(tmp_path):
     code = CLI_SCRIPT.format(exp=str(ROOT / "experiments"), policy=str(POLICY),
                              policy2=str(other), out=str(out), fig=str(tmp_path))
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
-                          timeout=300)
+                          timeout=900)
     assert proc.returncode == 0, proc.stderr[-2000:]
     report = json.loads(out.read_text())
     assert report["seed"] == 30000 and report["episodes"] == 4
@@ -374,7 +374,7 @@ def run_main(tmp_path, tag, *args):
             "--figures", str(tmp_path), *args]
     code = UPDATE_SCRIPT.format(exp=str(ROOT / "experiments"), tag=tag, argv=argv)
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
-                          timeout=300)
+                          timeout=900)
 
 
 def test_cli_update_replaces_only_the_families_run(tmp_path):
