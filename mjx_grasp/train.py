@@ -208,11 +208,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     # once per 20,000 env steps on J_c averaged over the last ~20,000 env steps of episodes,
     # and d_max tightens from the paper's 25 to 2 (about 2 % colliding episodes) over a
     # quarter of the budget once 20 % of the training episodes succeed, against standardised
-    # cost advantages. The exploration noise's log-std is capped on a line from -0.5 to -2.
+    # cost advantages.
     "default": dict(num_steps=16, update_epochs=4, minibatch_size=128, cost_window=20_000,
                     stagger_episodes=True, cost_limit=25.0, cost_limit_final=2.0,
                     cost_limit_gate=0.2, cost_limit_anneal=0.25, cost_advantage="standardize",
-                    log_std_final=-2.0, total_env_steps=4_000_000),
+                    total_env_steps=4_000_000),
     # Table 1 of the paper: 20,000 steps per update, minibatch 64, 40 update iterations.
     "paper": dict(num_steps=10, update_epochs=40, learning_rate=3e-4, entropy_coef=0.0,
                   clip=0.2, gamma=0.99, gae_lambda=0.95, cost_limit=25.0, lambda_init=0.001,
@@ -245,9 +245,7 @@ def preset_task(name: str, **overrides):
 
 
 # Reset-distribution fields each preset sets on top of task.ResetConfig's defaults.
-# The default trains on ranges widened by 10 % of their width on each side.
-RESET_PRESETS: dict[str, dict[str, Any]] = {"default": dict(range_margin=0.1), "paper": {},
-                                            "gpu": {}, "cpu": {}}
+RESET_PRESETS: dict[str, dict[str, Any]] = {"default": {}, "paper": {}, "gpu": {}, "cpu": {}}
 
 
 def preset_reset(name: str, **overrides):
