@@ -51,8 +51,10 @@ class TrainConfig:
     clip: float = 0.2
     entropy_coef: float = 0.0
     # With log_std_final set, the actor's log-std parameters are held at or below a cap that
-    # moves linearly from networks.INIT_LOG_STD to it over training: exploration noise, and
-    # with it the training policy's collisions, shrinks as the policy converges.
+    # moves linearly from networks.INIT_LOG_STD to it on d_max's schedule (over
+    # cost_limit_anneal of training, once the success gate has opened where there is one):
+    # exploration noise, and with it the training policy's collisions, shrinks as the policy
+    # converges.
     log_std_final: float | None = None
     value_coef: float = 0.5
     max_grad_norm: float = 0.5
@@ -171,21 +173,29 @@ class TrainConfig:
         if self.clip <= 0 or self.entropy_coef < 0 or self.value_coef <= 0:
             raise ValueError("clip and value_coef must be positive and entropy_coef >= 0")
 
-    def cost_limit_at(self, progress, gated_at=None):
-        """d_max at progress = t / T in [0, 1]; with cost_limit_gate, gated_at is the progress
-        at which the success gate opened (negative while it is shut)."""
-        if self.cost_limit_final is None:
-            return self.cost_limit
+    def annealed(self, progress, gated_at=None):
+        """How far the tightening schedules (d_max, the log-std cap) have moved, in [0, 1], at
+        progress = t / T: over cost_limit_anneal of training, from the start or, with
+        cost_limit_gate, from the progress gated_at at which the success gate opened (negative
+        while it is shut)."""
         if self.cost_limit_gate > 0:
             moved = jnp.where(gated_at >= 0, (progress - gated_at) / self.cost_limit_anneal, 0.0)
         else:
             moved = progress / self.cost_limit_anneal
-        left = jnp.clip(1.0 - moved, 0.0, 1.0)
+        return jnp.clip(moved, 0.0, 1.0)
+
+    def cost_limit_at(self, progress, gated_at=None):
+        """d_max at progress = t / T in [0, 1] (see annealed)."""
+        if self.cost_limit_final is None:
+            return self.cost_limit
+        left = 1.0 - self.annealed(progress, gated_at)
         return self.cost_limit_final + (self.cost_limit - self.cost_limit_final) * left
 
-    def log_std_cap_at(self, progress):
-        """The most the actor's log-std may be at progress = t / T (log_std_final set)."""
-        return nets_lib.INIT_LOG_STD + (self.log_std_final - nets_lib.INIT_LOG_STD) * progress
+    def log_std_cap_at(self, progress, gated_at=None):
+        """The most the actor's log-std may be at progress = t / T (log_std_final set): it
+        tightens on d_max's schedule (see annealed)."""
+        moved = self.annealed(progress, gated_at)
+        return nets_lib.INIT_LOG_STD + (self.log_std_final - nets_lib.INIT_LOG_STD) * moved
 
     def weights(self) -> tuple[float, float]:
         """(m0, mf) after the algorithm's special case: PPO m = 1, PPO-Lagrangian m = 0.5."""
@@ -462,7 +472,8 @@ def make_train(env, config: TrainConfig) -> Trainer:
             epoch, (params, state.opt_state, lr_scale), jax.random.split(key, cfg.update_epochs))
 
         if cfg.log_std_final is not None:
-            cap = cfg.log_std_cap_at((state.iteration + 1).astype(jnp.float32) / cfg.num_iterations)
+            cap = cfg.log_std_cap_at((state.iteration + 1).astype(jnp.float32) / cfg.num_iterations,
+                                     gated_at)
             actor = dict(params["actor"])
             actor["log_std"] = jnp.minimum(actor["log_std"], cap).astype(actor["log_std"].dtype)
             params = {**params, "actor": actor}

@@ -59,7 +59,7 @@ def test_train_run_requires_a_jax_env(setup):
 
 def test_log_std_cap_holds_the_exploration_noise_to_its_schedule():
     cfg = TrainConfig(num_envs=4, num_steps=8, total_env_steps=64, update_epochs=2,
-                      num_minibatches=2, log_std_final=-2.0)
+                      num_minibatches=2, log_std_final=-2.0, cost_limit_anneal=1.0)
     env = NativeGraspEnv(EnvConfig(num_envs=4), seed=0)
     trainer = make_train(env, cfg)
     state = trainer.init(jax.random.PRNGKey(0))
@@ -71,7 +71,7 @@ def test_log_std_cap_holds_the_exploration_noise_to_its_schedule():
         state, _ = update(state.replace(rng=rng), traj, state.env_state)
         caps.append(float(cfg.log_std_cap_at(int(state.iteration) / cfg.num_iterations)))
         assert np.all(np.asarray(state.params["actor"]["log_std"]) <= caps[-1] + 1e-6)
-    assert caps[0] < -0.5 and caps[-1] == pytest.approx(-2.0)
+    assert caps == pytest.approx([-1.25, -2.0])
     np.testing.assert_allclose(np.asarray(state.params["actor"]["log_std"]), -2.0, atol=1e-6)
     env.close()
     with pytest.raises(ValueError, match="log_std_final"):

@@ -121,3 +121,16 @@ def test_select_policy_takes_the_best_safe_evaluation_and_the_latest_on_ties():
     assert select_policy(rows)["env_steps"] == 6  # 0.99 collides too often; 4 and 6 tie
     assert select_policy(rows, collisions=0.05)["env_steps"] == 3
     assert select_policy([row(1, 1.0, 0.5), {"env_steps": 2}]) is None  # none safe: last iterate
+
+
+def test_log_std_cap_tightens_on_the_cost_limit_schedule():
+    timed = TrainConfig(log_std_final=-2.0, cost_limit_final=2.0, cost_limit_anneal=0.5)
+    assert float(timed.log_std_cap_at(0.0)) == pytest.approx(-0.5)
+    assert float(timed.log_std_cap_at(0.25)) == pytest.approx(-1.25)
+    assert float(timed.log_std_cap_at(0.9)) == pytest.approx(-2.0)
+    assert float(timed.cost_limit_at(0.25)) == pytest.approx(13.5)
+    gated = preset("default", log_std_final=-2.0)
+    assert float(gated.log_std_cap_at(0.6, -1.0)) == pytest.approx(-0.5)  # gate still shut
+    assert float(gated.log_std_cap_at(0.4, 0.3)) == pytest.approx(-0.5 - 1.5 * 0.1 / 0.25)
+    assert float(gated.log_std_cap_at(0.9, 0.3)) == pytest.approx(-2.0)
+    assert float(gated.cost_limit_at(0.9, 0.3)) == pytest.approx(2.0)
