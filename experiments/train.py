@@ -110,7 +110,7 @@ def parse_args(argv=None):
     p.add_argument("--entropy-coef", type=float, default=None)
     p.add_argument("--log-std-final", type=float, default=None,
                    help="cap on the actor's log-std, moving linearly from its initial -0.5 to this "
-                        "over training")
+                        "on d_max's schedule (once the success gate opens)")
     p.add_argument("--gamma", type=float, default=None)
     p.add_argument("--hidden", type=run_files.hidden_sizes, default=None,
                    help="hidden layer widths, e.g. 64,64")

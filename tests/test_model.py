@@ -105,11 +105,13 @@ def test_home_pose_points_down_above_table(model, ids):
     assert cmdp.orientation_error_deg(data.site_xmat[ids.tcp_site].reshape(3, 3)) < 5.0
 
 
-def test_resets_are_collision_free(model, ids):
+@pytest.mark.parametrize("range_margin", [0.0, 0.5])
+def test_resets_are_collision_free(model, ids, range_margin):
     """200 random resets plus every corner of the joint-noise box (obstacle at its range
-    corners): no robot contact sensor fires at the initial state."""
+    corners), also on the widest training ranges EnvConfig accepts: no robot contact sensor
+    fires at the initial state."""
     data = mujoco.MjData(model)
-    cfg = cmdp.ResetConfig()
+    cfg = cmdp.ResetConfig(range_margin=range_margin)
     rng = np.random.default_rng(2)
     uniforms = list(rng.uniform(size=(200, cmdp.N_RESET_UNIFORMS)))
     for joints in itertools.product((0.0, 1.0), repeat=6):
