@@ -3,6 +3,7 @@
     python experiments/seeds.py --name default_cpu --seeds 100-109
     python experiments/seeds.py --name default_2048 --seeds 100-104 -- --num-envs 2048
     python experiments/seeds.py --name paper_64 --seeds 0-2 -- --preset paper --num-envs 64 --total-steps 1000000
+    python experiments/seeds.py --name configs --combine default_2048,paper_64
 
 Everything after `--` goes to experiments/train.py unchanged. Each seed trains into
 runs/seeds/<name>/s<seed> (finished seeds are reused with --skip-existing) and the table goes
@@ -10,7 +11,8 @@ to docs/results/seeds_<name>.json and .md: per seed, final success and collision
 held-out resets and on the 1,000-episode boundary set (exported NumPy policy, plain MuJoCo, for
 the native backend), time-to-95 % (evaluation.time_to_target), the training episodes' violation
 rate over the last 20 % of training, and the wall-clock of the whole command (compile and
-evaluation included).
+evaluation included). --combine puts the tables of earlier calls side by side, one row per
+configuration, into docs/results/seeds_<name>.json and .md; nothing trains.
 """
 
 from __future__ import annotations
@@ -150,6 +152,62 @@ def markdown(name: str, records: list[dict], agg: dict, meta: dict) -> str:
     return "\n".join(lines)
 
 
+def combine(parts: list[str], results: Path) -> dict:
+    """One row per earlier table (results/seeds_<part>.json): its configuration and aggregates."""
+    rows = []
+    for part in parts:
+        path = results / f"seeds_{part}.json"
+        if not path.is_file():
+            raise SystemExit(f"[seeds] no table {path}; run `seeds.py --name {part}` first")
+        report = json.loads(path.read_text())
+        recs = report["seeds"]
+        reached = [r["time_to_95_env_steps"] for r in recs if r["time_to_95_reached"]]
+        rows.append({"name": part, "train_args": report["train_args"],
+                     "num_envs": sorted({r["num_envs"] for r in recs}),
+                     "seeds": [r["seed"] for r in recs], "host": report["host"],
+                     "jobs": report.get("jobs", 1), "git_commit": report["git_commit"],
+                     "success_range": [min(r["success"] for r in recs), max(r["success"] for r in recs)],
+                     "time_to_95_reached": len(reached),
+                     "time_to_95_env_steps_reached": mean_ci(reached) if reached else None,
+                     "aggregate": report["aggregate"]})
+    return {"parts": rows}
+
+
+def combined_markdown(name: str, table: dict, command: str) -> str:
+    pct = lambda x: "-" if x is None else f"{100 * x:.1f} %"
+    def cell(a, fmt):
+        if a is None:
+            return "-"
+        return fmt(a["mean"]) + ("" if a["ci95"] != a["ci95"] else f" +- {fmt(a['ci95'])}")
+    lines = [f"# {name}", "", f"`{command}`", "",
+             "One row per configuration (its own table: docs/results/seeds_<configuration>.md); "
+             "mean +- 95 % CI over its seeds. Time to 95 %: the first periodic evaluation with >= "
+             "95 % success and <= 1 % collisions, averaged over the seeds that got there.", "",
+             "| configuration | train.py flags | envs | seeds | success | success range | "
+             "collisions (pooled) | boundary success / collisions | seeds at 95 % | time to 95 % "
+             "(env steps) | training violations, last 20 % | wall-clock |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for row in table["parts"]:
+        a = row["aggregate"]
+        t = row["time_to_95_env_steps_reached"]
+        lo, hi = row["success_range"]
+        steps = "-" if t is None else f"{t[0] / 1e6:.2f} M"
+        lines.append(
+            f"| {row['name']} | `{' '.join(row['train_args']) or '(defaults)'}` | "
+            f"{', '.join(f'{n:,}' for n in row['num_envs'])} | {len(row['seeds'])} | "
+            f"{cell(a['success'], pct)} | {pct(lo)}-{pct(hi)} | {pct(a['pooled_collisions'])} | "
+            f"{cell(a['boundary_success'], pct)} / {cell(a['boundary_collisions'], pct)} | "
+            f"{row['time_to_95_reached']} of {len(row['seeds'])} | {steps} | "
+            f"{cell(a['training_violation_rate_last20'], pct)} | "
+            f"{cell(a['wall_clock_s'], lambda x: f'{x:.0f} s')} |")
+    hosts = sorted({r["host"] for r in table["parts"]})
+    shared = [r["name"] for r in table["parts"] if r["jobs"] > 1]
+    lines += ["", f"Machine: {'; '.join(hosts)}."
+              + (f" Wall-clock of {', '.join(shared)}: several seeds trained at once on the "
+                 "same cores." if shared else ""), ""]
+    return "\n".join(lines)
+
+
 def main(argv=None) -> dict:
     argv = list(sys.argv[1:] if argv is None else argv)
     train_args = []
@@ -169,9 +227,26 @@ def main(argv=None) -> dict:
     p.add_argument("--target-seed-collisions", type=float, default=0.02)
     p.add_argument("--target-pooled-collisions", type=float, default=0.01)
     p.add_argument("--target-wall-s", type=float, default=None, help="wall-clock bound per seed")
+    p.add_argument("--combine", default=None,
+                   help="comma-separated names of earlier tables to put side by side (trains nothing)")
     args = p.parse_args(argv)
     if not args.name.replace("_", "").replace("-", "").isalnum():
         p.error(f"--name takes letters, digits, '_' and '-', got {args.name!r}")
+    command = "python experiments/seeds.py " + " ".join(argv) + (
+        " -- " + " ".join(train_args) if train_args else "")
+    if args.combine is not None:
+        if train_args:
+            p.error("--combine trains nothing: drop the train.py flags after --")
+        parts = [x for x in args.combine.split(",") if x]
+        if not parts:
+            p.error("--combine needs at least one table name")
+        table = {"name": args.name, "command": command, **combine(parts, args.results)}
+        args.results.mkdir(parents=True, exist_ok=True)
+        (args.results / f"seeds_{args.name}.json").write_text(json.dumps(table, indent=2) + "\n")
+        text = combined_markdown(args.name, table, command)
+        (args.results / f"seeds_{args.name}.md").write_text(text)
+        print(text)
+        return table
     if args.jobs < 1:
         p.error(f"--jobs must be at least 1, got {args.jobs}")
     if args.jobs == 1:
@@ -187,8 +262,7 @@ def main(argv=None) -> dict:
                "pooled_collisions": args.target_pooled_collisions, "wall_s": args.target_wall_s}
     agg = aggregate(records, targets)
     prov = run_files.provenance()
-    meta = {"command": "python experiments/seeds.py " + " ".join(sys.argv[1:] if argv is None else argv)
-            + (" -- " + " ".join(train_args) if train_args else ""),
+    meta = {"command": command,
             "train_args": train_args, "jobs": args.jobs,
             "host": "; ".join(sorted({r["host"] or "unknown" for r in records})), "git_commit": prov["git_commit"],
             "targets": targets}

@@ -1,0 +1,94 @@
+"""experiments/seeds.py over hand-made run folders (no training): the per-seed record, the
+aggregates and targets of one table, and --combine's one row per earlier table."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "experiments"))
+
+import seeds  # noqa: E402
+
+
+def _summary(success: float, collisions: float, reached_at: int | None, num_envs: int = 2048) -> dict:
+    return {"success_rate": success, "collision_rate": collisions, "episodes": 1000,
+            "boundary": {"success_rate": success - 0.1, "collision_rate": collisions + 0.01},
+            "time_to_target": ({"reached": True, "env_steps": reached_at, "train_s": 100.0}
+                               if reached_at else {"reached": False}),
+            "training_violations": {"rate_last": 0.1},
+            "env_steps": 4_000_000, "wall_clock_s": 250.0, "command_wall_s": 300.0,
+            "num_envs": num_envs, "backend": "native",
+            "provenance": {"git_commit": "abc", "host": "2-core test"}}
+
+
+def _table(results: Path, name: str, summaries: dict[int, dict], train_args: list[str]) -> None:
+    records = []
+    for seed, summary in summaries.items():
+        out = results / "runs" / name / f"s{seed}"
+        out.mkdir(parents=True)
+        (out / "summary.json").write_text(json.dumps(summary))
+        records.append(seeds.seed_record(seed, out))
+    targets = {"success": 0.95, "seed_collisions": 0.02, "pooled_collisions": 0.01, "wall_s": None}
+    report = {"name": name, "train_args": train_args, "jobs": 1, "host": "2-core test",
+              "git_commit": "abc", "targets": targets, "seeds": records,
+              "aggregate": seeds.aggregate(records, targets)}
+    (results / f"seeds_{name}.json").write_text(json.dumps(report))
+
+
+def test_seed_record_censors_a_seed_that_never_reached_95_percent(tmp_path):
+    (tmp_path / "summary.json").write_text(json.dumps(_summary(0.5, 0.0, None)))
+    rec = seeds.seed_record(3, tmp_path)
+    assert rec["seed"] == 3 and not rec["time_to_95_reached"]
+    assert rec["time_to_95_env_steps"] is None and rec["boundary_success"] == pytest.approx(0.4)
+
+
+def test_aggregate_pools_collisions_and_counts_the_seeds_on_target():
+    records = [
+        {"success": 0.99, "collisions": 0.0, "episodes": 1000, "time_to_95_reached": True,
+         "wall_clock_s": 300.0},
+        {"success": 0.96, "collisions": 0.03, "episodes": 1000, "time_to_95_reached": False,
+         "wall_clock_s": 300.0},
+    ]
+    for r in records:
+        for key in ("boundary_success", "boundary_collisions", "time_to_95_env_steps",
+                    "time_to_95_train_s", "training_violation_rate_last20"):
+            r[key] = None
+    targets = {"success": 0.95, "seed_collisions": 0.02, "pooled_collisions": 0.01, "wall_s": None}
+    agg = seeds.aggregate(records, targets)
+    assert agg["pooled_collisions"] == pytest.approx(0.015)
+    assert agg["seeds_meeting_target"] == 1 and not agg["all_seeds_meet_target"]
+    assert agg["seeds_reaching_95"] == 1 and agg["boundary_success"] is None
+
+
+def test_combine_writes_one_row_per_table_with_its_flags_and_censoring(tmp_path):
+    _table(tmp_path, "default_2048", {0: _summary(0.99, 0.0, 2_000_000),
+                                      1: _summary(0.97, 0.01, 3_000_000)}, [])
+    _table(tmp_path, "paper_64", {0: _summary(0.2, 0.05, None, num_envs=64),
+                                  1: _summary(0.98, 0.0, 1_000_000, num_envs=64)},
+           ["--preset", "paper", "--num-envs", "64"])
+    table = seeds.main(["--name", "both", "--results", str(tmp_path),
+                        "--combine", "default_2048,paper_64"])
+    first, second = table["parts"]
+    assert first["time_to_95_reached"] == 2
+    assert first["time_to_95_env_steps_reached"][0] == pytest.approx(2_500_000)
+    assert second["num_envs"] == [64] and second["time_to_95_reached"] == 1
+    assert second["success_range"] == [0.2, 0.98]
+    text = (tmp_path / "seeds_both.md").read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| default_2048") or
+            line.startswith("| paper_64")]
+    assert len(rows) == 2
+    assert "`--preset paper --num-envs 64`" in rows[1] and "1 of 2" in rows[1]
+    assert json.loads((tmp_path / "seeds_both.json").read_text())["parts"][1]["name"] == "paper_64"
+
+
+def test_combine_refuses_a_missing_table_and_train_flags(tmp_path, capsys):
+    with pytest.raises(SystemExit, match="no table"):
+        seeds.main(["--name", "x", "--results", str(tmp_path), "--combine", "absent"])
+    with pytest.raises(SystemExit):
+        seeds.main(["--name", "x", "--results", str(tmp_path), "--combine", "a", "--", "--seed", "1"])
+    assert "trains nothing" in capsys.readouterr().err
