@@ -35,8 +35,9 @@ from mjx_grasp import assembly, distributed, evaluation, export, lagrange, plots
 from mjx_grasp import task as cmdp  # noqa: E402
 from mjx_grasp.backends import make_env  # noqa: E402
 from mjx_grasp.config import ACTION_PROJECTIONS, BACKENDS, IMPLS, EnvConfig  # noqa: E402
-from mjx_grasp.train import (ALGORITHMS, COST_ADVANTAGES, LR_SCHEDULES, PRESETS,  # noqa: E402
-                             make_train, preset, preset_reset, preset_task)
+from mjx_grasp.train import (ALGORITHMS, COST_ADVANTAGES, LOG_STD_CAP_BY,  # noqa: E402
+                             LR_SCHEDULES, PRESETS, make_train, preset, preset_reset,
+                             preset_task)
 
 LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "constraint_violation_rate",
             "collision_table_rate", "collision_obstacle_rate", "collision_self_rate",
@@ -111,6 +112,9 @@ def parse_args(argv=None):
     p.add_argument("--log-std-final", type=float, default=None,
                    help="cap on the actor's log-std, moving linearly from its initial -0.5 to this "
                         "on d_max's schedule (once the success gate opens)")
+    p.add_argument("--log-std-cap-by", choices=LOG_STD_CAP_BY, default=None,
+                   help="what moves the --log-std-final cap: d_max's schedule (default) or the "
+                        "training success rate (from the success gate to 90 %%)")
     p.add_argument("--gamma", type=float, default=None)
     p.add_argument("--hidden", type=run_files.hidden_sizes, default=None,
                    help="hidden layer widths, e.g. 64,64")
@@ -237,7 +241,8 @@ def main(argv=None) -> dict:
                      cost_advantage=args.cost_advantage, lambda_method=args.lambda_method,
                      lambda_lr=args.lambda_lr, lambda_init=args.lambda_init, m0=args.m0,
                      mf=args.mf, entropy_coef=args.entropy_coef,
-                     log_std_final=args.log_std_final, gamma=args.gamma,
+                     log_std_final=args.log_std_final,
+                     log_std_cap_by=args.log_std_cap_by, gamma=args.gamma,
                      hidden=args.hidden, pid_gains=args.pid_gains)
     if args.num_minibatches is not None and args.minibatch_size is None:
         overrides["minibatch_size"] = 0

@@ -27,6 +27,10 @@ ALGORITHMS = ("dwl_ppo", "ppo_lag", "ppo")
 
 
 LR_SCHEDULES = ("constant", "linear", "kl")
+LOG_STD_CAP_BY = ("schedule", "success")
+# log_std_cap_by "success": the cap reaches log_std_final when the training episodes' success
+# rate (averaged like J_c) reaches this.
+CAP_FULL_SUCCESS = 0.9
 COST_ADVANTAGES = ("center", "standardize")
 
 
@@ -56,6 +60,10 @@ class TrainConfig:
     # exploration noise, and with it the training policy's collisions, shrinks as the policy
     # converges.
     log_std_final: float | None = None
+    # "success": the cap follows the training success rate instead, from networks.INIT_LOG_STD
+    # at cost_limit_gate to log_std_final at CAP_FULL_SUCCESS: a seed that has not found the
+    # target yet keeps its noise.
+    log_std_cap_by: str = "schedule"
     value_coef: float = 0.5
     max_grad_norm: float = 0.5
     hidden: tuple[int, ...] = (64, 64)
@@ -129,6 +137,9 @@ class TrainConfig:
                              f"choose one of {lagrange.METHODS}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"unknown lr_schedule {self.lr_schedule!r}; choose one of {LR_SCHEDULES}")
+        if self.log_std_cap_by not in LOG_STD_CAP_BY:
+            raise ValueError(f"unknown log_std_cap_by {self.log_std_cap_by!r}; "
+                             f"choose one of {LOG_STD_CAP_BY}")
         if self.cost_advantage not in COST_ADVANTAGES:
             raise ValueError(f"unknown cost_advantage {self.cost_advantage!r}; "
                              f"choose one of {COST_ADVANTAGES}")
@@ -191,10 +202,15 @@ class TrainConfig:
         left = 1.0 - self.annealed(progress, gated_at)
         return self.cost_limit_final + (self.cost_limit - self.cost_limit_final) * left
 
-    def log_std_cap_at(self, progress, gated_at=None):
+    def log_std_cap_at(self, progress, gated_at=None, success=None):
         """The most the actor's log-std may be at progress = t / T (log_std_final set): it
-        tightens on d_max's schedule (see annealed)."""
-        moved = self.annealed(progress, gated_at)
+        tightens on d_max's schedule (see annealed) or, with log_std_cap_by "success", as the
+        training success rate rises from cost_limit_gate to CAP_FULL_SUCCESS."""
+        if self.log_std_cap_by == "success":
+            moved = jnp.clip((success - self.cost_limit_gate)
+                             / (CAP_FULL_SUCCESS - self.cost_limit_gate), 0.0, 1.0)
+        else:
+            moved = self.annealed(progress, gated_at)
         return nets_lib.INIT_LOG_STD + (self.log_std_final - nets_lib.INIT_LOG_STD) * moved
 
     def weights(self) -> tuple[float, float]:
@@ -473,7 +489,7 @@ def make_train(env, config: TrainConfig) -> Trainer:
 
         if cfg.log_std_final is not None:
             cap = cfg.log_std_cap_at((state.iteration + 1).astype(jnp.float32) / cfg.num_iterations,
-                                     gated_at)
+                                     gated_at, success_estimate)
             actor = dict(params["actor"])
             actor["log_std"] = jnp.minimum(actor["log_std"], cap).astype(actor["log_std"].dtype)
             params = {**params, "actor": actor}

@@ -1,5 +1,7 @@
 """Training on the native backend: host rollout + the compiled update."""
 
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -73,6 +75,19 @@ def test_log_std_cap_holds_the_exploration_noise_to_its_schedule():
         assert np.all(np.asarray(state.params["actor"]["log_std"]) <= caps[-1] + 1e-6)
     assert caps == pytest.approx([-1.25, -2.0])
     np.testing.assert_allclose(np.asarray(state.params["actor"]["log_std"]), -2.0, atol=1e-6)
+
+    # Following the training success rate instead: no episode of this run succeeds, so the cap
+    # stays at the initial log-std.
+    by_success = make_train(env, dataclasses.replace(cfg, log_std_cap_by="success",
+                                                      cost_limit_gate=0.2))
+    state = by_success.init(jax.random.PRNGKey(0))
+    update = jax.jit(by_success.update)
+    for _ in range(cfg.num_iterations):
+        traj, rng = collector.collect(state)
+        state, metrics = update(state.replace(rng=rng), traj, state.env_state)
+        assert float(metrics["success_estimate"]) == 0.0
+    log_std = np.asarray(state.params["actor"]["log_std"])
+    assert np.all(log_std <= -0.5 + 1e-6) and np.all(log_std > -0.6)
     env.close()
     with pytest.raises(ValueError, match="log_std_final"):
         TrainConfig(log_std_final=0.5).validate()

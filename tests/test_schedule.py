@@ -10,7 +10,7 @@ import pytest
 
 from mjx_grasp import evaluation, task as cmdp
 from mjx_grasp.run_files import _finite_or_none, progress_line
-from mjx_grasp.train import TrainConfig, episode_stats, lambda_steps, preset
+from mjx_grasp.train import CAP_FULL_SUCCESS, TrainConfig, episode_stats, lambda_steps, preset
 
 
 @pytest.mark.parametrize("small,large", [(64, 2048), (64, 16384)])
@@ -134,3 +134,15 @@ def test_log_std_cap_tightens_on_the_cost_limit_schedule():
     assert float(gated.log_std_cap_at(0.4, 0.3)) == pytest.approx(-0.5 - 1.5 * 0.1 / 0.25)
     assert float(gated.log_std_cap_at(0.9, 0.3)) == pytest.approx(-2.0)
     assert float(gated.cost_limit_at(0.9, 0.3)) == pytest.approx(2.0)
+
+
+def test_log_std_cap_by_success_follows_the_training_success_rate_not_the_clock():
+    cfg = preset("default", log_std_final=-2.0, log_std_cap_by="success")
+    gate = cfg.cost_limit_gate
+    for progress in (0.1, 0.9):  # the clock does not move it
+        assert float(cfg.log_std_cap_at(progress, 0.05, success=gate / 2)) == pytest.approx(-0.5)
+        half = (gate + CAP_FULL_SUCCESS) / 2
+        assert float(cfg.log_std_cap_at(progress, 0.05, success=half)) == pytest.approx(-1.25)
+        assert float(cfg.log_std_cap_at(progress, 0.05, success=0.99)) == pytest.approx(-2.0)
+    with pytest.raises(ValueError, match="log_std_cap_by"):
+        TrainConfig(log_std_cap_by="clock").validate()
