@@ -6,6 +6,10 @@
 #   bash experiments/gpu_measure.sh warp    # impl=warp twice: cold caches, then warm (moonshot)
 #   bash experiments/gpu_measure.sh jax     # impl=jax
 #   bash experiments/gpu_measure.sh all     # both (about 10 minutes on one H100)
+#   bash experiments/gpu_measure.sh native16k   # the default at 16,384 scenes, native backend on
+#                                               # the machine's CPU cores, 32 M env steps (122
+#                                               # updates, as many as 4 M steps at 2,048); a call
+#                                               # that stops early is continued by the next one
 #
 # Each run is `python experiments/train.py --num-envs 2048 --impl <impl>` at its defaults; its
 # summary.json (time-to-95 %, final evaluation, wall-clock, card) goes to $OUT/<name>.json and
@@ -21,9 +25,13 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader > 
 run() {
   local name=$1; shift
   local dir=/tmp/mjx_grasp_gpu/$name
-  rm -rf "$dir"
+  if [ "${RESUME:-0}" = 1 ] && [ -d "$dir/ckpt" ]; then
+    set -- "$@" --resume
+  else
+    rm -rf "$dir"
+  fi
   local t0; t0=$(date +%s)
-  python experiments/train.py --num-envs 2048 --out "$dir" --no-progress "$@" > "$out/$name.log" 2>&1
+  python experiments/train.py --num-envs 2048 --out "$dir" --no-progress "$@" >> "$out/$name.log" 2>&1
   local rc=$?
   local t1; t1=$(date +%s)
   python - "$dir/summary.json" "$out/$name.json" "$rc" "$((t1 - t0))" "$*" <<'PY'
@@ -49,5 +57,8 @@ if [ "$what" = warp ] || [ "$what" = all ]; then
 fi
 if [ "$what" = jax ] || [ "$what" = all ]; then
   run jax --impl jax
+fi
+if [ "$what" = native16k ]; then
+  RESUME=1 run native_16384 --backend native --num-envs 16384 --total-steps 32000000
 fi
 cat "$out/card.txt"
