@@ -92,20 +92,20 @@ MJX_FIXTURES = {"env", "reset_fn", "step_fn", "step_one_fn", "initial_state", "e
                 "shared_env"}
 QUICK_MJX = {"test_free_motion_has_no_cost_and_moves_joint_targets"}
 SLOW_FILES = {"test_train_cli.py", "test_multiprocess.py", "test_distributed.py", "test_brax.py",
-              "test_scripted.py", "test_train.py", "test_optlayer.py"}
-# whole CLI runs and compiles beyond the ones the quick tier keeps (one of each kind stays)
-SLOW_TESTS = {"test_cli_native_kill_and_resume_equals_an_uninterrupted_run",
-              "test_cli_native_run_writes_the_train_py_outputs_and_resumes",
-              "test_update_reduces_critic_td_loss_on_a_fixed_batch",
-              "test_sharded_mode_splits_the_scenes_over_the_devices_and_matches_one",
-              "test_cli_update_replaces_only_the_families_run"}
+              "test_scripted.py", "test_train.py", "test_optlayer.py", "test_offpolicy.py"}
+# whole CLI runs and compiles beyond the ones the quick tier keeps (one of each kind stays); a
+# name with [parameters] moves that case only
+SLOW_TESTS = {"test_sharded_mode_splits_the_scenes_over_the_devices_and_matches_one",
+              "test_cli_update_replaces_only_the_families_run",
+              *(f"test_a_broken_newest_checkpoint_falls_back_to_the_older_intact_one[{damage}]"
+                for damage in ("garble_data", "drop_manifest", "drop_digest"))}
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
         name = item.originalname if hasattr(item, "originalname") else item.name
         uses_mjx = bool(MJX_FIXTURES & set(getattr(item, "fixturenames", ())))
-        if (item.path.name in SLOW_FILES or name in SLOW_TESTS
+        if (item.path.name in SLOW_FILES or name in SLOW_TESTS or item.name in SLOW_TESTS
                 or (uses_mjx and name not in QUICK_MJX)):
             item.add_marker(pytest.mark.slow)
         # pytest-xdist's loadgroup: one worker compiles the shared MJX env step, and a file's
