@@ -155,16 +155,27 @@ def time_to_target(rows: list[dict], success: float = TARGET_SUCCESS,
     return out
 
 
+# A kept evaluation grasps at least this share of the best success any evaluation of the run
+# reached: an early policy that stays clear of everything is safe, but not the best one.
+MIN_SHARE_OF_BEST_SUCCESS = 0.5
+
+
 def select_policy(rows: list[dict], collisions: float = TARGET_COLLISIONS) -> dict | None:
     """The periodic evaluation whose policy a run keeps: the highest held-out success among
-    evaluations with collision rate <= `collisions`, the latest on ties; None where none
-    qualifies (the run then keeps its last iterate). The periodic resets (generator 20,000 +
-    seed) are not the final evaluation's, so the final figures stay unbiased by this choice."""
+    evaluations with collision rate <= `collisions` and success >= MIN_SHARE_OF_BEST_SUCCESS of
+    the best success of any evaluation, the latest on ties; None where none qualifies (the run
+    then keeps its last iterate). The periodic resets (generator 20,000 + seed) are not the
+    final evaluation's, so the final figures stay unbiased by this choice."""
     evals = [r for r in rows if r.get("eval_success_rate") is not None
-             and r.get("eval_collision_rate") is not None and r["eval_collision_rate"] <= collisions]
+             and r.get("eval_collision_rate") is not None]
     if not evals:
         return None
-    return max(reversed(evals), key=lambda r: r["eval_success_rate"])
+    floor = MIN_SHARE_OF_BEST_SUCCESS * max(r["eval_success_rate"] for r in evals)
+    safe = [r for r in evals if r["eval_collision_rate"] <= collisions
+            and r["eval_success_rate"] >= floor and r["eval_success_rate"] > 0]
+    if not safe:
+        return None
+    return max(reversed(safe), key=lambda r: r["eval_success_rate"])
 
 
 def format_summary(summary: dict, title: str = "") -> str:

@@ -121,6 +121,12 @@ def test_select_policy_takes_the_best_safe_evaluation_and_the_latest_on_ties():
     assert select_policy(rows)["env_steps"] == 6  # 0.99 collides too often; 4 and 6 tie
     assert select_policy(rows, collisions=0.05)["env_steps"] == 3
     assert select_policy([row(1, 1.0, 0.5), {"env_steps": 2}]) is None  # none safe: last iterate
+    # safe but far from what the run reached (an early policy that avoids everything): the last
+    # iterate instead
+    stayed_clear = [row(1, 0.0, 0.0), row(2, 0.40, 0.0), row(3, 0.96, 0.02), row(4, 0.95, 0.03)]
+    assert select_policy(stayed_clear) is None
+    assert select_policy(stayed_clear + [row(5, 0.50, 0.0)])["env_steps"] == 5
+    assert select_policy([row(1, 0.0, 0.0), row(2, 0.0, 0.0)]) is None
 
 
 def test_log_std_cap_tightens_on_the_cost_limit_schedule():
