@@ -155,8 +155,9 @@ def parse_args(argv=None):
                    help="held-out episodes per evaluation during training")
     p.add_argument("--select", choices=("best", "last"), default="best",
                    help="policy.npz: 'best', the periodic evaluation with the highest success "
-                        "among those with <= 1 %% collisions (held-out resets of their own, not "
-                        "the final evaluation's), else the last iterate; 'last': the last iterate")
+                        "among those with <= 1 %% collisions and at least half the run's best "
+                        "success (held-out resets of their own, not the final evaluation's), "
+                        "else the last iterate; 'last': the last iterate")
     p.add_argument("--no-progress", action="store_true", help="plain log lines instead of a progress bar")
     p.add_argument("--compile-cache", default=str(Path.home() / ".cache" / "mjx_grasp" / "jax"),
                    help="JAX persistent compilation cache directory ('' turns it off)")
