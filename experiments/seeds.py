@@ -229,6 +229,7 @@ def main(argv=None) -> dict:
     p.add_argument("--target-wall-s", type=float, default=None, help="wall-clock bound per seed")
     p.add_argument("--combine", default=None,
                    help="comma-separated names of earlier tables to put side by side (trains nothing)")
+    p.add_argument("--note", default="", help="a paragraph for the end of the --combine table")
     args = p.parse_args(argv)
     if not args.name.replace("_", "").replace("-", "").isalnum():
         p.error(f"--name takes letters, digits, '_' and '-', got {args.name!r}")
@@ -243,7 +244,7 @@ def main(argv=None) -> dict:
         table = {"name": args.name, "command": command, **combine(parts, args.results)}
         args.results.mkdir(parents=True, exist_ok=True)
         (args.results / f"seeds_{args.name}.json").write_text(json.dumps(table, indent=2) + "\n")
-        text = combined_markdown(args.name, table, command)
+        text = combined_markdown(args.name, table, command) + (f"{args.note}\n" if args.note else "")
         (args.results / f"seeds_{args.name}.md").write_text(text)
         print(text)
         return table

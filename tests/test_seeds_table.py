@@ -72,7 +72,7 @@ def test_combine_writes_one_row_per_table_with_its_flags_and_censoring(tmp_path)
                                   1: _summary(0.98, 0.0, 1_000_000, num_envs=64)},
            ["--preset", "paper", "--num-envs", "64"])
     table = seeds.main(["--name", "both", "--results", str(tmp_path),
-                        "--combine", "default_2048,paper_64"])
+                        "--combine", "default_2048,paper_64", "--note", "Ran on a test host."])
     first, second = table["parts"]
     assert first["time_to_95_reached"] == 2
     assert first["time_to_95_env_steps_reached"][0] == pytest.approx(2_500_000)
@@ -81,7 +81,7 @@ def test_combine_writes_one_row_per_table_with_its_flags_and_censoring(tmp_path)
     text = (tmp_path / "seeds_both.md").read_text()
     rows = [line for line in text.splitlines() if line.startswith("| default_2048") or
             line.startswith("| paper_64")]
-    assert len(rows) == 2
+    assert len(rows) == 2 and text.rstrip().endswith("Ran on a test host.")
     assert "`--preset paper --num-envs 64`" in rows[1] and "1 of 2" in rows[1]
     assert json.loads((tmp_path / "seeds_both.json").read_text())["parts"][1]["name"] == "paper_64"
 
