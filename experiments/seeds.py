@@ -21,6 +21,7 @@ import argparse
 import json
 import math
 import os
+import shlex
 import subprocess
 import sys
 import time
@@ -117,8 +118,18 @@ def aggregate(records: list[dict], targets: dict) -> dict:
     return agg
 
 
+def pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f} %"
+
+
+def mean_cell(a: dict | None, fmt) -> str:
+    """'mean +- ci95' of an aggregate entry; '-' for a missing one or interval."""
+    if a is None:
+        return "-"
+    return f"{fmt(a['mean'])} +- {fmt(a['ci95']) if a['ci95'] == a['ci95'] else '-'}"
+
+
 def markdown(name: str, records: list[dict], agg: dict, meta: dict) -> str:
-    pct = lambda x: "-" if x is None else f"{100 * x:.1f} %"
     steps = lambda x: "not reached" if x is None else f"{x / 1e6:.2f} M"
     secs = lambda x: "-" if x is None else f"{x:.0f} s"
     lines = [f"# {name}", "", f"`{meta['command']}`", "",
@@ -138,8 +149,7 @@ def markdown(name: str, records: list[dict], agg: dict, meta: dict) -> str:
                      f"{pct(r['training_violation_rate_last20'])} | {secs(r['wall_clock_s'])} |")
 
     def cell(key, fmt):
-        a = agg[key]
-        return "-" if a is None else f"{fmt(a['mean'])} +- {fmt(a['ci95']) if a['ci95'] == a['ci95'] else '-'}"
+        return mean_cell(agg[key], fmt)
 
     lines.append(f"| mean +- 95 % CI | {cell('success', pct)} | {cell('collisions', pct)} | "
                  f"{cell('boundary_success', pct)} | {cell('boundary_collisions', pct)} | "
@@ -174,11 +184,6 @@ def combine(parts: list[str], results: Path) -> dict:
 
 
 def combined_markdown(name: str, table: dict, command: str) -> str:
-    pct = lambda x: "-" if x is None else f"{100 * x:.1f} %"
-    def cell(a, fmt):
-        if a is None:
-            return "-"
-        return fmt(a["mean"]) + ("" if a["ci95"] != a["ci95"] else f" +- {fmt(a['ci95'])}")
     lines = [f"# {name}", "", f"`{command}`", "",
              "One row per configuration (its own table: docs/results/seeds_<configuration>.md); "
              "mean +- 95 % CI over its seeds. Time to 95 %: the first periodic evaluation with >= "
@@ -195,11 +200,11 @@ def combined_markdown(name: str, table: dict, command: str) -> str:
         lines.append(
             f"| {row['name']} | `{' '.join(row['train_args']) or '(defaults)'}` | "
             f"{', '.join(f'{n:,}' for n in row['num_envs'])} | {len(row['seeds'])} | "
-            f"{cell(a['success'], pct)} | {pct(lo)}-{pct(hi)} | {pct(a['pooled_collisions'])} | "
-            f"{cell(a['boundary_success'], pct)} / {cell(a['boundary_collisions'], pct)} | "
+            f"{mean_cell(a['success'], pct)} | {pct(lo)}-{pct(hi)} | {pct(a['pooled_collisions'])} | "
+            f"{mean_cell(a['boundary_success'], pct)} / {mean_cell(a['boundary_collisions'], pct)} | "
             f"{row['time_to_95_reached']} of {len(row['seeds'])} | {steps} | "
-            f"{cell(a['training_violation_rate_last20'], pct)} | "
-            f"{cell(a['wall_clock_s'], lambda x: f'{x:.0f} s')} |")
+            f"{mean_cell(a['training_violation_rate_last20'], pct)} | "
+            f"{mean_cell(a['wall_clock_s'], lambda x: f'{x:.0f} s')} |")
     hosts = sorted({r["host"] for r in table["parts"]})
     shared = [r["name"] for r in table["parts"] if r["jobs"] > 1]
     lines += ["", f"Machine: {'; '.join(hosts)}."
@@ -233,8 +238,8 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     if not args.name.replace("_", "").replace("-", "").isalnum():
         p.error(f"--name takes letters, digits, '_' and '-', got {args.name!r}")
-    command = "python experiments/seeds.py " + " ".join(argv) + (
-        " -- " + " ".join(train_args) if train_args else "")
+    command = "python experiments/seeds.py " + shlex.join(argv) + (
+        " -- " + shlex.join(train_args) if train_args else "")
     if args.combine is not None:
         if train_args:
             p.error("--combine trains nothing: drop the train.py flags after --")

@@ -4,6 +4,7 @@ aggregates and targets of one table, and --combine's one row per earlier table."
 from __future__ import annotations
 
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -74,6 +75,7 @@ def test_combine_writes_one_row_per_table_with_its_flags_and_censoring(tmp_path)
     table = seeds.main(["--name", "both", "--results", str(tmp_path),
                         "--combine", "default_2048,paper_64", "--note", "Ran on a test host."])
     first, second = table["parts"]
+    assert shlex.split(table["command"])[-1] == "Ran on a test host."  # the command reruns as written
     assert first["time_to_95_reached"] == 2
     assert first["time_to_95_env_steps_reached"][0] == pytest.approx(2_500_000)
     assert second["num_envs"] == [64] and second["time_to_95_reached"] == 1
