@@ -31,7 +31,8 @@ sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
 
-from mjx_grasp import assembly, distributed, evaluation, export, lagrange, plots, run_files  # noqa: E402
+from mjx_grasp import (assembly, distributed, domain, evaluation, export, lagrange, plots,  # noqa: E402
+                       run_files)
 from mjx_grasp import task as cmdp  # noqa: E402
 from mjx_grasp.backends import make_env  # noqa: E402
 from mjx_grasp.config import ACTION_PROJECTIONS, BACKENDS, IMPLS, EnvConfig  # noqa: E402
@@ -127,6 +128,13 @@ def parse_args(argv=None):
     p.add_argument("--reset-margin", type=float, default=None,
                    help="training resets: widen every reset range by this fraction of its width "
                         "on each side (evaluation uses the ranges as they are)")
+    p.add_argument("--randomize", action="store_true",
+                   help="domain randomisation of the training scenes (domain.ROBUST: servo gain, "
+                        "damping, friction, target mass, stand-off, latency, observation noise; "
+                        "evaluation stays on the nominal scene)")
+    p.add_argument("--randomize-set", action="append", default=[], metavar="NAME=VALUE",
+                   help="with --randomize, override one of its ranges, e.g. "
+                        "--randomize-set servo_gain=0.5,1.5 or max_latency=3; repeatable")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--seeds", type=_seeds, default=None,
                    help="train several seeds vmapped in one compiled run (MJX backend), e.g. 0-9 or "
@@ -181,8 +189,12 @@ def parse_args(argv=None):
             p.error(f"--{name.replace('_', '-')} is a cost per episode and cannot be negative, got {v}")
     try:
         args.task_overrides = task_overrides(args.task)
+        args.randomize_overrides = field_overrides(domain.ROBUST, args.randomize_set,
+                                                   "--randomize-set")
     except ValueError as e:
         p.error(str(e))
+    if args.randomize_set and not args.randomize:
+        p.error("--randomize-set changes the ranges of --randomize; add --randomize")
     return args, gpu
 
 
@@ -194,22 +206,32 @@ def usage_error(message: str):
 
 def task_overrides(items: list[str]) -> dict:
     """NAME=VALUE strings -> TaskConfig fields, typed like the defaults."""
-    fields = {f.name: f for f in dataclasses.fields(cmdp.TaskConfig)}
+    return field_overrides(cmdp.TaskConfig(), items, "--task")
+
+
+def field_overrides(defaults, items: list[str], flag: str) -> dict:
+    """NAME=VALUE strings -> fields of the dataclass instance `defaults`, typed like them
+    (a tuple as comma-separated numbers)."""
+    fields = [f.name for f in dataclasses.fields(defaults)]
     out = {}
     for item in items:
         name, sep, text = item.partition("=")
         if not sep or name not in fields:
-            raise ValueError(f"--task takes NAME=VALUE with NAME one of {', '.join(fields)}; got {item!r}")
-        default = getattr(cmdp.TaskConfig(), name)
+            raise ValueError(f"{flag} takes NAME=VALUE with NAME one of {', '.join(fields)}; got {item!r}")
+        default = getattr(defaults, name)
         try:
             if isinstance(default, tuple):
                 value = tuple(float(t) for t in text.split(","))
+                if len(value) != len(default):
+                    raise ValueError
             elif isinstance(default, bool):
                 value = {"true": True, "false": False}[text.lower()]
             else:
                 value = type(default)(text)
         except (ValueError, KeyError):
-            raise ValueError(f"--task {name}: cannot read {text!r} as {type(default).__name__}")
+            kind = f"{len(default)} comma-separated numbers" if isinstance(default, tuple) \
+                else type(default).__name__
+            raise ValueError(f"{flag} {name}: cannot read {text!r} as {kind}")
         out[name] = value
     return out
 
@@ -260,7 +282,10 @@ def main(argv=None) -> dict:
         env_config = EnvConfig(num_envs=cfgs[0].num_envs, impl=args.impl,
                                task=preset_task(args.preset, **args.task_overrides),
                                reset=preset_reset(args.preset, edge_fraction=args.edge_fraction,
-                                                  range_margin=args.reset_margin))
+                                                  range_margin=args.reset_margin),
+                               randomize=(dataclasses.replace(domain.ROBUST,
+                                                              **args.randomize_overrides)
+                                          if args.randomize else domain.RandomizeConfig()))
         env_config.validate()
     except ValueError as e:
         usage_error(str(e))

@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 
+from mjx_grasp import domain
 from mjx_grasp import task as cmdp
 
 IMPLS = ("jax", "warp")  # MJX implementations
@@ -22,6 +23,7 @@ class EnvConfig:
     target_band: float = 0.2  # joint targets stay within this many rad of the joint angles
     task: cmdp.TaskConfig = cmdp.TaskConfig()
     reset: cmdp.ResetConfig = cmdp.ResetConfig()
+    randomize: domain.RandomizeConfig = domain.RandomizeConfig()  # training scenes only
     contacts_per_env: int = 48  # warp: naconmax = num_envs * contacts_per_env
     njmax: int = 192  # warp: constraint rows per scene
     model_path: str | None = None
@@ -36,6 +38,7 @@ class EnvConfig:
         if self.n_substeps < 1:
             raise ValueError(f"n_substeps must be at least 1, got {self.n_substeps!r}")
         self.task.validate()
+        self.randomize.validate()
         if not 0.0 <= self.reset.edge_fraction <= 1.0:
             raise ValueError(f"reset.edge_fraction is a probability, got {self.reset.edge_fraction}")
         if not 0.0 <= self.reset.range_margin <= 0.5:
@@ -45,9 +48,10 @@ class EnvConfig:
 
 def evaluation_config(config: EnvConfig, num_envs: int | None = None) -> EnvConfig:
     """The env an evaluation runs on: the training env's task and ranges, drawn uniformly
-    (no edge-biased resets, no widened ranges), with num_envs scenes."""
+    (no edge-biased resets, no widened ranges), on the nominal scene (no randomisation), with
+    num_envs scenes."""
     reset = dataclasses.replace(config.reset, edge_fraction=0.0, range_margin=0.0)
-    return dataclasses.replace(config, reset=reset,
+    return dataclasses.replace(config, reset=reset, randomize=domain.RandomizeConfig(),
                                num_envs=config.num_envs if num_envs is None else num_envs)
 
 
@@ -64,6 +68,7 @@ def env_config_from_dict(d: dict) -> EnvConfig:
     d = dict(d)
     d["task"] = build(cmdp.TaskConfig, d.get("task", {}))
     d["reset"] = build(cmdp.ResetConfig, d.get("reset", {}))
+    d["randomize"] = build(domain.RandomizeConfig, d.get("randomize", {}))
     return build(EnvConfig, d)
 
 

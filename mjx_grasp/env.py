@@ -14,7 +14,7 @@ import numpy as np
 from flax import struct
 from mjx_grasp.mjx_import import WARP_INSTALL_HINT, mjx, warp_installed
 
-from mjx_grasp import scene
+from mjx_grasp import domain, scene
 from mjx_grasp import task as cmdp
 from mjx_grasp.config import IMPLS, METRIC_KEYS, EnvConfig  # noqa: F401  (re-exported)
 
@@ -29,6 +29,9 @@ class EpisodeInfo:
     potential: jax.Array  # (2,) shaping potential after the last step (task.shaping_potential)
     episode_return: jax.Array
     episode_cost: jax.Array
+    # config.randomize: the scene's draw (domain.domain_from_uniforms) and its delay line
+    # "action_queue"; empty without randomisation, so it adds no leaves then.
+    domain: dict
 
 
 @struct.dataclass
@@ -98,6 +101,12 @@ class GraspEnv:
         self._template = mjx.make_data(source, device=device, impl=config.impl, **kw)
         self._home = jnp.asarray(scene.HOME_QPOS, jnp.float32)
         self._range = jnp.asarray(self.ids.arm_range, jnp.float32)
+        if config.randomize.physics:
+            if config.impl == "warp":
+                raise ValueError("randomised physics (randomize.servo_gain, joint_damping, "
+                                 "friction, target_mass) runs on impl='jax' or the native "
+                                 "backend, not on impl='warp'")
+            self._masks = domain.field_masks(self.mj_model)
 
     # ---- sampling -------------------------------------------------------------------------
     def _initial(self, rng):
@@ -110,6 +119,12 @@ class GraspEnv:
             u = cmdp.edge_biased(u, v, cfg.reset.edge_fraction)
         arm_q, obstacle_xy, target_xy = cmdp.reset_from_uniforms(
             u, self._home, ids.target_radius, ids.obstacle_radius, cfg.reset)
+        scene_domain = {}
+        if cfg.randomize.enabled:
+            du = jax.random.uniform(jax.random.fold_in(key, 2), (domain.N_DOMAIN_UNIFORMS,))
+            scene_domain = domain.domain_from_uniforms(du, cfg.randomize)
+            scene_domain["action_queue"] = jnp.zeros((cfg.randomize.max_latency, self.action_size))
+            target_xy = domain.target_standoff(target_xy, obstacle_xy, scene_domain.pop("standoff"))
         target_pos = jnp.concatenate([target_xy, jnp.array([ids.target_half_height])])
         qpos = self._template.qpos
         qpos = qpos.at[ids.arm_qpos].set(arm_q)
@@ -124,13 +139,23 @@ class GraspEnv:
                       mocap_pos=mocap_pos, qacc_warmstart=jnp.zeros_like(self._template.qacc_warmstart))
         tcp, tcp_rot = scene.tcp_pose(arm_q, self.chain)
         obs = cmdp.observation(arm_q, tcp, target_pos, self._range)
+        if cfg.randomize.observation_noise:
+            normal = jax.random.normal(jax.random.fold_in(key, 3), obs.shape)
+            obs = domain.noisy_observation(obs, normal, cfg.randomize)
         book = cmdp.initial_bookkeeping(tcp, tcp_rot, target_pos, arm_q, cfg.task)
-        info = EpisodeInfo(rng=rng, **strong_float32(book))
+        info = EpisodeInfo(rng=rng, domain=scene_domain, **strong_float32(book))
         return fields, info, obs
+
+    def scene_model(self, scene_domain: dict):
+        """The MJX model of one scene: its randomised fields (domain.scaled_fields) in place of
+        the nominal ones; the nominal model without physics randomisation."""
+        if not self.config.randomize.physics:
+            return self.mjx_model
+        return self.mjx_model.replace(**domain.scaled_fields(self._masks, scene_domain, np.float32))
 
     def reset_one(self, rng) -> EnvState:
         fields, info, obs = self._initial(rng)
-        data = mjx.forward(self.mjx_model, self._template.replace(**fields))
+        data = mjx.forward(self.scene_model(info.domain), self._template.replace(**fields))
         zero = jnp.zeros(())
         false = jnp.zeros((), bool)
         metrics = {k: zero for k in METRIC_KEYS}
@@ -150,6 +175,11 @@ class GraspEnv:
         ids, cfg = self.ids, self.config
         info, data = state.info, state.data
         approaching = info.grasp_timer == 0
+        if cfg.randomize.max_latency:
+            action, queue = domain.delayed_action(info.domain["action_queue"], action,
+                                                  info.domain["latency"])
+            info = info.replace(domain={**info.domain, "action_queue": queue})
+        model = self.scene_model(info.domain)
         joint_target, finger = cmdp.control_targets(
             info.joint_target, data.qpos[ids.arm_qpos], action, approaching, self._range,
             cfg.dtheta_max, cfg.target_band)
@@ -158,7 +188,7 @@ class GraspEnv:
 
         def substep(carry, _):
             d, found = carry
-            d = mjx.step(self.mjx_model, d)
+            d = mjx.step(model, d)
             return (d, jnp.maximum(found, d.sensordata)), None
 
         (data, found), _ = jax.lax.scan(substep, (data, jnp.zeros_like(data.sensordata)), None,
@@ -187,9 +217,14 @@ class GraspEnv:
         info = info.replace(**strong_float32(book))
         metrics = {k: v.astype(jnp.float32) for k, v in out["metrics"].items()}
         f32 = lambda x: jnp.asarray(x, jnp.float32)
-        return EnvState(data=data, obs=f32(out["obs"]), reward=f32(out["reward"]),
+        obs = out["obs"]
+        if cfg.randomize.observation_noise:
+            rng, key = jax.random.split(info.rng)
+            obs = domain.noisy_observation(obs, jax.random.normal(key, obs.shape), cfg.randomize)
+            info = info.replace(rng=rng)
+        return EnvState(data=data, obs=f32(obs), reward=f32(out["reward"]),
                         cost=f32(out["cost"]), terminated=out["terminated"],
-                        truncated=out["truncated"], final_obs=f32(out["obs"]), info=info,
+                        truncated=out["truncated"], final_obs=f32(obs), info=info,
                         metrics=metrics)
 
     def restart_finished(self, data, info: EpisodeInfo, obs, done):

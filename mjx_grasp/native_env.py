@@ -18,7 +18,7 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
-from mjx_grasp import scene
+from mjx_grasp import domain, scene
 from mjx_grasp import task as cmdp
 from mjx_grasp.config import METRIC_KEYS, EnvConfig
 
@@ -91,6 +91,15 @@ class NativeGraspEnv:
         self._obs = np.zeros((n, self.observation_size), np.float32)
         self._all = np.arange(n)
         self._needs_reset = True
+        # domain randomisation (config.randomize): each scene's draw and its action delay line
+        rand = config.randomize
+        self._domain_u = np.zeros((n, domain.N_DOMAIN_UNIFORMS)) if rand.enabled else None
+        self._action_queue = np.zeros((n, rand.max_latency, self.action_size))
+        self._latency = np.zeros(n, np.int32)
+        self._scene_fields = {}
+        if rand.physics:
+            self._masks = domain.field_masks(self.mj_model)
+            self._scene_fields = {k: b.expand(k) for k in self._masks.fields}
 
     # ---- state ----------------------------------------------------------------------------
     def _observe(self, ids: np.ndarray) -> np.ndarray:
@@ -186,6 +195,9 @@ class NativeGraspEnv:
             [(x >> (32 * k)) & 0xFFFFFFFF for x in big for k in range(4)]
             + [st["has_uint32"], st["uinteger"] & 0xFFFFFFFF], np.uint32)
         packed["needs_reset"] = np.array([self._needs_reset], np.uint32)
+        if self._domain_u is not None:
+            packed["domain"] = words(self._domain_u)
+            packed["action_queue"] = words(self._action_queue)
         return packed
 
     def load_packed_state(self, packed: dict) -> np.ndarray:
@@ -204,6 +216,13 @@ class NativeGraspEnv:
             "bit_generator": "PCG64", "state": {"state": join(g[0:4]), "inc": join(g[4:8])},
             "has_uint32": g[8], "uinteger": g[9]}
         self._needs_reset = bool(packed["needs_reset"][0])
+        if self._domain_u is not None:
+            if "domain" not in packed:
+                raise ValueError("the packed state has no domain-randomisation draws; it was "
+                                 "written by an env without config.randomize")
+            self._domain_u = as_type(packed["domain"], self._domain_u).copy()
+            self._action_queue = as_type(packed["action_queue"], self._action_queue).copy()
+            self._apply_domain(self._all)
         return self._obs.copy()
 
     def _reset_ids(self, ids: np.ndarray, uniforms: np.ndarray | None = None) -> None:
@@ -220,13 +239,41 @@ class NativeGraspEnv:
         qpos = np.tile(self._qpos0, (k, 1))
         qpos[:, i.arm_qpos] = arm_q
         qpos[:, i.finger_qpos] = scene.FINGER_OPEN
-        qpos[:, i.target_qpos:i.target_qpos + 2] = target_xy
         qpos[:, i.target_qpos + 2] = i.target_half_height
         qpos[:, i.target_qpos + 3:i.target_qpos + 7] = (1.0, 0.0, 0.0, 0.0)
+        if self._domain_u is not None:
+            self._domain_u[ids] = self.rng.random((k, domain.N_DOMAIN_UNIFORMS))
+            draw = self._apply_domain(ids)
+            self._action_queue[ids] = 0.0
+            target_xy = domain.target_standoff(target_xy, obstacle_xy, draw["standoff"])
+        qpos[:, i.target_qpos:i.target_qpos + 2] = target_xy
         mocap = self._mocap_pos[ids].copy()
         mocap[:, i.obstacle_mocap, :2] = obstacle_xy
         mocap[:, i.obstacle_mocap, 2] = i.obstacle_half_height
         self.set_state(qpos, mocap_pos=mocap, ids=ids)
+        if self.config.randomize.observation_noise:
+            self._obs[ids] = self._noisy(self._obs[ids])
+
+    def _apply_domain(self, ids: np.ndarray) -> dict:
+        """Writes scenes `ids`' model fields and latency from their domain uniforms; returns
+        the draw."""
+        draw = domain.domain_from_uniforms(self._domain_u[ids], self.config.randomize)
+        if self._scene_fields:
+            for name, values in domain.scaled_fields(self._masks, draw).items():
+                self._scene_fields[name][ids] = values
+        self._latency[ids] = draw["latency"]
+        return draw
+
+    def _noisy(self, obs: np.ndarray) -> np.ndarray:
+        normal = self.rng.standard_normal(obs.shape)
+        return domain.noisy_observation(obs, normal, self.config.randomize).astype(np.float32)
+
+    def domain_draws(self) -> dict[str, np.ndarray] | None:
+        """Each scene's current domain draw (domain.domain_from_uniforms), or None without
+        randomisation."""
+        if self._domain_u is None:
+            return None
+        return domain.domain_from_uniforms(self._domain_u, self.config.randomize)
 
     def reset(self, seed: int | None = None, uniforms=None) -> np.ndarray:
         """Resets every scene; returns the observations (num_envs, 12) float32.
@@ -260,6 +307,9 @@ class NativeGraspEnv:
             raise ValueError(f"actions must be ({self.num_envs}, {self.action_size}), "
                              f"got {actions.shape}")
         approaching = self.grasp_timer == 0
+        if cfg.randomize.max_latency:
+            actions, self._action_queue = domain.delayed_action(self._action_queue, actions,
+                                                                self._latency)
         joint_target, finger = cmdp.control_targets(
             self.joint_target, self._qpos[:, i.arm_qpos], actions, approaching, self._range,
             cfg.dtheta_max, cfg.target_band)
@@ -305,6 +355,8 @@ class NativeGraspEnv:
         with np.errstate(over="ignore"):  # a diverged scene's terms may overflow float32
             metrics = {k: f(v) for k, v in out["metrics"].items()}
         obs = f(out["obs"])
+        if cfg.randomize.observation_noise:
+            obs = self._noisy(obs)
         reward, cost = out["reward"], out["cost"]
         terminated, truncated, done = out["terminated"], out["truncated"], out["done"]
 

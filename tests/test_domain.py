@@ -1,0 +1,170 @@
+"""Domain randomisation (mjx_grasp.domain): each perturbation changes what it should, on the
+native backend and in MJX, and the default changes nothing."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_grasp import domain, scene
+from mjx_grasp.config import EnvConfig, env_config_from_dict, evaluation_config
+from mjx_grasp.native_env import NativeGraspEnv
+
+N = 64
+
+
+def native(rand: domain.RandomizeConfig, n: int = N, seed: int = 0) -> NativeGraspEnv:
+    env = NativeGraspEnv(EnvConfig(num_envs=n, randomize=rand), seed=seed, nthread=1)
+    env.reset(seed=seed)
+    return env
+
+
+def test_delay_line_returns_the_action_of_k_steps_ago_and_zeros_before():
+    actions = np.arange(1.0, 6.0)[:, None, None] * np.ones((5, 3, 2))  # step t: all t + 1
+    latency = np.array([0, 1, 2])
+    queue = np.zeros((3, 2, 2))
+    applied = []
+    for a in actions:
+        out, queue = domain.delayed_action(queue, a, latency)
+        applied.append(out[:, 0])
+    applied = np.array(applied)  # (steps, scenes)
+    np.testing.assert_array_equal(applied[:, 0], [1, 2, 3, 4, 5])
+    np.testing.assert_array_equal(applied[:, 1], [0, 1, 2, 3, 4])
+    np.testing.assert_array_equal(applied[:, 2], [0, 0, 1, 2, 3])
+    jax_out, _ = domain.delayed_action(jnp.zeros((3, 2, 2)), jnp.asarray(actions[0]),
+                                       jnp.asarray(latency))
+    np.testing.assert_array_equal(np.asarray(jax_out)[:, 0], [1, 0, 0])
+
+
+def test_observation_noise_has_the_set_scale_on_its_entries_only():
+    rand = domain.RandomizeConfig(obs_noise_joints=0.02, obs_noise_target=0.005)
+    env = native(rand, n=256)
+    clean = env._observe(env._all)
+    diff = env.observations() - clean
+    assert np.all(diff[:, 6:9] == 0.0)  # the TCP entries get none
+    np.testing.assert_allclose(diff[:, :6].std(), 0.02, rtol=0.1)
+    np.testing.assert_allclose(diff[:, 9:].std(), 0.005, rtol=0.1)
+    obs, *_ = env.step(np.zeros((256, 6)))
+    diff = obs - env._observe(env._all)  # fresh noise every step (no scene ended at step 1)
+    np.testing.assert_allclose(diff[:, :6].std(), 0.02, rtol=0.1)
+
+
+def test_latency_delays_the_servo_targets_by_each_scenes_k_steps():
+    env = native(domain.RandomizeConfig(max_latency=2))
+    latency = env.domain_draws()["latency"]
+    assert set(latency.tolist()) == {0, 1, 2}
+    actions = [np.full((N, 6), a) for a in (0.5, -0.25, 1.0)]
+    moves = []
+    for a in actions:
+        before = env.joint_target.copy()
+        env.step(a)
+        moves.append(env.joint_target - before)
+    moves = np.array(moves)[:, :, 0] / env.config.dtheta_max  # (steps, scenes), joint 1
+    for k in (0, 1, 2):
+        expected = [0.0] * k + [0.5, -0.25, 1.0][:3 - k]
+        got = moves[:, latency == k]
+        np.testing.assert_allclose(got, np.broadcast_to(np.array(expected)[:, None], got.shape),
+                                   atol=1e-9)
+
+
+def test_scaled_servo_gain_and_physics_fields_differ_per_scene():
+    env = native(domain.RandomizeConfig(servo_gain=(0.5, 1.5), friction=(0.5, 2.0)))
+    draw, ids = env.domain_draws(), env.ids
+    kp = env.batch.expanded("actuator_gainprm")[:, ids.arm_actuators, 0]
+    nominal = env.mj_model.actuator_gainprm[ids.arm_actuators, 0]
+    np.testing.assert_allclose(kp, np.outer(draw["servo_gain"], nominal))
+    np.testing.assert_allclose(env.batch.expanded("actuator_biasprm")[:, ids.arm_actuators, 1],
+                               -kp)
+    pairs = domain.pad_target_pairs(env.mj_model)
+    assert len(pairs) == 2
+    friction = env.batch.expanded("pair_friction")
+    np.testing.assert_allclose(friction[:, pairs, 0], np.repeat(draw["friction"][:, None], 2, 1))
+    others = np.setdiff1d(np.arange(env.mj_model.npair), pairs)
+    assert np.all(friction[:, others] == env.mj_model.pair_friction[others])
+    assert np.unique(np.round(kp[:, 0], 6)).size == N
+
+
+def test_a_softer_servo_follows_its_targets_more_slowly():
+    def joint_travel(gain):
+        env = native(domain.RandomizeConfig(servo_gain=(gain, gain)), n=4)
+        nominal = native(domain.RandomizeConfig(), n=4)
+        state = nominal.get_state()
+        env.set_state(state["qpos"], mocap_pos=state["mocap_pos"])
+        q0 = env.get_state()["qpos"][:, env.ids.arm_qpos]
+        for _ in range(3):
+            env.step(np.full((4, 6), 1.0))
+        return np.abs(env.get_state()["qpos"][:, env.ids.arm_qpos] - q0).sum()
+
+    assert joint_travel(0.5) < 0.9 * joint_travel(1.0) < 0.9 * 0.9 * joint_travel(2.0)
+
+
+def test_standoff_moves_the_target_off_the_obstacle():
+    env = native(domain.RandomizeConfig(standoff=(0.004, 0.008)))
+    i = env.ids
+    target = env.get_state()["qpos"][:, i.target_qpos:i.target_qpos + 2]
+    obstacle = env.get_state()["mocap_pos"][:, i.obstacle_mocap, :2]
+    gap = np.linalg.norm(target - obstacle, axis=1) - i.target_radius - i.obstacle_radius
+    np.testing.assert_allclose(gap, env.domain_draws()["standoff"], atol=1e-9)
+    assert gap.min() >= 0.004 and gap.max() <= 0.008
+
+
+def test_a_randomised_native_run_resumes_bit_for_bit():
+    env = native(domain.ROBUST, n=8)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        env.step(rng.uniform(-1, 1, (8, 6)))
+    packed = env.packed_state()
+    twin = native(domain.ROBUST, n=8, seed=9)
+    twin.load_packed_state(packed)
+    for _ in range(120):  # across episode ends: fresh draws from the restored generator
+        a = rng.uniform(-1, 1, (8, 6))
+        for x, y in zip(env.step(a)[:5], twin.step(a)[:5]):
+            np.testing.assert_array_equal(x, y)
+    for name in ("actuator_gainprm", "pair_friction", "body_mass"):
+        np.testing.assert_array_equal(env.batch.expanded(name), twin.batch.expanded(name))
+
+
+def test_default_draws_nothing_and_evaluation_is_nominal():
+    env = native(domain.RandomizeConfig(), n=4)
+    assert env.domain_draws() is None
+    assert env.batch.expanded("actuator_gainprm") is None
+    assert "domain" not in env.packed_state()
+    cfg = EnvConfig(randomize=domain.ROBUST)
+    assert evaluation_config(cfg).randomize == domain.RandomizeConfig()
+    assert env_config_from_dict(dataclasses.asdict(cfg)) == cfg
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(servo_gain=(1.5, 0.5)), "servo_gain"),
+    (dict(standoff=(-0.01, 0.0)), "standoff"),
+    (dict(max_latency=-1), "max_latency"),
+    (dict(obs_noise_target=-0.1), "obs_noise"),
+])
+def test_bad_ranges_are_refused_by_name(change, message):
+    with pytest.raises(ValueError, match=message):
+        EnvConfig(randomize=domain.RandomizeConfig(**change)).validate()
+
+
+@pytest.mark.slow
+def test_randomised_mjx_scenes_differ_with_static_shapes():
+    from mjx_grasp.env import GraspEnv
+
+    env = GraspEnv(EnvConfig(num_envs=3, impl="jax", randomize=domain.ROBUST))
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    state = reset(jax.random.PRNGKey(0))
+    draws = state.info.domain
+    assert np.unique(np.asarray(draws["servo_gain"])).size == 3
+    model = jax.vmap(env.scene_model)(draws)
+    kp = np.asarray(model.actuator_gainprm)[:, env.ids.arm_actuators[0], 0]
+    np.testing.assert_allclose(kp, np.asarray(draws["servo_gain"])
+                               * env.mj_model.actuator_gainprm[env.ids.arm_actuators[0], 0],
+                               rtol=1e-6)
+    for k in range(40):  # through episode ends, where scenes draw afresh
+        state = step(state, jnp.full((3, 6), 0.5 if k % 2 else -0.5))
+    assert step._cache_size() == 1
+    again = reset(jax.random.PRNGKey(1))
+    assert not np.allclose(np.asarray(again.info.domain["friction"]), np.asarray(draws["friction"]))
