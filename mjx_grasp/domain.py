@@ -6,8 +6,9 @@ in [0, 1) that the backend draws with its own generator:
   * servo_gain: kp of the six arm position servos scaled (gainprm[0] and biasprm[1], kv kept);
   * joint_damping: the six arm joints' damping scaled;
   * friction: the pad-target contact pairs' friction scaled (all five coefficients);
-  * target_mass: the target's mass and inertia scaled (derived constants such as
-    body_invweight0 keep their nominal values, on both backends alike);
+  * target_mass: the target's mass and inertia scaled, and its inverse weights
+    (body_invweight0, dof_invweight0: the constraint solver's scaling) divided by the same
+    factor, which for a free body is exactly what mj_setConst would compute;
   * standoff: the target reset this far (m) off the obstacle, radially away from its axis;
   * latency: the action applied at control step t is the one computed at t - k, k drawn per
     episode from 0..max_latency; an episode's first k steps apply the zero action.
@@ -97,7 +98,7 @@ def domain_from_uniforms(u, cfg: RandomizeConfig) -> dict:
 @dataclasses.dataclass(frozen=True)
 class FieldMasks:
     """Which entries of each randomised model field a scale multiplies (1 there, 0 elsewhere),
-    with the nominal values: field -> (nominal, mask, scale name)."""
+    with the nominal values: field -> (nominal, mask, scale name, power of the scale)."""
 
     fields: dict
 
@@ -117,13 +118,23 @@ def field_masks(model) -> FieldMasks:
     mass[ids.target_body] = 1.0
     inertia = np.zeros_like(model.body_inertia)
     inertia[ids.target_body] = 1.0
+    body_weight = np.zeros_like(model.body_invweight0)
+    body_weight[ids.target_body] = 1.0
+    dof_weight = np.zeros_like(model.dof_invweight0)
+    dof_weight[ids.target_dof:ids.target_dof + 6] = 1.0
+    subtree = np.zeros_like(model.body_subtreemass)
+    subtree[ids.target_body] = 1.0
     return FieldMasks({
-        "actuator_gainprm": (model.actuator_gainprm.copy(), gain, "servo_gain"),
-        "actuator_biasprm": (model.actuator_biasprm.copy(), bias, "servo_gain"),
-        "dof_damping": (model.dof_damping.copy(), damping, "joint_damping"),
-        "pair_friction": (model.pair_friction.copy(), friction, "friction"),
-        "body_mass": (model.body_mass.copy(), mass, "target_mass"),
-        "body_inertia": (model.body_inertia.copy(), inertia, "target_mass"),
+        "actuator_gainprm": (model.actuator_gainprm.copy(), gain, "servo_gain", 1),
+        "actuator_biasprm": (model.actuator_biasprm.copy(), bias, "servo_gain", 1),
+        "dof_damping": (model.dof_damping.copy(), damping, "joint_damping", 1),
+        "pair_friction": (model.pair_friction.copy(), friction, "friction", 1),
+        "body_mass": (model.body_mass.copy(), mass, "target_mass", 1),
+        "body_inertia": (model.body_inertia.copy(), inertia, "target_mass", 1),
+        "body_invweight0": (model.body_invweight0.copy(), body_weight, "target_mass", -1),
+        "dof_invweight0": (model.dof_invweight0.copy(), dof_weight, "target_mass", -1),
+        "dof_M0": (model.dof_M0.copy(), dof_weight, "target_mass", 1),
+        "body_subtreemass": (model.body_subtreemass.copy(), subtree, "target_mass", 1),
     })
 
 
@@ -138,12 +149,12 @@ def pad_target_pairs(model) -> np.ndarray:
 
 def scaled_fields(masks: FieldMasks, draw: dict, dtype=None) -> dict:
     """The randomised model fields of one scene (scalars in `draw`) or of a batch ((K,) each:
-    fields (K, ...)): nominal * (1 + (scale - 1) * mask)."""
+    fields (K, ...)): nominal * (1 + (scale ** power - 1) * mask)."""
     out = {}
-    for name, (nominal, mask, scale) in masks.fields.items():
+    for name, (nominal, mask, scale, power) in masks.fields.items():
         s = draw[scale]
         xp = _xp(s)
-        s = xp.asarray(s)[(...,) + (None,) * nominal.ndim]
+        s = xp.asarray(s)[(...,) + (None,) * nominal.ndim] ** power
         nominal_x, mask_x = (xp.asarray(a if dtype is None else a.astype(dtype))
                              for a in (nominal, mask))
         out[name] = nominal_x * (1.0 + (s - 1.0) * mask_x)

@@ -88,6 +88,30 @@ def test_scaled_servo_gain_and_physics_fields_differ_per_scene():
     assert np.unique(np.round(kp[:, 0], 6)).size == N
 
 
+def test_scaled_target_mass_matches_a_recompiled_model():
+    from mjx_grasp import perturb
+
+    model = scene.load_model()
+    heavy = perturb.perturbed_model(perturb.Perturbation("target_mass", 3.0))
+    ones = dict.fromkeys(domain.SCALES, 1.0)
+    fields = domain.scaled_fields(domain.field_masks(model), {**ones, "target_mass": 3.0})
+    target = scene.scene_ids(model).target_body
+    for name, values in fields.items():
+        expected = getattr(heavy, name)
+        if name == "body_subtreemass":  # the world body's total is not per scene
+            values, expected = values[target], expected[target]
+        np.testing.assert_allclose(values, expected, rtol=1e-12, err_msg=name)
+
+
+def test_randomised_physics_stays_stable_under_random_actions():
+    env = native(domain.ROBUST, n=32)
+    rng = np.random.default_rng(1)
+    for _ in range(150):
+        _, reward, _, _, _, info = env.step(rng.uniform(-1, 1, (32, 6)))
+        assert not info["metrics"]["diverged"].any()
+        assert reward.min() > -500.0
+
+
 def test_a_softer_servo_follows_its_targets_more_slowly():
     def joint_travel(gain):
         env = native(domain.RandomizeConfig(servo_gain=(gain, gain)), n=4)
