@@ -88,19 +88,26 @@ def test_scaled_servo_gain_and_physics_fields_differ_per_scene():
     assert np.unique(np.round(kp[:, 0], 6)).size == N
 
 
-def test_scaled_target_mass_matches_a_recompiled_model():
+@pytest.mark.parametrize("family", domain.SCALES)
+def test_each_scaled_family_matches_the_recompiled_model_of_its_perturbation(family):
+    """domain's field edits and perturb.py's model edits (recompiled from the MJCF) agree, so a
+    policy trained over a range is evaluated on the same quantity."""
     from mjx_grasp import perturb
 
     model = scene.load_model()
-    heavy = perturb.perturbed_model(perturb.Perturbation("target_mass", 3.0))
-    ones = dict.fromkeys(domain.SCALES, 1.0)
-    fields = domain.scaled_fields(domain.field_masks(model), {**ones, "target_mass": 3.0})
+    edited = perturb.perturbed_model(perturb.Perturbation(family, 3.0))
+    draw = {**dict.fromkeys(domain.SCALES, 1.0), family: 3.0}
+    fields = domain.scaled_fields(domain.field_masks(model), draw)
     target = scene.scene_ids(model).target_body
+    changed = 0
     for name, values in fields.items():
-        expected = getattr(heavy, name)
+        expected = getattr(edited, name)
         if name == "body_subtreemass":  # the world body's total is not per scene
             values, expected = values[target], expected[target]
         np.testing.assert_allclose(values, expected, rtol=1e-12, err_msg=name)
+        changed += not np.array_equal(expected, getattr(model, name)[target] if
+                                      name == "body_subtreemass" else getattr(model, name))
+    assert changed >= 1
 
 
 def test_randomised_physics_stays_stable_under_random_actions():
