@@ -154,6 +154,39 @@ def below(report: dict, threshold: float = 0.8) -> dict:
     return out
 
 
+def first_below(report: dict, threshold: float = 0.9) -> dict:
+    """Per family and policy, on each side of the identity (below: "down", above: "up"), the
+    magnitude nearest the identity at which success falls below threshold; None where no
+    magnitude run on that side does."""
+    out = {}
+    for family, entry in report["families"].items():
+        identity = entry["identity"]
+        sides = {"down": sorted((m for m in entry["magnitudes"] if m < identity), reverse=True),
+                 "up": sorted(m for m in entry["magnitudes"] if m > identity)}
+        out[family] = {}
+        for name in report["policies"]:
+            rate = {r["magnitude"]: r["success_rate"] for r in entry["results"][name]}
+            out[family][name] = {side: next((m for m in ms if rate[m] < threshold), None)
+                                 for side, ms in sides.items() if ms}
+    return out
+
+
+def first_below_table(report: dict, threshold: float = 0.9) -> str:
+    """first_below as Markdown: a row per family side, a column per policy."""
+    names = list(report["policies"])
+    lines = ["| family | side | " + " | ".join(f"{n}: first below {threshold:.0%}" for n in names)
+             + " |", "|---|---|" + "---:|" * len(names)]
+    for family, per_policy in first_below(report, threshold).items():
+        tried = report["families"][family]["magnitudes"]
+        for side in per_policy[names[0]]:
+            ms = [m for m in tried if (m < report["families"][family]["identity"]) == (side == "down")]
+            edge = magnitude_text(family, max(ms, key=lambda m: abs(m - report["families"][family]["identity"])))
+            cells = [magnitude_text(family, per_policy[n][side]) if per_policy[n][side] is not None
+                     else f"none (to {edge})" for n in names]
+            lines.append(f"| {family} | {side} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def plot_family(report: dict, family: str, out_png: Path) -> None:
     from mjx_grasp import plots  # noqa: F401  (Agg backend, the project's style)
     import matplotlib.pyplot as plt
@@ -286,6 +319,7 @@ def merge(report: dict, existing: dict, families: list[str]) -> dict:
                           for f in order}
     merged["nominal"] = existing["nominal"]
     merged["below_80_percent_at_moderate"] = below(merged)
+    merged["first_below_90_percent"] = first_below(merged)
     merged["figures"] = list(dict.fromkeys(existing.get("figures", []) + report["figures"]))
     for key in ("command", "wall_s", "provenance", "provenance_note"):
         merged[key] = existing.get(key)
@@ -331,6 +365,7 @@ def main(argv=None) -> dict:
                          "results": results[f]} for f in args.families},
     }
     report["below_80_percent_at_moderate"] = below(report)
+    report["first_below_90_percent"] = first_below(report)
     args.figures.mkdir(parents=True, exist_ok=True)
     figures = []
     for family in args.families:
@@ -349,6 +384,7 @@ def main(argv=None) -> dict:
     tmp.write_text(json.dumps(report, indent=2) + "\n")
     tmp.replace(args.out_json)
     print(markdown_table(report))
+    print(first_below_table(report))
     print(f"[robustness] {'updated' if args.update else 'wrote'} {shown(args.out_json)} and "
           f"{len(figures)} figures ({wall:.0f} s)")
     return report

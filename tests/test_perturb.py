@@ -404,3 +404,22 @@ def test_cli_update_replaces_only_the_families_run(tmp_path):
     assert merged["updates"][0]["provenance"] == {"run": "second"}
     assert len(merged["figures"]) == 3 and len(set(merged["figures"])) == 3
     assert (tmp_path / "robustness_dwl_ppo_obs_noise_joints.png").is_file()
+
+
+def test_first_below_finds_the_nearest_failing_magnitude_on_each_side():
+    import importlib
+    sys.path.insert(0, str(ROOT / "experiments"))
+    robustness = importlib.import_module("robustness")
+    rows = lambda rates: [{"magnitude": m, "success_rate": r} for m, r in rates]
+    report = {"policies": {"a": "a.npz", "b": "b.npz"}, "families": {
+        "servo_gain": {"identity": 1.0, "magnitudes": [0.5, 0.75, 1.25, 1.5], "results": {
+            "a": rows([(0.5, 0.3), (0.75, 0.85), (1.25, 0.99), (1.5, 0.95)]),
+            "b": rows([(0.5, 0.95), (0.75, 0.97), (1.25, 0.92), (1.5, 0.5)])}},
+        "latency": {"identity": 0, "magnitudes": [1, 2, 3], "results": {
+            "a": rows([(1, 0.8), (2, 0.1), (3, 0.0)]), "b": rows([(1, 0.96), (2, 0.93), (3, 0.2)])}},
+    }}
+    got = robustness.first_below(report)
+    assert got["servo_gain"] == {"a": {"down": 0.75, "up": None}, "b": {"down": None, "up": 1.5}}
+    assert got["latency"] == {"a": {"up": 1}, "b": {"up": 3}}
+    table = robustness.first_below_table(report)
+    assert "| servo_gain | up | none (to x1.5) | x1.5 |" in table
