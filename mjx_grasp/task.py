@@ -162,10 +162,16 @@ def episode_events(distance, orientation_error, approaching, grasp_timer, hit_ta
             "grasp_failed": grasp_done & ~success}
 
 
+#: Eq. 3's exponential reads the distance up to this (m), beyond any reachable TCP-target
+#: distance, so that a target flung away by unstable physics cannot pay -2 exp(4.3 d) of any size.
+SHAPING_DISTANCE_CAP = 2.0
+
+
 def shaping_potential(distance, rpy_deg, cfg: TaskConfig):
     """Eq. 3's shaped part and Eq. 4, stacked on a last axis of 2 (position, orientation)."""
     xp = _xp(distance, rpy_deg)
-    position = -cfg.position_scale * xp.exp(cfg.position_rate * distance)
+    position = -cfg.position_scale * xp.exp(cfg.position_rate
+                                            * xp.minimum(distance, SHAPING_DISTANCE_CAP))
     err = wrap_deg(rpy_deg - PAPER_GRASP_RPY_DEG)
     k = np.asarray(cfg.k_orientation)
     orientation = -xp.sum(k * err**2, axis=-1)

@@ -98,6 +98,14 @@ def test_position_term_is_minus_two_exp(distance):
     assert terms["danger"] == 0.0
 
 
+def test_position_term_stops_growing_beyond_any_reachable_distance():
+    rpy = cmdp.tait_bryan_deg(cmdp.GRASP_ROTATION)
+    capped = -2.0 * math.exp(4.3 * cmdp.SHAPING_DISTANCE_CAP)
+    for far in (cmdp.SHAPING_DISTANCE_CAP, 10.0, 1e6):
+        terms, _ = cmdp.reward_terms(far, rpy, False, False, True, CFG)
+        assert terms["position"] == pytest.approx(capped)
+
+
 def test_danger_and_closing_phase():
     rpy = cmdp.tait_bryan_deg(cmdp.GRASP_ROTATION)
     terms, _ = cmdp.reward_terms(0.3, rpy, False, True, True, CFG)
