@@ -75,8 +75,8 @@ class RandomizeConfig:
             raise ValueError("randomize.obs_noise_joints and obs_noise_target are stds, >= 0")
 
 
-#: What `train.py --randomize` draws from: each family from below its moderate perturbation
-#: (docs/robustness.md) to beyond it on the other side.
+#: What `train.py --randomize` draws from: every range covers its family's moderate
+#: perturbation (docs/robustness.md).
 ROBUST = RandomizeConfig(servo_gain=(0.6, 1.4), joint_damping=(0.6, 1.4), friction=(0.5, 2.0),
                          target_mass=(0.5, 3.0), standoff=(0.0, 0.006), max_latency=2,
                          obs_noise_joints=0.01, obs_noise_target=0.01)
