@@ -95,16 +95,10 @@ def domain_from_uniforms(u, cfg: RandomizeConfig) -> dict:
     return out
 
 
-@dataclasses.dataclass(frozen=True)
-class FieldMasks:
-    """Which entries of each randomised model field a scale multiplies (1 there, 0 elsewhere),
-    with the nominal values: field -> (nominal, mask, scale name, power of the scale)."""
-
-    fields: dict
-
-
-def field_masks(model) -> FieldMasks:
-    """The masks of `model` (an MjModel of models/fr5.xml)."""
+def field_masks(model) -> dict:
+    """Which entries of each randomised model field of `model` (an MjModel of models/fr5.xml) a
+    scale multiplies (1 there, 0 elsewhere), with the nominal values: field -> (nominal, mask,
+    scale name, power of the scale)."""
     ids = scene.scene_ids(model)
     gain = np.zeros_like(model.actuator_gainprm)
     gain[ids.arm_actuators, 0] = 1.0
@@ -124,7 +118,7 @@ def field_masks(model) -> FieldMasks:
     dof_weight[ids.target_dof:ids.target_dof + 6] = 1.0
     subtree = np.zeros_like(model.body_subtreemass)
     subtree[ids.target_body] = 1.0
-    return FieldMasks({
+    return {
         "actuator_gainprm": (model.actuator_gainprm.copy(), gain, "servo_gain", 1),
         "actuator_biasprm": (model.actuator_biasprm.copy(), bias, "servo_gain", 1),
         "dof_damping": (model.dof_damping.copy(), damping, "joint_damping", 1),
@@ -135,7 +129,7 @@ def field_masks(model) -> FieldMasks:
         "dof_invweight0": (model.dof_invweight0.copy(), dof_weight, "target_mass", -1),
         "dof_M0": (model.dof_M0.copy(), dof_weight, "target_mass", 1),
         "body_subtreemass": (model.body_subtreemass.copy(), subtree, "target_mass", 1),
-    })
+    }
 
 
 def pad_target_pairs(model) -> np.ndarray:
@@ -147,11 +141,11 @@ def pad_target_pairs(model) -> np.ndarray:
                      ({target, pad} for pad in pads)], np.int64)
 
 
-def scaled_fields(masks: FieldMasks, draw: dict, dtype=None) -> dict:
+def scaled_fields(masks: dict, draw: dict, dtype=None) -> dict:
     """The randomised model fields of one scene (scalars in `draw`) or of a batch ((K,) each:
     fields (K, ...)): nominal * (1 + (scale ** power - 1) * mask)."""
     out = {}
-    for name, (nominal, mask, scale, power) in masks.fields.items():
+    for name, (nominal, mask, scale, power) in masks.items():
         s = draw[scale]
         xp = _xp(s)
         s = xp.asarray(s)[(...,) + (None,) * nominal.ndim] ** power
@@ -169,9 +163,16 @@ def target_standoff(target_xy, obstacle_xy, standoff):
     return target_xy + xp.asarray(standoff)[..., None] * away
 
 
+#: The observation entries each noise family perturbs (Eq. 1: joints, TCP, target).
+NOISE_COLUMNS = {"obs_noise_joints": slice(0, 6), "obs_noise_target": slice(9, 12)}
+
+
 def noise_std(cfg: RandomizeConfig) -> np.ndarray:
     """The observation noise's std per entry (12,): joints, none on the TCP, the target."""
-    return np.array([cfg.obs_noise_joints] * 6 + [0.0] * 3 + [cfg.obs_noise_target] * 3)
+    std = np.zeros(12)
+    for family, columns in NOISE_COLUMNS.items():
+        std[columns] = getattr(cfg, family)
+    return std
 
 
 def noisy_observation(obs, normal, cfg: RandomizeConfig):

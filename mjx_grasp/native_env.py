@@ -99,7 +99,7 @@ class NativeGraspEnv:
         self._scene_fields = {}
         if rand.physics:
             self._masks = domain.field_masks(self.mj_model)
-            self._scene_fields = {k: b.expand(k) for k in self._masks.fields}
+            self._scene_fields = {k: b.expand(k) for k in self._masks}
 
     # ---- state ----------------------------------------------------------------------------
     def _observe(self, ids: np.ndarray) -> np.ndarray:

@@ -54,7 +54,7 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
-from mjx_grasp import scene
+from mjx_grasp import domain, scene
 from mjx_grasp.config import EnvConfig
 from mjx_grasp.native_env import NativeGraspEnv
 
@@ -91,7 +91,7 @@ FAMILIES = {
     "beyond_box": Family("beyond", (0.01, 0.025, 0.05), 0.025, "m",
                          "obstacle beyond the training box"),
 }
-NOISE_COLUMNS = {"obs_noise_joints": slice(0, 6), "obs_noise_target": slice(9, 12)}
+NOISE_COLUMNS = domain.NOISE_COLUMNS
 ARM_ACTUATORS = tuple(f"a{i + 1}" for i in range(6))
 
 
@@ -205,19 +205,22 @@ def add_noise(obs: np.ndarray, rng: np.random.Generator, columns: slice,
 
 
 class ActionDelay:
-    """A k-step delay line: push(a_t) returns a_{t-k}; zeros for the first k pushes."""
+    """A k-step delay line (domain.delayed_action): push(a_t) returns a_{t-k}; zeros for the
+    first k pushes."""
 
     def __init__(self, k: int, shape: tuple):
         if k < 0:
             raise ValueError(f"latency must be >= 0, got {k}")
         self.k = int(k)
-        self._queue = [np.zeros(shape) for _ in range(self.k)]
+        self._queue = np.zeros(shape[:-1] + (self.k, shape[-1]))
+        self._latency = np.full(shape[:-1], self.k)
 
     def push(self, action) -> np.ndarray:
         if self.k == 0:
             return np.asarray(action)
-        self._queue.append(np.array(action, np.float64))
-        return self._queue.pop(0)
+        applied, self._queue = domain.delayed_action(self._queue, np.asarray(action, np.float64),
+                                                     self._latency)
+        return applied
 
 
 def widened_reset(reset, beyond: float):
@@ -276,9 +279,9 @@ class PerturbedGraspEnv(NativeGraspEnv):
         if self.standoff:
             i, t = self.ids, self.ids.target_qpos
             qpos, mocap = self._qpos[ids].copy(), self._mocap_pos[ids].copy()
-            away = qpos[:, t:t + 2] - mocap[:, i.obstacle_mocap, :2]
-            away /= np.linalg.norm(away, axis=1, keepdims=True)
-            qpos[:, t:t + 2] += self.standoff * away
+            obstacle = mocap[:, i.obstacle_mocap, :2]
+            qpos[:, t:t + 2] = domain.target_standoff(qpos[:, t:t + 2], obstacle,
+                                                      np.full(len(ids), self.standoff))
             self.set_state(qpos, mocap_pos=mocap, ids=ids)
 
     def reset(self, seed=None, uniforms=None):
