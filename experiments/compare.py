@@ -1,0 +1,164 @@
+"""The comparison on the new default learner: train what is missing, keep a record per run,
+report from the records.
+
+    python experiments/compare.py --arm default --methods dwl_ppo,ppo_lag --seeds 200-229 --jobs 2
+    python experiments/compare.py --arm paper --methods dwl_ppo,ppo_lag,ppo --seeds 0-9 --jobs 2
+    python experiments/compare.py --arm frontier --methods dwl_ppo_d0,ppo_lag_d0 --seeds 0-4
+    python experiments/compare.py --adopt dwl_ppo=runs/seeds/default_cpu --arm default
+    python experiments/compare.py --report-only
+
+Each (method, seed) without a record trains into runs/compare/<arm>/<method>/s<seed> (an
+interrupted run resumes from its checkpoint), and its record goes to
+docs/results/records/<arm>/<method>/s<seed>.json, which is committed: the report
+(docs/results/comparison.md and .json, docs/figures/comparison_*.png) reads the records only.
+--adopt METHOD=DIR records finished runs of the same arm trained elsewhere (DIR/s<seed>).
+The arms, the per-run measures and the tests: mjx_grasp/comparison/rerun.py.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from mjx_grasp.comparison import records, rerun  # noqa: E402
+
+_PRINT = threading.Lock()
+
+
+def say(msg: str) -> None:
+    with _PRINT:
+        print(f"[compare] {msg}", flush=True)
+
+
+def parse_seeds(text: str) -> list[int]:
+    seeds = []
+    for part in text.split(","):
+        part = part.strip()
+        if "-" in part:
+            first, last = (int(t) for t in part.split("-"))
+            seeds += range(first, last + 1)
+        elif part:
+            seeds.append(int(part))
+    return seeds
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--arm", choices=list(rerun.ARMS), default="default")
+    p.add_argument("--methods", default="dwl_ppo,ppo_lag", help="comma-separated")
+    p.add_argument("--seeds", default="200-209", help="e.g. 200-229 or 1,2,5")
+    p.add_argument("--jobs", type=int, default=2, help="training processes at a time")
+    p.add_argument("--runs", type=Path, default=ROOT / "runs" / "compare")
+    p.add_argument("--records", type=Path, default=ROOT / "docs" / "results" / "records")
+    p.add_argument("--report", type=Path, default=ROOT / "docs" / "results" / "comparison.md")
+    p.add_argument("--figures", type=Path, default=ROOT / "docs" / "figures")
+    p.add_argument("--adopt", action="append", default=[], metavar="METHOD=DIR",
+                   help="record the finished runs DIR/s<seed> as METHOD of --arm")
+    p.add_argument("--report-only", action="store_true", help="train nothing; report the records")
+    p.add_argument("--no-report", action="store_true", help="train and record only")
+    args = p.parse_args(argv)
+    try:
+        args.seed_list = parse_seeds(args.seeds)
+    except ValueError:
+        p.error(f"--seeds: expected numbers, ranges (200-229) or lists (1,2,5), got {args.seeds!r}")
+    args.method_list = [m.strip() for m in args.methods.split(",") if m.strip()]
+    for m in args.method_list:
+        try:
+            rerun.method_flags(args.arm, m)
+        except ValueError as e:
+            p.error(str(e))
+    if args.jobs < 1:
+        p.error(f"--jobs must be at least 1, got {args.jobs}")
+    args.adoptions = []
+    for item in args.adopt:
+        method, sep, folder = item.partition("=")
+        if not sep or not Path(folder).is_dir():
+            p.error(f"--adopt expects METHOD=DIR with DIR a folder of s<seed> runs, got {item!r}")
+        args.adoptions.append((method, Path(folder)))
+    return args
+
+
+def train_one(arm: str, method: str, seed: int, args) -> str:
+    path = records.record_path(args.records, arm, method, seed)
+    if path.is_file():
+        return "recorded"
+    out = args.runs / arm / method / f"s{seed}"
+    if not (out / "summary.json").is_file():
+        cmd = [sys.executable, str(ROOT / "experiments" / "train.py"), "--seed", str(seed),
+               "--out", str(out), "--no-progress", *rerun.method_flags(arm, method)]
+        if (out / "ckpt").is_dir():
+            cmd.append("--resume")
+        out.mkdir(parents=True, exist_ok=True)
+        env = dict(os.environ)
+        if args.jobs > 1:  # the runs share the host: one thread each
+            env.setdefault("MJX_GRASP_NATIVE_THREADS", "1")
+            env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
+                                " intra_op_parallelism_threads=1").strip()
+        say(f"{arm}/{method} seed {seed}: training ({' '.join(cmd[2:])})")
+        t0 = time.perf_counter()
+        with open(out / "train.log", "a") as log:
+            rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, env=env).returncode
+        if rc != 0 or not (out / "summary.json").is_file():
+            say(f"{arm}/{method} seed {seed}: FAILED (exit {rc}); see {out / 'train.log'}")
+            return "failed"
+        import json
+
+        summary = json.loads((out / "summary.json").read_text())
+        summary["command_wall_s"] = time.perf_counter() - t0
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    records.write_record(records.build_record(out, method, arm, seed), args.records)
+    say(f"{arm}/{method} seed {seed}: recorded")
+    return "trained"
+
+
+def adopt(arm: str, method: str, folder: Path, records_dir: Path) -> int:
+    n = 0
+    for run in sorted(folder.glob("s*")):
+        if not (run / "summary.json").is_file():
+            continue
+        seed = int(run.name[1:])
+        records.write_record(records.build_record(run, method, arm, seed), records_dir)
+        n += 1
+    say(f"adopted {n} runs of {folder} as {arm}/{method}")
+    return n
+
+
+def report(args) -> None:
+    by_arm = {arm: records.load_records(args.records, arm) for arm in rerun.ARMS}
+    if not any(by_arm.values()):
+        raise SystemExit(f"no records under {args.records}: train some first")
+    commands = {arm: f"python experiments/compare.py --arm {arm} --methods "
+                     + ",".join(sorted(by_arm[arm])) + " --seeds "
+                     + ",".join(rerun._seed_text(sorted({r['seed'] for rs in by_arm[arm].values()
+                                                         for r in rs})).split(","))
+                for arm in by_arm if by_arm[arm]}
+    rerun.write_report(by_arm, args.report, args.report.with_suffix(".json"), args.figures, commands)
+    say(f"report: {args.report}")
+
+
+def main(argv=None) -> None:
+    args = parse_args(argv)
+    for method, folder in args.adoptions:
+        adopt(args.arm, method, folder, args.records)
+    if not args.report_only and not args.adoptions:
+        jobs = [(m, s) for s in args.seed_list for m in args.method_list]  # seed-major
+        with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+            status = list(pool.map(lambda job: train_one(args.arm, *job, args), jobs))
+        failed = [job for job, st in zip(jobs, status) if st == "failed"]
+        say(f"{len(jobs)} runs: {status.count('recorded')} already recorded, "
+            f"{status.count('trained')} trained, {len(failed)} failed {failed or ''}")
+    if not args.no_report:
+        report(args)
+
+
+if __name__ == "__main__":
+    main()

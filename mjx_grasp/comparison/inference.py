@@ -1,0 +1,101 @@
+"""The tests the comparison makes over seeds.
+
+    mean_ci    mean and the half-width of its 95 % t-interval over seeds
+    welch      Welch's two-sided t-test of two samples (rates per seed)
+    logrank    the log-rank test of two samples of times with right-censoring (runs that never
+               reached the target are censored at their last evaluation)
+    km_median  the Kaplan-Meier median of censored times (None while half the seeds are censored)
+    holm       Holm's step-down adjustment of a family of p-values
+    tost       two one-sided Welch tests: is |mean(a) - mean(b)| < margin?
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def mean_ci(values, level: float = 0.95) -> dict:
+    from scipy import stats
+
+    v = np.array([x for x in values if x is not None], dtype=float)
+    if v.size == 0:
+        return {"mean": None, "ci": None, "std": None, "n": 0}
+    if v.size == 1:
+        return {"mean": float(v[0]), "ci": None, "std": None, "n": 1}
+    sem = v.std(ddof=1) / math.sqrt(v.size)
+    half = float(stats.t.ppf(0.5 + level / 2, v.size - 1) * sem)
+    return {"mean": float(v.mean()), "ci": half, "std": float(v.std(ddof=1)), "n": int(v.size)}
+
+
+def welch(a, b) -> float | None:
+    from scipy import stats
+
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.size < 2 or b.size < 2:
+        return None
+    if np.ptp(a) == 0 and np.ptp(b) == 0:
+        return 1.0 if a.mean() == b.mean() else 0.0
+    return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+
+
+def logrank(times_a, reached_a, times_b, reached_b) -> float | None:
+    """Two-sided log-rank p-value; None when neither sample has an event."""
+    from scipy import stats
+
+    if not (any(reached_a) or any(reached_b)) or len(times_a) < 2 or len(times_b) < 2:
+        return None
+
+    def data(times, reached):
+        times = np.asarray(times, dtype=float)
+        reached = np.asarray(reached, dtype=bool)
+        return stats.CensoredData(uncensored=times[reached], right=times[~reached])
+
+    return float(stats.logrank(data(times_a, reached_a), data(times_b, reached_b)).pvalue)
+
+
+def km_median(times, reached) -> float | None:
+    """The smallest time at which the Kaplan-Meier estimate of 'not yet reached' falls to 0.5
+    or below."""
+    times = np.asarray(times, dtype=float)
+    reached = np.asarray(reached, dtype=bool)
+    surv = 1.0
+    for t in np.unique(times[reached]):
+        at_risk = np.sum(times >= t)
+        events = np.sum((times == t) & reached)
+        surv *= 1.0 - events / at_risk
+        if surv <= 0.5:
+            return float(t)
+    return None
+
+
+def holm(pvalues: dict) -> dict:
+    """Holm-adjusted p-values, same keys; None entries stay None and are not counted."""
+    items = sorted(((p, k) for k, p in pvalues.items() if p is not None))
+    m = len(items)
+    out = {k: None for k in pvalues}
+    running = 0.0
+    for i, (p, k) in enumerate(items):
+        running = max(running, min(1.0, (m - i) * p))
+        out[k] = running
+    return out
+
+
+def tost(a, b, margin: float) -> float | None:
+    """p-value of the equivalence |mean(a) - mean(b)| < margin (Welch's two one-sided tests:
+    the larger of the two one-sided p-values)."""
+    from scipy import stats
+
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.size < 2 or b.size < 2:
+        return None
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    se = math.sqrt(va + vb)
+    diff = a.mean() - b.mean()
+    if se == 0:
+        return 0.0 if abs(diff) < margin else 1.0
+    df = (va + vb) ** 2 / ((va ** 2 / (a.size - 1) if va else 0) + (vb ** 2 / (b.size - 1) if vb else 0))
+    p_lower = 1 - stats.t.cdf((diff + margin) / se, df)
+    p_upper = stats.t.cdf((diff - margin) / se, df)
+    return float(max(p_lower, p_upper))

@@ -1,0 +1,451 @@
+"""The comparison rerun on the new default learner, drawn from committed records (records.py).
+
+Arms (each a set of train.py flags every method of the arm shares):
+
+    default    the default learner as `python experiments/train.py` runs it (2,048 scenes, 4 M
+               env steps, its gated d_max 25 -> 2)
+    paper      the paper's configuration: --preset paper (Table 1, the literal reward) at 64
+               scenes for 2 M env steps, the paper's 100 updates of 20,000 steps
+    frontier   the default learner with the final cost limit swept (method <base>_d<limit>);
+               the default's own limit (2) is the default arm's record
+
+Per run (run_metrics): final success and collisions on the held-out resets and the boundary
+set; time-to-95 % (evaluation.time_to_target; censored at the last evaluation when never
+reached) in env steps and in the paper's updates of 20,000 env steps; the colliding training
+episodes until then (the collisions paid while learning); the violation rate of the training
+episodes over the last 20 % of the env steps. Per method: means with 95 % t-intervals over
+seeds. DWL-PPO against each other method: Welch's test on each rate, the log-rank test on
+time-to-95 %, and Holm's correction over all of these tests together.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from mjx_grasp.comparison import inference, records
+from mjx_grasp.comparison.grid import COLORS, METHODS, PAPER_UPDATE
+
+ARMS = {
+    "default": dict(label="the new default learner (2,048 scenes, 4 M env steps)", flags=[]),
+    "paper": dict(label="the paper's configuration (--preset paper, 64 scenes, 2 M env steps)",
+                  flags=["--preset", "paper", "--num-envs", "64", "--total-steps", "2000000"]),
+    "frontier": dict(label="the default learner with the final cost limit swept", flags=[]),
+}
+ARM_METHODS = ("dwl_ppo", "ppo_lag", "pid_lag", "ppo", "optlayer")
+FRONTIER_BASES = ("dwl_ppo", "ppo_lag", "pid_lag")
+FRONTIER_LIMITS = (0.0, 2.0, 5.0, 10.0, 25.0, 50.0)
+DEFAULT_FINAL_LIMIT = 2.0  # TrainConfig of the default preset: d_max 25 -> 2
+REFERENCE = "dwl_ppo"
+METRICS = {  # key: (label, kind) -- kind "rate" is tested with Welch, "time" with the log-rank test
+    "success": ("success, held-out resets", "rate"),
+    "collisions": ("collisions, held-out resets", "rate"),
+    "boundary_success": ("success, boundary set", "rate"),
+    "boundary_collisions": ("collisions, boundary set", "rate"),
+    "time_to_95": ("time to 95 % (env steps)", "time"),
+    "colliding_until_95": ("colliding training episodes until 95 %", "rate"),
+    "violations_last20": ("training violation rate, last 20 %", "rate"),
+}
+TOST_MARGIN = 0.03
+M_SCHEDULE_METHOD = "dwl_ppo_m0.05_mf0.95"
+
+
+def frontier_method(base: str, limit: float) -> str:
+    return f"{base}_d{limit:g}"
+
+
+def parse_frontier(method: str) -> tuple[str, float] | None:
+    for base in FRONTIER_BASES:
+        if method.startswith(base + "_d"):
+            try:
+                return base, float(method[len(base) + 2:])
+            except ValueError:
+                return None
+    return None
+
+
+def method_flags(arm: str, method: str) -> list[str]:
+    """train.py flags of a method in an arm; unknown names are refused."""
+    if arm not in ARMS:
+        raise ValueError(f"unknown arm {arm!r}; choose from {', '.join(ARMS)}")
+    if arm == "frontier":
+        point = parse_frontier(method)
+        if point is None:
+            raise ValueError(f"frontier methods are <base>_d<limit> with base in "
+                             f"{', '.join(FRONTIER_BASES)}, got {method!r}")
+        base, limit = point
+        start = max(25.0, limit)
+        return [*METHODS[base]["flags"], "--cost-limit", f"{start:g}", "--cost-limit-final", f"{limit:g}"]
+    if method not in METHODS or METHODS[method].get("script", "").endswith("offpolicy.py"):
+        raise ValueError(f"unknown method {method!r} for arm {arm}; choose from "
+                         f"{', '.join(m for m in METHODS if 'script' not in METHODS[m])}")
+    return [*ARMS[arm]["flags"], *METHODS[method]["flags"]]
+
+
+def label(method: str) -> str:
+    point = parse_frontier(method)
+    if point is not None:
+        return f"{METHODS[point[0]]['label']}, d_max {point[1]:g}"
+    return METHODS[method]["label"]
+
+
+# ------------------------------------------------------------------------------ per run
+
+def _at(xs, ys, x):
+    """The cumulative curve ys(xs) at x (step function: the last point at or before x)."""
+    i = int(np.searchsorted(np.asarray(xs), x, side="right")) - 1
+    return float(ys[i]) if i >= 0 else 0.0
+
+
+def run_metrics(rec: dict) -> dict:
+    t = rec["training"]
+    ttt = rec["time_to_95"]
+    steps = ttt.get("env_steps") or rec["env_steps"]
+    total = rec["env_steps"]
+    late_e = t["episodes"][-1] - _at(t["env_steps"], t["episodes"], 0.8 * total)
+    late_c = t["colliding_episodes"][-1] - _at(t["env_steps"], t["colliding_episodes"], 0.8 * total)
+    f = rec["final"]
+    return {"success": f["success"], "collisions": f["collisions"],
+            "boundary_success": f.get("boundary_success"),
+            "boundary_collisions": f.get("boundary_collisions"),
+            "time_to_95": float(steps), "reached": bool(ttt.get("reached")),
+            "colliding_until_95": _at(t["env_steps"], t["colliding_episodes"], steps),
+            "violations_last20": late_c / late_e if late_e > 0 else None,
+            "wall_s": rec.get("wall_s")}
+
+
+# --------------------------------------------------------------------------- per method
+
+def summarize(by_method: dict[str, list[dict]]) -> dict:
+    """Per method: the pooled records (one config hash), what was left out, and the statistics."""
+    out = {}
+    for method, recs in by_method.items():
+        pooled, apart = records.poolable(recs)
+        runs = [run_metrics(r) for r in pooled]
+        stats = {k: inference.mean_ci([r[k] for r in runs]) for k in METRICS if k != "time_to_95"}
+        times = [r["time_to_95"] for r in runs]
+        reached = [r["reached"] for r in runs]
+        stats["time_to_95"] = {"median_km": inference.km_median(times, reached),
+                               "reached": int(sum(reached)), "n": len(runs)}
+        stats["wall_s"] = inference.mean_ci([r["wall_s"] for r in runs])
+        out[method] = {"label": label(method), "seeds": [r["seed"] for r in pooled],
+                       "config_hash": pooled[0]["config_hash"] if pooled else None,
+                       "git_commits": sorted({r["git_commit"] or "?" for r in pooled}),
+                       "left_out": [{"seed": r["seed"], "config_hash": r["config_hash"]} for r in apart],
+                       "stats": stats, "runs": runs}
+    return out
+
+
+def compare(summary: dict, reference: str = REFERENCE) -> list[dict]:
+    """The reference against each other method, every metric; Holm over the whole family."""
+    if reference not in summary:
+        return []
+    ref = summary[reference]["runs"]
+    tests, pvals = [], {}
+    for method, s in summary.items():
+        if method == reference:
+            continue
+        for key, (_, kind) in METRICS.items():
+            if kind == "time":
+                p = inference.logrank([r["time_to_95"] for r in ref], [r["reached"] for r in ref],
+                                      [r["time_to_95"] for r in s["runs"]],
+                                      [r["reached"] for r in s["runs"]])
+                test = "log-rank"
+            else:
+                a = [r[key] for r in ref if r[key] is not None]
+                b = [r[key] for r in s["runs"] if r[key] is not None]
+                p = inference.welch(a, b)
+                test = "Welch"
+            tests.append({"method": method, "metric": key, "test": test, "p": p})
+            pvals[(method, key)] = p
+    adjusted = inference.holm(pvals)
+    for t in tests:
+        t["p_holm"] = adjusted[(t["method"], t["metric"])]
+    return tests
+
+
+def equivalence(summary: dict, a: str = REFERENCE, b: str = M_SCHEDULE_METHOD,
+                margin: float = TOST_MARGIN) -> dict | None:
+    """TOST on final success of two methods (the m(t) schedule question)."""
+    if a not in summary or b not in summary:
+        return None
+    xa = [r["success"] for r in summary[a]["runs"]]
+    xb = [r["success"] for r in summary[b]["runs"]]
+    return {"a": a, "b": b, "margin": margin, "p": inference.tost(xa, xb, margin),
+            "difference": float(np.mean(xa) - np.mean(xb)) if xa and xb else None}
+
+
+def frontier_points(by_arm: dict[str, dict[str, list[dict]]]) -> dict:
+    """Per base method: [(limit, summary)] over the frontier arm's points and the default
+    arm's record at the default's own limit."""
+    points: dict[str, list] = {}
+    for method, recs in by_arm.get("frontier", {}).items():
+        base, limit = parse_frontier(method)
+        points.setdefault(base, []).append((limit, summarize({method: recs})[method]))
+    for base in FRONTIER_BASES:
+        if base in by_arm.get("default", {}):
+            points.setdefault(base, []).append(
+                (DEFAULT_FINAL_LIMIT, summarize({base: by_arm["default"][base]})[base]))
+    return {b: sorted(p, key=lambda x: x[0]) for b, p in points.items()}
+
+
+# ------------------------------------------------------------------------------- report
+
+def _pct(ci: dict) -> str:
+    if ci is None or ci["mean"] is None:
+        return "-"
+    half = "" if ci["ci"] is None else f" +- {100 * ci['ci']:.1f}"
+    return f"{100 * ci['mean']:.1f}{half} %"
+
+
+def _count(ci: dict) -> str:
+    if ci is None or ci["mean"] is None:
+        return "-"
+    half = "" if ci["ci"] is None else f" +- {ci['ci']:,.0f}"
+    return f"{ci['mean']:,.0f}{half}"
+
+
+def _secs(ci: dict) -> str:
+    return "-" if ci is None or ci["mean"] is None else f"{ci['mean']:.0f} s"
+
+
+def _ttt(t: dict) -> str:
+    med = t["median_km"]
+    when = "not reached by half" if med is None else f"{med / 1e6:.2f} M ({med / PAPER_UPDATE:.0f} updates)"
+    return f"{when}; {t['reached']} of {t['n']} reached"
+
+
+def _p(p) -> str:
+    return "-" if p is None else f"{p:.2g}"
+
+
+def arm_markdown(arm: str, summary: dict, tests: list[dict], command: str) -> list[str]:
+    lines = [f"## Arm `{arm}`: {ARMS[arm]['label']}", "", f"`{command}`", ""]
+    lines += ["| method | seeds | success | collisions | boundary success | boundary collisions "
+              "| time to 95 % (Kaplan-Meier median) | colliding training episodes until 95 % "
+              "| training violations, last 20 % | wall-clock |",
+              "|---|---:|---:|---:|---:|---:|---|---:|---:|---:|"]
+    for method, s in summary.items():
+        st = s["stats"]
+        wall = st["wall_s"]
+        lines.append(f"| {s['label']} | {len(s['seeds'])} | {_pct(st['success'])} | {_pct(st['collisions'])} "
+                     f"| {_pct(st['boundary_success'])} | {_pct(st['boundary_collisions'])} "
+                     f"| {_ttt(st['time_to_95'])} | {_count(st['colliding_until_95'])} "
+                     f"| {_pct(st['violations_last20'])} "
+                     f"| {_secs(wall)} |")
+    lines.append("")
+    lines.append("Means with 95 % t-intervals over seeds. Seeds and config hashes per method: "
+                 + "; ".join(f"{m} {_seed_text(s['seeds'])} ({s['config_hash']})" for m, s in summary.items())
+                 + ".")
+    apart = {m: s["left_out"] for m, s in summary.items() if s["left_out"]}
+    if apart:
+        lines.append("Records of another configuration, not pooled: "
+                     + "; ".join(f"{m}: " + ", ".join(f"seed {x['seed']} ({x['config_hash']})" for x in v)
+                                 for m, v in apart.items()) + ".")
+    if tests:
+        lines += ["", f"DWL-PPO against each method (Holm's correction over all {len(tests)} tests):", "",
+                  "| method | metric | test | p | p (Holm) |", "|---|---|---|---:|---:|"]
+        for t in tests:
+            lines.append(f"| {summary[t['method']]['label']} | {METRICS[t['metric']][0]} | {t['test']} "
+                         f"| {_p(t['p'])} | {_p(t['p_holm'])} |")
+    lines.append("")
+    lines += verdict(summary, tests)
+    return lines
+
+
+def _seed_text(seeds: list[int]) -> str:
+    if seeds and seeds == list(range(seeds[0], seeds[-1] + 1)) and len(seeds) > 2:
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ",".join(map(str, seeds))
+
+
+def verdict(summary: dict, tests: list[dict]) -> list[str]:
+    """What the data support, in plain words, from the tests as they came out."""
+    if REFERENCE not in summary:
+        return ["No DWL-PPO records in this arm yet: nothing is compared."]
+    if not tests:
+        return ["Only DWL-PPO has records in this arm yet: nothing is compared."]
+    sig = [t for t in tests if t["p_holm"] is not None and t["p_holm"] < 0.05]
+    ref = summary[REFERENCE]["stats"]
+    out = []
+    if not sig:
+        out.append("No difference between DWL-PPO and another method is significant at 5 % after "
+                   "Holm's correction, at these seed counts; the data do not support a claim "
+                   "either way.")
+    for t in sig:
+        other = summary[t["method"]]["stats"]
+        key = t["metric"]
+        if key == "time_to_95":
+            a, b = ref[key]["median_km"], other[key]["median_km"]
+            desc = f"median {a / 1e6:.2f} M against {b / 1e6:.2f} M" if a and b else "see the table"
+        else:
+            desc = (f"{_pct(ref[key])} against {_pct(other[key])}" if key != "colliding_until_95"
+                    else f"{_count(ref[key])} against {_count(other[key])}")
+        out.append(f"- DWL-PPO differs from {summary[t['method']]['label']} in "
+                   f"{METRICS[key][0]} ({desc}; p = {t['p_holm']:.2g} after Holm).")
+    small = [m for m, s in summary.items() if len(s["seeds"]) < 10]
+    if small:
+        out.append("")
+        out.append("Fewer than 10 seeds so far for: " + ", ".join(small)
+                   + "; the issue asks for >= 30 for DWL-PPO and PPO-Lag and >= 10 for the others.")
+    return out
+
+
+# ------------------------------------------------------------------------------ figures
+
+def plot_training_collisions(summary: dict, by_method: dict, path: Path, title: str) -> None:
+    """Cumulative colliding training episodes against env steps: mean and 95 % band over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for method, s in summary.items():
+        recs = [r for r in by_method[method] if r["config_hash"] == s["config_hash"]]
+        end = min(r["env_steps"] for r in recs)
+        grid = np.linspace(0, end, 200)
+        ys = np.array([[_at(r["training"]["env_steps"], r["training"]["colliding_episodes"], x)
+                        for x in grid] for r in recs])
+        mean = ys.mean(0)
+        color = COLORS.get(method)
+        ax.plot(grid / 1e6, mean, color=color, label=f"{s['label']} ({len(recs)} seeds)")
+        if len(recs) > 1:
+            half = inference_band(ys)
+            ax.fill_between(grid / 1e6, mean - half, mean + half, color=color, alpha=0.2)
+    ax.set_xlabel("env steps (M)")
+    ax.set_ylabel("colliding training episodes (cumulative)")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def inference_band(ys: np.ndarray) -> np.ndarray:
+    from scipy import stats
+
+    n = ys.shape[0]
+    return stats.t.ppf(0.975, n - 1) * ys.std(0, ddof=1) / np.sqrt(n)
+
+
+def plot_reached(summary: dict, path: Path, title: str) -> None:
+    """Share of seeds that have reached 95 % (Kaplan-Meier, 1 - survival) against env steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for method, s in summary.items():
+        times = np.array([r["time_to_95"] for r in s["runs"]])
+        reached = np.array([r["reached"] for r in s["runs"]])
+        xs, ys, surv = [0.0], [0.0], 1.0
+        for t in np.unique(times[reached]):
+            surv *= 1 - np.sum((times == t) & reached) / np.sum(times >= t)
+            xs.append(t)
+            ys.append(1 - surv)
+        xs.append(times.max())
+        ys.append(ys[-1])
+        ax.step(np.array(xs) / 1e6, ys, where="post", color=COLORS.get(method),
+                label=f"{s['label']} ({len(times)} seeds)")
+    ax.set_xlabel("env steps (M)")
+    ax.set_ylabel("share of seeds at >= 95 % success, <= 1 % collisions")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_frontier(points: dict, path: Path) -> None:
+    """Final success against collision rate, one curve per method over the cost limits, with
+    the seeds' standard deviations as error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for base, pts in points.items():
+        xs = [100 * p[1]["stats"]["collisions"]["mean"] for p in pts]
+        ys = [100 * p[1]["stats"]["success"]["mean"] for p in pts]
+        xe = [100 * (p[1]["stats"]["collisions"]["std"] or 0) for p in pts]
+        ye = [100 * (p[1]["stats"]["success"]["std"] or 0) for p in pts]
+        ax.errorbar(xs, ys, xerr=xe, yerr=ye, marker="o", capsize=3, color=COLORS.get(base),
+                    label=METHODS[base]["label"])
+        for (limit, s), x, y in zip(pts, xs, ys):
+            ax.annotate(f"d={limit:g} (n={len(s['seeds'])})", (x, y), fontsize=7,
+                        textcoords="offset points", xytext=(4, 4))
+    ax.set_xlabel("collision rate, held-out resets (%)")
+    ax.set_ylabel("success, held-out resets (%)")
+    ax.set_title("success-collision frontier over the final cost limit d_max")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
+                 commands: dict[str, str]) -> dict:
+    """docs/results/comparison.md and .json and the figures, from the records of every arm."""
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    lines = ["# The comparison on the new default learner", "",
+             "Generated by `python experiments/compare.py --report-only` from the committed records "
+             "in docs/results/records/ (one JSON file per run: its curves, its final evaluation, "
+             "its git commit and the hash of its config). Definitions: "
+             "`mjx_grasp/comparison/rerun.py`.", ""]
+    out = {"arms": {}}
+    for arm in ("default", "paper"):
+        by_method = by_arm.get(arm, {})
+        if not by_method:
+            lines += [f"## Arm `{arm}`: {ARMS[arm]['label']}", "", "No records yet: "
+                      f"`{commands.get(arm, 'python experiments/compare.py --arm ' + arm)}`.", ""]
+            continue
+        ordered = {m: by_method[m] for m in sorted(by_method, key=_order)}
+        summary = summarize(ordered)
+        tests = compare(summary)
+        lines += arm_markdown(arm, summary, tests, commands.get(arm, ""))
+        coll = fig_dir / f"comparison_{arm}_training_collisions.png"
+        reached = fig_dir / f"comparison_{arm}_time_to_95.png"
+        plot_training_collisions(summary, ordered, coll, f"collisions paid while learning ({arm} arm)")
+        plot_reached(summary, reached, f"time to 95 % ({arm} arm)")
+        lines += ["", f"![training collisions](../figures/{coll.name})",
+                  f"![time to 95 %](../figures/{reached.name})", ""]
+        eq = equivalence(summary)
+        if eq is not None:
+            lines += [f"The m(t) schedule: final success of {eq['a']} minus {eq['b']} is "
+                      f"{100 * eq['difference']:+.1f} points; equivalence within +-{100 * eq['margin']:.0f} "
+                      f"points (TOST): p = {_p(eq['p'])}.", ""]
+        out["arms"][arm] = {"summary": {m: {k: v for k, v in s.items()} for m, s in summary.items()},
+                            "tests": tests, "equivalence": eq}
+    points = frontier_points(by_arm)
+    if any(len(p) > 1 for p in points.values()):
+        path = fig_dir / "comparison_frontier.png"
+        plot_frontier(points, path)
+        lines += ["## The success-collision frontier", "", f"`{commands.get('frontier', '')}`", "",
+                  "| method | final d_max | seeds | success | collisions | training violations, last 20 % |",
+                  "|---|---:|---:|---:|---:|---:|"]
+        for base, pts in points.items():
+            for limit, s in pts:
+                st = s["stats"]
+                lines.append(f"| {METHODS[base]['label']} | {limit:g} | {len(s['seeds'])} "
+                             f"| {_pct(st['success'])} | {_pct(st['collisions'])} "
+                             f"| {_pct(st['violations_last20'])} |")
+        lines += ["", f"![frontier](../figures/{path.name})", ""]
+        out["frontier"] = {b: [{"cost_limit_final": l, "seeds": s["seeds"], "stats": s["stats"]}
+                               for l, s in pts] for b, pts in points.items()}
+    report.parent.mkdir(parents=True, exist_ok=True)
+    report.write_text("\n".join(lines).rstrip() + "\n")
+    json_path.write_text(json.dumps(out, indent=1, default=float) + "\n")
+    return out
+
+
+def _order(method: str) -> int:
+    return ARM_METHODS.index(method) if method in ARM_METHODS else len(ARM_METHODS)

@@ -1,0 +1,167 @@
+"""The comparison's records, tests and report over hand-made run folders (no training)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mjx_grasp.comparison import inference, records, rerun
+from mjx_grasp.config import EnvConfig
+from mjx_grasp.train import preset
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _meta(algorithm: str = "dwl_ppo", seed: int = 0, drop_new_fields: bool = False) -> dict:
+    train = dataclasses.asdict(preset("default", algorithm=algorithm, seed=seed))
+    env = json.loads(json.dumps(dataclasses.asdict(EnvConfig())))
+    if drop_new_fields:  # a run recorded before these fields existed
+        train.pop("log_std_final")
+        env.pop("randomize")
+        env["reset"].pop("range_margin")
+    return {"train_config": train, "env_config": env, "backend": "native", "action_projection": "none",
+            "command": "x", "device": "cpu"}
+
+
+def _run(folder: Path, seed: int, reached_at: int | None, success: float = 0.98,
+         algorithm: str = "dwl_ppo", collide_per_iter: int = 10) -> Path:
+    """A finished run: 10 iterations of 100 episodes, collide_per_iter of them colliding; an
+    evaluation every other iteration that passes the target from `reached_at` on."""
+    out = folder / f"s{seed}"
+    (out / "ckpt").mkdir(parents=True)
+    (out / "ckpt" / "meta.json").write_text(json.dumps(_meta(algorithm, seed)))
+    rows = []
+    for i in range(10):
+        steps = (i + 1) * 100_000
+        row = {"iteration": i, "env_steps": steps, "episodes": 100,
+               "constraint_violation_rate": collide_per_iter / 100, "success_rate": 0.5}
+        if i % 2 == 1:
+            ok = reached_at is not None and steps >= reached_at
+            row.update(eval_success_rate=0.97 if ok else 0.5, eval_collision_rate=0.0, eval_episodes=256)
+        rows.append(row)
+    (out / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    ttt = ({"reached": True, "env_steps": reached_at, "train_s": 1.0, "wall_s": 2.0}
+           if reached_at else {"reached": False, "env_steps": 1_000_000})
+    summary = {"success_rate": success, "collision_rate": 0.01, "episodes": 1000,
+               "boundary": {"episodes": 1000, "success_rate": success - 0.1, "collision_rate": 0.02},
+               "time_to_target": ttt, "wall_clock_s": 100.0, "command_wall_s": 120.0,
+               "provenance": {"git_commit": "abc", "git_dirty": False, "packages": {}},
+               "host": "2-core test", "card": "cpu",
+               "command": f"/somewhere/experiments/train.py --seed {seed} --out /somewhere/runs/x --no-progress"}
+    (out / "summary.json").write_text(json.dumps(summary))
+    return out
+
+
+def test_config_hash_ignores_the_seed_and_reads_old_configs_with_the_new_fields_defaults():
+    h = lambda meta: records.config_hash(records.resolved_config(meta))
+    assert h(_meta(seed=0)) == h(_meta(seed=7))
+    assert h(_meta(drop_new_fields=True)) == h(_meta())
+    assert h(_meta(algorithm="ppo_lag")) != h(_meta())
+
+
+def test_record_holds_the_curves_until_convergence_and_drops_machine_paths(tmp_path):
+    rec = records.build_record(_run(tmp_path, 3, reached_at=600_000), "dwl_ppo", "default", 3)
+    assert rec["training"]["colliding_episodes"][-1] == pytest.approx(100.0)
+    assert rec["evaluations"]["env_steps"] == [200_000, 400_000, 600_000, 800_000, 1_000_000]
+    assert rec["command"] == "python experiments/train.py --seed 3 --no-progress"
+    m = rerun.run_metrics(rec)
+    assert m["reached"] and m["time_to_95"] == 600_000
+    assert m["colliding_until_95"] == pytest.approx(60.0)  # 6 iterations x 10 colliding episodes
+    assert m["violations_last20"] == pytest.approx(0.1)
+    path = records.write_record(rec, tmp_path / "records")
+    assert path == tmp_path / "records" / "default" / "dwl_ppo" / "s3.json"
+    assert records.load_records(tmp_path / "records", "default")["dwl_ppo"][0]["seed"] == 3
+
+
+def test_a_record_refuses_a_run_of_another_seed_or_an_unfinished_run(tmp_path):
+    run = _run(tmp_path, 3, reached_at=None)
+    with pytest.raises(ValueError, match="trained seed 3"):
+        records.build_record(run, "dwl_ppo", "default", 4)
+    (run / "summary.json").unlink()
+    with pytest.raises(FileNotFoundError, match="summary.json"):
+        records.build_record(run, "dwl_ppo", "default", 3)
+
+
+def test_records_of_another_config_are_not_pooled(tmp_path):
+    a = records.build_record(_run(tmp_path / "a", 0, 600_000), "dwl_ppo", "default", 0)
+    b = records.build_record(_run(tmp_path / "b", 1, 600_000), "dwl_ppo", "default", 1)
+    c = records.build_record(_run(tmp_path / "c", 2, 600_000, algorithm="ppo"), "dwl_ppo", "default", 2)
+    summary = rerun.summarize({"dwl_ppo": [a, b, c]})["dwl_ppo"]
+    assert summary["seeds"] == [0, 1]
+    assert summary["left_out"] == [{"seed": 2, "config_hash": c["config_hash"]}]
+
+
+def test_logrank_and_km_median_read_censored_times():
+    fast, slow = [1.0, 2.0, 2.0, 3.0, 3.0, 4.0], [8.0, 9.0, 10.0, 10.0, 10.0, 10.0]
+    slow_reached = [True, True, False, False, False, False]
+    assert inference.logrank(fast, [True] * 6, slow, slow_reached) < 0.01
+    assert inference.logrank(fast, [True] * 6, fast, [True] * 6) > 0.9
+    assert inference.km_median(fast, [True] * 6) == 2.0
+    assert inference.km_median(slow, slow_reached) is None  # 4 of 6 never reached
+
+
+def test_holm_adjusts_step_down_and_keeps_missing_tests_out():
+    adjusted = inference.holm({"a": 0.01, "b": 0.04, "c": 0.03, "d": None})
+    assert adjusted["a"] == pytest.approx(0.03)
+    assert adjusted["c"] == pytest.approx(0.06)
+    assert adjusted["b"] == pytest.approx(0.06)  # never below the step before it
+    assert adjusted["d"] is None
+
+
+def test_tost_separates_equivalent_from_different_means():
+    rng = np.random.default_rng(0)
+    a = 0.9 + 0.01 * rng.standard_normal(30)
+    assert inference.tost(a, a + 0.001, margin=0.03) < 0.05
+    assert inference.tost(a, a - 0.1, margin=0.03) > 0.5
+
+
+def test_mean_ci_is_a_t_interval():
+    ci = inference.mean_ci([0.0, 1.0])
+    assert ci["mean"] == 0.5 and ci["n"] == 2
+    assert ci["ci"] == pytest.approx(12.706 * 0.5, rel=1e-3)
+
+
+def test_report_compares_dwl_ppo_with_holm_and_draws_the_figures(tmp_path):
+    recs = {"dwl_ppo": [], "ppo_lag": []}
+    for seed in range(6):
+        recs["dwl_ppo"].append(records.build_record(
+            _run(tmp_path / "d", seed, 400_000, success=0.99 - 0.001 * seed), "dwl_ppo", "default", seed))
+        recs["ppo_lag"].append(records.build_record(
+            _run(tmp_path / "p", seed, None, success=0.50 + 0.01 * seed, algorithm="ppo_lag",
+                 collide_per_iter=40), "ppo_lag", "default", seed))
+    out = rerun.write_report({"default": recs}, tmp_path / "cmp.md", tmp_path / "cmp.json",
+                             tmp_path / "fig", {"default": "python experiments/compare.py"})
+    tests = {(t["method"], t["metric"]): t for t in out["arms"]["default"]["tests"]}
+    assert tests[("ppo_lag", "success")]["p_holm"] < 0.05
+    assert tests[("ppo_lag", "time_to_95")]["test"] == "log-rank"
+    assert tests[("ppo_lag", "time_to_95")]["p_holm"] < 0.05
+    text = (tmp_path / "cmp.md").read_text()
+    assert "DWL-PPO differs from PPO-Lag (Adam) in success, held-out resets" in text
+    assert (tmp_path / "fig" / "comparison_default_training_collisions.png").stat().st_size > 0
+    assert (tmp_path / "fig" / "comparison_default_time_to_95.png").stat().st_size > 0
+
+
+def test_frontier_methods_sweep_the_final_cost_limit():
+    assert rerun.method_flags("frontier", "ppo_lag_d10")[-4:] == ["--cost-limit", "25", "--cost-limit-final", "10"]
+    assert rerun.method_flags("frontier", "dwl_ppo_d50")[-4:] == ["--cost-limit", "50", "--cost-limit-final", "50"]
+    assert rerun.method_flags("paper", "dwl_ppo")[:2] == ["--preset", "paper"]
+    with pytest.raises(ValueError, match="frontier methods"):
+        rerun.method_flags("frontier", "td3_d5")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--methods", "dwl_ppo,nope"], "unknown method 'nope'"),
+    (["--seeds", "a-b"], "--seeds: expected numbers"),
+    (["--adopt", "dwl_ppo"], "--adopt expects METHOD=DIR"),
+])
+def test_compare_refuses_bad_input_in_one_line(argv, message):
+    done = subprocess.run([sys.executable, str(ROOT / "experiments" / "compare.py"), *argv, "--report-only"],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 2
+    assert message in done.stderr.strip().splitlines()[-1]
