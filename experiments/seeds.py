@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import shlex
 import subprocess
@@ -31,6 +30,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from mjx_grasp import run_files  # noqa: E402
+from mjx_grasp.comparison import inference  # noqa: E402
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -86,18 +86,11 @@ def seed_record(seed: int, out: Path) -> dict:
 
 
 def mean_ci(values: list[float]) -> tuple[float, float, float] | None:
-    """Mean, sample std and the half-width of a 95 % t interval."""
-    xs = [x for x in values if x is not None]
-    if not xs:
+    """Mean, sample std and the half-width of a 95 % t interval (nan for one value)."""
+    ci = inference.mean_ci(values)
+    if ci["n"] == 0:
         return None
-    n = len(xs)
-    m = sum(xs) / n
-    if n == 1:
-        return m, 0.0, float("nan")
-    sd = math.sqrt(sum((x - m) ** 2 for x in xs) / (n - 1))
-    from scipy import stats  # noqa: PLC0415
-
-    return m, sd, float(stats.t.ppf(0.975, n - 1) * sd / math.sqrt(n))
+    return ci["mean"], ci["std"] or 0.0, float("nan") if ci["ci"] is None else ci["ci"]
 
 
 def aggregate(records: list[dict], targets: dict) -> dict:
