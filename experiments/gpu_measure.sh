@@ -6,6 +6,8 @@
 #   bash experiments/gpu_measure.sh warp    # impl=warp twice: cold caches, then warm (moonshot)
 #   bash experiments/gpu_measure.sh jax     # impl=jax
 #   bash experiments/gpu_measure.sh all     # both (about 10 minutes on one H100)
+#   bash experiments/gpu_measure.sh brax    # brax's own PPO (Playground's manipulation config,
+#                                           # 20 M env steps) and SAC (2 M), reward-only references
 #   bash experiments/gpu_measure.sh native16k   # the default at 16,384 scenes, native backend on
 #                                               # the machine's CPU cores, 32 M env steps (122
 #                                               # updates, as many as 4 M steps at 2,048); a call
@@ -57,6 +59,17 @@ if [ "$what" = warp ] || [ "$what" = all ]; then
 fi
 if [ "$what" = jax ] || [ "$what" = all ]; then
   run jax --impl jax
+fi
+if [ "$what" = brax ]; then
+  for algo in ppo sac; do
+    dir=/tmp/mjx_grasp_gpu/brax_$algo
+    rm -rf "$dir"
+    t0=$(date +%s)
+    python experiments/train_brax_$algo.py --out "$dir" --seed 0 > "$out/brax_$algo.log" 2>&1
+    echo "brax_$algo: exit $?, $(( $(date +%s) - t0 )) s" | tee -a "$out/brax.txt"
+    cp "$dir/summary.json" "$out/brax_$algo.json" 2>/dev/null
+    cp "$dir/metrics.jsonl" "$out/brax_${algo}_metrics.jsonl" 2>/dev/null
+  done
 fi
 if [ "$what" = native16k ]; then
   RESUME=1 run native_16384 --backend native --num-envs 16384 --total-steps 32000000

@@ -123,6 +123,43 @@ def test_brax_sac_script_trains_and_evaluates(tmp_path):
     assert (out / "curves.png").exists() and (out / "evaluation.json").exists()
 
 
+def test_brax_ppo_script_trains_with_playgrounds_config_shape_and_evaluates(tmp_path):
+    """experiments/train_brax_ppo.py: brax's PPO, unchanged, end to end on the adapter."""
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
+    import train_brax_ppo
+
+    out = tmp_path / "brax_ppo"
+    report = train_brax_ppo.main([
+        "--out", str(out), "--total-steps", "64", "--num-envs", "2", "--unroll-length", "2",
+        "--batch-size", "2", "--num-minibatches", "2", "--num-updates-per-batch", "1",
+        "--policy-hidden", "8", "--value-hidden", "8", "--num-evals", "2", "--num-eval-envs", "2",
+        "--eval-episodes", "2", "--compile-cache", ""])
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 2 and rows[-1]["env_steps"] >= 64
+    assert 0.0 <= rows[-1]["success_rate"] <= 1.0 and rows[-1]["episode_cost"] >= 0.0
+    assert report["algorithm"] == "brax_ppo" and report["episodes"] == 2
+    config = json.loads((out / "summary.json").read_text())["brax_config"]
+    assert config["num_minibatches"] == 2 and config["value_hidden"] == [8]
+    params = np.load(out / "brax_ppo_params.npz")
+    assert params.files and all(np.all(np.isfinite(params[k])) for k in params.files)
+
+
+def test_brax_ppo_refuses_a_batch_that_is_not_whole_unrolls_of_every_scene(capsys):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
+    import train_brax_ppo
+
+    with pytest.raises(SystemExit):
+        train_brax_ppo.parse_args(["--num-envs", "3", "--batch-size", "2", "--num-minibatches", "2"])
+    assert "must be a multiple of --num-envs (3)" in capsys.readouterr().err
+
+
 def test_restart_finished_writes_only_the_initial_state_fields(env):
     """The finished scene gets a fresh initial state, the other one keeps its own; Data buffers
     with no scene axis (MuJoCo Warp has some) pass through untouched."""

@@ -1,0 +1,91 @@
+"""What brax's own trainers (experiments/train_brax_sac.py, train_brax_ppo.py) share: they
+train on mjx_grasp.brax_env unchanged, log brax's evaluations in train.py's metrics keys, and
+end with this repository's held-out evaluation and summary.json.
+
+brax reports progress through its evaluator only (num_eval_envs fresh episodes, deterministic
+policy, every 1/num_evals of training), so metrics.jsonl holds one row per evaluation, and the
+curves are evaluation curves rather than training-episode curves. steady_steps_per_s is
+measured between brax's progress calls, so it includes brax's evaluations.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from mjx_grasp import plots, run_files
+
+#: metrics.jsonl key -> brax evaluator metric (per-step metrics summed over an episode by brax's
+#: EpisodeWrapper: a 0/1 event that happens at most once per episode sums to its rate).
+EVAL_KEYS = {
+    "episode_return": "eval/episode_reward",
+    "episode_cost": "eval/episode_cost",
+    "success_rate": "eval/episode_success",
+    "constraint_violation_rate": "eval/episode_constraint_violation",
+    "collision_table_rate": "eval/episode_collision_table",
+    "collision_obstacle_rate": "eval/episode_collision_obstacle",
+    "collision_self_rate": "eval/episode_collision_self",
+    "collision_target_rate": "eval/episode_collision_target",
+    "target_knocked_rate": "eval/episode_target_knocked",
+    "grasp_failed_rate": "eval/episode_grasp_failed",
+    "episode_length": "eval/avg_episode_length",
+}
+
+
+def progress_row(iteration: int, env_steps: int, metrics: dict, num_eval_envs: int,
+                 elapsed_s: float, steps_per_s: float) -> dict:
+    """One metrics.jsonl row from a brax evaluation, in train.py's keys."""
+    row = {k: float(metrics.get(v, np.nan)) for k, v in EVAL_KEYS.items()}
+    row.update(iteration=iteration, env_steps=int(env_steps), episodes=num_eval_envs,
+               steps_per_s=steps_per_s, wall_s=elapsed_s, **{"lambda": 0.0, "weight": 1.0})
+    return row
+
+
+class BraxRun:
+    """The run folder of one brax training: progress_fn for brax, then finish()."""
+
+    def __init__(self, out: Path, algorithm: str, num_eval_envs: int):
+        self.out, self.algorithm, self.num_eval_envs = Path(out), algorithm, num_eval_envs
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.metrics_path = self.out / "metrics.jsonl"
+        self.metrics_path.unlink(missing_ok=True)
+        self.command = " ".join(sys.argv)
+        self.t_start = time.perf_counter()
+        self.times: list[tuple[float, int]] = []
+
+    def progress(self, step: int, metrics: dict) -> None:
+        now = time.perf_counter()
+        times = self.times
+        rate = ((step - times[-1][1]) / (now - times[-1][0])) if times and step > times[-1][1] else 0.0
+        times.append((now, step))
+        row = progress_row(len(times) - 1, step, metrics, self.num_eval_envs, now - self.t_start, rate)
+        with open(self.metrics_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+        print(f"[{self.algorithm}] {run_files.progress_line(row, f'wall {now - self.t_start:.0f} s')}",
+              flush=True)
+
+    def finish(self, params, act_fn, *, eval_episodes: int, seed: int, impl: str, num_envs: int,
+               total_steps: int, title: str, brax_config: dict) -> dict:
+        """Saves brax's params, draws the curves, evaluates `act_fn` (obs -> action, jitted) on
+        held-out resets and writes summary.json."""
+        train_s = time.perf_counter() - self.t_start
+        flat = {jax.tree_util.keystr(path): np.asarray(leaf)
+                for path, leaf in jax.tree_util.tree_leaves_with_path(params)}
+        np.savez(self.out / f"{self.algorithm}_params.npz", **flat)
+        rows = plots.read_jsonl(self.metrics_path)
+        plots.training_curves(rows, self.out / "curves.png", None, title=title)
+        summary, _ = run_files.evaluate_run(self.out, "mjx", eval_episodes, seed, impl, act_fn)
+        times = self.times
+        steady = [(s1 - s0) / (t1 - t0) for (t0, s0), (t1, s1) in zip(times[1:], times[2:]) if t1 > t0]
+        return run_files.write_summary(
+            self.out, summary, train_s=train_s,
+            first_iteration_s=(times[1][0] - self.t_start) if len(times) > 1 else None,
+            steady_steps_per_s=float(np.median(steady)) if steady else None,
+            env_steps=times[-1][1] if times else total_steps, num_envs=num_envs,
+            backend="mjx", impl=impl, algorithm=self.algorithm, command=self.command,
+            brax_config=brax_config)
