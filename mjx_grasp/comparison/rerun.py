@@ -236,7 +236,11 @@ def arm_markdown(arm: str, summary: dict, tests: list[dict], command: str) -> li
                      f"| {_pct(st['violations_last20'])} "
                      f"| {_secs(wall)} |")
     lines.append("")
-    lines.append("Means with 95 % t-intervals over seeds. Seeds and config hashes per method: "
+    lines.append("Means with 95 % t-intervals over seeds. Time to 95 %: the first periodic evaluation "
+                 "(256 held-out resets) with >= 95 % success and <= 1 % collisions; seeds that never "
+                 "got there are censored at the budget, and so is their count of colliding training "
+                 "episodes. The wall-clock includes compile and evaluations and depends on how many "
+                 "runs shared the machine (hosts in the records). Seeds and config hashes per method: "
                  + "; ".join(f"{m} {_seed_text(s['seeds'])} ({s['config_hash']})" for m, s in summary.items())
                  + ".")
     apart = {m: s["left_out"] for m, s in summary.items() if s["left_out"]}
@@ -278,8 +282,7 @@ def verdict(summary: dict, tests: list[dict]) -> list[str]:
         other = summary[t["method"]]["stats"]
         key = t["metric"]
         if key == "time_to_95":
-            a, b = ref[key]["median_km"], other[key]["median_km"]
-            desc = f"median {a / 1e6:.2f} M against {b / 1e6:.2f} M" if a and b else "see the table"
+            desc = f"{_ttt(ref[key])}, against {_ttt(other[key])}"
         else:
             desc = (f"{_pct(ref[key])} against {_pct(other[key])}" if key != "colliding_until_95"
                     else f"{_count(ref[key])} against {_count(other[key])}")
@@ -353,7 +356,7 @@ def plot_reached(summary: dict, path: Path, title: str) -> None:
         ax.step(np.array(xs) / 1e6, ys, where="post", color=COLORS.get(method),
                 label=f"{s['label']} ({len(times)} seeds)")
     ax.set_xlabel("env steps (M)")
-    ax.set_ylabel("share of seeds at >= 95 % success, <= 1 % collisions")
+    ax.set_ylabel("share of seeds that reached 95 %")
     ax.set_ylim(-0.02, 1.02)
     ax.set_title(title)
     ax.legend(fontsize=8)
