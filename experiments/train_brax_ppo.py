@@ -26,11 +26,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-import jax  # noqa: E402
-
 from mjx_grasp import brax_env, brax_runs, run_files  # noqa: E402
 from mjx_grasp.config import IMPLS  # noqa: E402
-from mjx_grasp.env import EnvConfig, GraspEnv  # noqa: E402
 
 CONFIG_KEYS = ("unroll_length", "batch_size", "num_minibatches", "num_updates_per_batch",
                "discounting", "learning_rate", "entropy_cost", "reward_scaling", "max_grad_norm",
@@ -76,10 +73,7 @@ def main(argv=None) -> dict:
     from brax.training.agents.ppo import train as ppo
 
     args = parse_args(argv)
-    run_files.enable_compile_cache(args.compile_cache)
-    brax_env.install_brax_compat()
-    env = GraspEnv(EnvConfig(num_envs=args.num_envs, impl=args.impl))
-    run = brax_runs.BraxRun(args.out or f"runs/brax_ppo_s{args.seed}", "brax_ppo", args.num_eval_envs)
+    env, run = brax_runs.start(args, "brax_ppo")
     make_policy, params, _ = ppo.train(
         environment=brax_env.BraxGraspEnv(env=env), wrap_env_fn=brax_env.wrap_for_training,
         num_timesteps=args.total_steps, episode_length=env.config.task.episode_length,
@@ -94,12 +88,8 @@ def main(argv=None) -> dict:
                                           policy_hidden_layer_sizes=args.policy_hidden,
                                           value_hidden_layer_sizes=args.value_hidden),
         progress_fn=run.progress)
-    policy = make_policy(params, deterministic=True)
-    key = jax.random.PRNGKey(0)
     return run.finish(
-        params, jax.jit(lambda obs: policy(obs, key)[0]), eval_episodes=args.eval_episodes,
-        seed=args.seed, impl=args.impl, num_envs=args.num_envs, total_steps=args.total_steps,
-        title=f"brax PPO, Playground manipulation config (evaluation curves), {args.num_envs} envs, "
+        make_policy, params, args, title=f"brax PPO, Playground manipulation config (evaluation curves), {args.num_envs} envs, "
               f"seed {args.seed}",
         brax_config={k: getattr(args, k) for k in CONFIG_KEYS}
         | {"policy_hidden": list(args.policy_hidden), "value_hidden": list(args.value_hidden)})

@@ -23,11 +23,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-import jax  # noqa: E402
-
 from mjx_grasp import brax_env, brax_runs, run_files  # noqa: E402
 from mjx_grasp.config import IMPLS  # noqa: E402
-from mjx_grasp.env import EnvConfig, GraspEnv  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -67,10 +64,7 @@ def main(argv=None) -> dict:
     from brax.training.agents.sac import train as sac
 
     args = parse_args(argv)
-    run_files.enable_compile_cache(args.compile_cache)
-    brax_env.install_brax_compat()
-    env = GraspEnv(EnvConfig(num_envs=args.num_envs, impl=args.impl))
-    run = brax_runs.BraxRun(args.out or f"runs/brax_sac_s{args.seed}", "brax_sac", args.num_eval_envs)
+    env, run = brax_runs.start(args, "brax_sac")
     make_policy, params, _ = sac.train(
         environment=brax_env.BraxGraspEnv(env=env), wrap_env_fn=brax_env.wrap_for_training,
         num_timesteps=args.total_steps, episode_length=env.config.task.episode_length,
@@ -81,12 +75,8 @@ def main(argv=None) -> dict:
         grad_updates_per_step=args.grad_updates_per_step, deterministic_eval=True,
         network_factory=functools.partial(sac_networks.make_sac_networks, hidden_layer_sizes=args.hidden),
         progress_fn=run.progress)
-    policy = make_policy(params, deterministic=True)
-    key = jax.random.PRNGKey(0)
     return run.finish(
-        params, jax.jit(lambda obs: policy(obs, key)[0]), eval_episodes=args.eval_episodes,
-        seed=args.seed, impl=args.impl, num_envs=args.num_envs, total_steps=args.total_steps,
-        title=f"brax SAC (evaluation curves), {args.num_envs} envs, seed {args.seed}",
+        make_policy, params, args, title=f"brax SAC (evaluation curves), {args.num_envs} envs, seed {args.seed}",
         brax_config={k: getattr(args, k) for k in (
             "grad_updates_per_step", "batch_size", "learning_rate", "discounting", "reward_scaling",
             "min_replay_size", "max_replay_size", "num_evals", "num_eval_envs")} | {"hidden": list(args.hidden)})

@@ -46,6 +46,18 @@ def progress_row(iteration: int, env_steps: int, metrics: dict, num_eval_envs: i
     return row
 
 
+def start(args, algorithm: str):
+    """The env and the run folder of a brax script's parsed `args` (seed, num_envs, impl, out,
+    num_eval_envs, compile_cache), with brax's compatibility shims installed."""
+    from mjx_grasp import brax_env
+    from mjx_grasp.env import EnvConfig, GraspEnv
+
+    run_files.enable_compile_cache(args.compile_cache)
+    brax_env.install_brax_compat()
+    env = GraspEnv(EnvConfig(num_envs=args.num_envs, impl=args.impl))
+    return env, BraxRun(args.out or f"runs/{algorithm}_s{args.seed}", algorithm, args.num_eval_envs)
+
+
 class BraxRun:
     """The run folder of one brax training: progress_fn for brax, then finish()."""
 
@@ -69,23 +81,26 @@ class BraxRun:
         print(f"[{self.algorithm}] {run_files.progress_line(row, f'wall {now - self.t_start:.0f} s')}",
               flush=True)
 
-    def finish(self, params, act_fn, *, eval_episodes: int, seed: int, impl: str, num_envs: int,
-               total_steps: int, title: str, brax_config: dict) -> dict:
-        """Saves brax's params, draws the curves, evaluates `act_fn` (obs -> action, jitted) on
-        held-out resets and writes summary.json."""
+    def finish(self, make_policy, params, args, *, title: str, brax_config: dict) -> dict:
+        """Saves brax's params, draws the curves, evaluates brax's deterministic policy on
+        args.eval_episodes held-out resets and writes summary.json."""
         train_s = time.perf_counter() - self.t_start
+        policy = make_policy(params, deterministic=True)
+        key = jax.random.PRNGKey(0)
+        act_fn = jax.jit(lambda obs: policy(obs, key)[0])
         flat = {jax.tree_util.keystr(path): np.asarray(leaf)
                 for path, leaf in jax.tree_util.tree_leaves_with_path(params)}
         np.savez(self.out / f"{self.algorithm}_params.npz", **flat)
         rows = plots.read_jsonl(self.metrics_path)
         plots.training_curves(rows, self.out / "curves.png", None, title=title)
-        summary, _ = run_files.evaluate_run(self.out, "mjx", eval_episodes, seed, impl, act_fn)
+        summary, _ = run_files.evaluate_run(self.out, "mjx", args.eval_episodes, args.seed, args.impl,
+                                            act_fn)
         times = self.times
         steady = [(s1 - s0) / (t1 - t0) for (t0, s0), (t1, s1) in zip(times[1:], times[2:]) if t1 > t0]
         return run_files.write_summary(
             self.out, summary, train_s=train_s,
             first_iteration_s=(times[1][0] - self.t_start) if len(times) > 1 else None,
             steady_steps_per_s=float(np.median(steady)) if steady else None,
-            env_steps=times[-1][1] if times else total_steps, num_envs=num_envs,
-            backend="mjx", impl=impl, algorithm=self.algorithm, command=self.command,
+            env_steps=times[-1][1] if times else args.total_steps, num_envs=args.num_envs,
+            backend="mjx", impl=args.impl, algorithm=self.algorithm, command=self.command,
             brax_config=brax_config)

@@ -4,6 +4,7 @@
     welch      Welch's two-sided t-test of two samples (rates per seed)
     logrank    the log-rank test of two samples of times with right-censoring (runs that never
                reached the target are censored at their last evaluation)
+    km_curve   the Kaplan-Meier estimate of 'not yet reached' at each event time
     km_median  the Kaplan-Meier median of censored times (None while half the seeds are censored)
     holm       Holm's step-down adjustment of a family of p-values
     tost       two one-sided Welch tests: is |mean(a) - mean(b)| < margin?
@@ -55,19 +56,23 @@ def logrank(times_a, reached_a, times_b, reached_b) -> float | None:
     return float(stats.logrank(data(times_a, reached_a), data(times_b, reached_b)).pvalue)
 
 
+def km_curve(times, reached) -> tuple[np.ndarray, np.ndarray]:
+    """The Kaplan-Meier estimate of 'not yet reached': the event times and the estimate just
+    after each."""
+    times = np.asarray(times, dtype=float)
+    reached = np.asarray(reached, dtype=bool)
+    event_times = np.unique(times[reached])
+    at_risk = np.array([np.sum(times >= t) for t in event_times])
+    events = np.array([np.sum((times == t) & reached) for t in event_times])
+    return event_times, np.cumprod(1.0 - events / np.maximum(at_risk, 1))
+
+
 def km_median(times, reached) -> float | None:
     """The smallest time at which the Kaplan-Meier estimate of 'not yet reached' falls to 0.5
     or below."""
-    times = np.asarray(times, dtype=float)
-    reached = np.asarray(reached, dtype=bool)
-    surv = 1.0
-    for t in np.unique(times[reached]):
-        at_risk = np.sum(times >= t)
-        events = np.sum((times == t) & reached)
-        surv *= 1.0 - events / at_risk
-        if surv <= 0.5:
-            return float(t)
-    return None
+    event_times, survival = km_curve(times, reached)
+    below = np.flatnonzero(survival <= 0.5)
+    return float(event_times[below[0]]) if below.size else None
 
 
 def holm(pvalues: dict) -> dict:

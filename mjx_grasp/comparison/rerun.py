@@ -321,6 +321,12 @@ def plot_training_collisions(summary: dict, by_method: dict, path: Path, title: 
     ax.set_xlabel("env steps (M)")
     ax.set_ylabel("colliding training episodes (cumulative)")
     ax.set_title(title)
+    _save(fig, ax, path)
+
+
+def _save(fig, ax, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -346,24 +352,16 @@ def plot_reached(summary: dict, path: Path, title: str) -> None:
     for method, s in summary.items():
         times = np.array([r["time_to_95"] for r in s["runs"]])
         reached = np.array([r["reached"] for r in s["runs"]])
-        xs, ys, surv = [0.0], [0.0], 1.0
-        for t in np.unique(times[reached]):
-            surv *= 1 - np.sum((times == t) & reached) / np.sum(times >= t)
-            xs.append(t)
-            ys.append(1 - surv)
-        xs.append(times.max())
-        ys.append(ys[-1])
+        event_times, survival = inference.km_curve(times, reached)
+        xs = [0.0, *event_times, times.max()]
+        ys = [0.0, *(1 - survival), 1 - (survival[-1] if len(survival) else 1.0)]
         ax.step(np.array(xs) / 1e6, ys, where="post", color=COLORS.get(method),
                 label=f"{s['label']} ({len(times)} seeds)")
     ax.set_xlabel("env steps (M)")
     ax.set_ylabel("share of seeds that reached 95 %")
     ax.set_ylim(-0.02, 1.02)
     ax.set_title(title)
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, ax, path)
 
 
 def plot_frontier(points: dict, path: Path) -> None:
@@ -388,11 +386,7 @@ def plot_frontier(points: dict, path: Path) -> None:
     ax.set_xlabel("collision rate, held-out resets (%)")
     ax.set_ylabel("success, held-out resets (%)")
     ax.set_title("success-collision frontier over the final cost limit d_max")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, ax, path)
 
 
 def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
