@@ -138,8 +138,7 @@ def report(args) -> None:
         raise SystemExit(f"no records under {args.records}: train some first")
     commands = {arm: f"python experiments/compare.py --arm {arm} --methods "
                      + ",".join(sorted(by_arm[arm])) + " --seeds "
-                     + ",".join(rerun._seed_text(sorted({r['seed'] for rs in by_arm[arm].values()
-                                                         for r in rs})).split(","))
+                     + rerun.seed_text(sorted({r["seed"] for rs in by_arm[arm].values() for r in rs}))
                 for arm in by_arm if by_arm[arm]}
     rerun.write_report(by_arm, args.report, args.report.with_suffix(".json"), args.figures, commands)
     say(f"report: {args.report}")

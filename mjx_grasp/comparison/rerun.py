@@ -241,7 +241,7 @@ def arm_markdown(arm: str, summary: dict, tests: list[dict], command: str) -> li
                  "got there are censored at the budget, and so is their count of colliding training "
                  "episodes. The wall-clock includes compile and evaluations and depends on how many "
                  "runs shared the machine (hosts in the records). Seeds and config hashes per method: "
-                 + "; ".join(f"{m} {_seed_text(s['seeds'])} ({s['config_hash']})" for m, s in summary.items())
+                 + "; ".join(f"{m} {seed_text(s['seeds'])} ({s['config_hash']})" for m, s in summary.items())
                  + ".")
     apart = {m: s["left_out"] for m, s in summary.items() if s["left_out"]}
     if apart:
@@ -259,7 +259,7 @@ def arm_markdown(arm: str, summary: dict, tests: list[dict], command: str) -> li
     return lines
 
 
-def _seed_text(seeds: list[int]) -> str:
+def seed_text(seeds: list[int]) -> str:
     if seeds and seeds == list(range(seeds[0], seeds[-1] + 1)) and len(seeds) > 2:
         return f"{seeds[0]}-{seeds[-1]}"
     return ",".join(map(str, seeds))
