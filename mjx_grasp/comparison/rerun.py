@@ -132,7 +132,8 @@ def summarize(by_method: dict[str, list[dict]]) -> dict:
         stats["wall_s"] = inference.mean_ci([r["wall_s"] for r in runs])
         out[method] = {"label": label(method), "seeds": [r["seed"] for r in pooled],
                        "config_hash": pooled[0]["config_hash"] if pooled else None,
-                       "git_commits": sorted({r["git_commit"] or "?" for r in pooled}),
+                       "git_commits": sorted({(r["git_commit"] or "?")[:7] for r in pooled}),
+                       "hosts": sorted({f"{r.get('host') or '?'} ({r.get('device') or '?'})" for r in pooled}),
                        "left_out": [{"seed": r["seed"], "config_hash": r["config_hash"]} for r in apart],
                        "stats": stats, "runs": runs}
     return out
@@ -243,6 +244,8 @@ def arm_markdown(arm: str, summary: dict, tests: list[dict], command: str) -> li
                  "runs shared the machine (hosts in the records). Seeds and config hashes per method: "
                  + "; ".join(f"{m} {seed_text(s['seeds'])} ({s['config_hash']})" for m, s in summary.items())
                  + ".")
+    lines.append("Where they trained: " + "; ".join(
+        f"{m}: commits {', '.join(s['git_commits'])} on {', '.join(s['hosts'])}" for m, s in summary.items()) + ".")
     apart = {m: s["left_out"] for m, s in summary.items() if s["left_out"]}
     if apart:
         lines.append("Records of another configuration, not pooled: "
