@@ -324,6 +324,7 @@ def main(argv=None) -> dict:
               "backend": args.backend, "action_projection": args.action_projection,
               "command": " ".join(sys.argv), "device": jax.devices()[0].device_kind} for c in cfgs]
     match = {"train_config": None, "action_projection": "none"}
+    started = run_files.provenance()  # the code that trains, whatever HEAD is when it ends
 
     t_start = time.perf_counter()
     run = assembly.assemble(mode, trainer, env, seeds=seeds, run_dirs=outs, metas=metas,
@@ -366,7 +367,7 @@ def main(argv=None) -> dict:
         one = jax.tree.map(lambda x: x[k], state) if len(seeds) > 1 else state
         reports.append(finish_run(out, c, meta, trainer, one, args, mjx_on_cpu, projection_train,
                                   train_s=train_s, compile_s=compile_s,
-                                  steady_steps_per_s=steady_steps_per_s))
+                                  steady_steps_per_s=steady_steps_per_s, provenance=started))
     return reports[0] if len(seeds) == 1 else reports
 
 
@@ -413,7 +414,8 @@ def select_policy(out: Path, rows: list[dict], params, normalizer, rule: str, la
 
 
 def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: bool,
-               projection_train, *, train_s: float, compile_s, steady_steps_per_s) -> dict:
+               projection_train, *, train_s: float, compile_s, steady_steps_per_s,
+               provenance: dict) -> dict:
     """Export, curves, the held-out evaluation and summary.json of one trained seed."""
     # Host copies (replicated across processes): the evaluation below runs in process 0 alone.
     params, normalizer = jax.device_get((state.params, state.normalizer))
@@ -435,7 +437,7 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: boo
     extra = {"action_projection": args.action_projection, "policy_selection": selection,
              "time_to_target": evaluation.time_to_target(rows),
              "training_violations": training_violations(rows),
-             "provenance": run_files.provenance()}
+             "provenance": provenance}
     if projection_train is not None:  # per scene step, training and evaluation
         extra.update(projection_train=projection_train, projection_eval=eval_env.summary())
     if args.seeds is not None and len(args.seeds) > 1:
