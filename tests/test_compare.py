@@ -165,3 +165,23 @@ def test_compare_refuses_bad_input_in_one_line(argv, message):
                           capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 2
     assert message in done.stderr.strip().splitlines()[-1]
+
+
+def test_adopted_runs_become_records_and_the_report_reads_only_those(tmp_path):
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import compare
+
+    for seed in (5, 6):
+        _run(tmp_path / "runs", seed, 400_000)
+    files = ["--records", str(tmp_path / "records"), "--report", str(tmp_path / "cmp.md"),
+             "--figures", str(tmp_path / "fig")]
+    compare.main(["--arm", "default", "--adopt", f"dwl_ppo={tmp_path / 'runs'}", *files])
+    assert sorted(p.name for p in (tmp_path / "records" / "default" / "dwl_ppo").iterdir()) == ["s5.json", "s6.json"]
+    for run in (tmp_path / "runs").iterdir():  # the report needs the records only
+        for f in run.iterdir():
+            if f.is_file():
+                f.unlink()
+    compare.main(["--report-only", *files])
+    text = (tmp_path / "cmp.md").read_text()
+    assert "| DWL-PPO | 2 | 98.0 +- 0.0 % |" in text
+    assert "--seeds 5,6" in text
