@@ -29,6 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from mjx_grasp import run_files  # noqa: E402
 from mjx_grasp.comparison import records, rerun  # noqa: E402
 
 _PRINT = threading.Lock()
@@ -95,7 +96,7 @@ def train_one(arm: str, method: str, seed: int, args) -> str:
     if not (out / "summary.json").is_file():
         cmd = [sys.executable, str(ROOT / "experiments" / "train.py"), "--seed", str(seed),
                "--out", str(out), "--no-progress", *rerun.method_flags(arm, method)]
-        if (out / "ckpt").is_dir():
+        if run_files.existing_run(out):  # killed before: continue from its newest intact checkpoint
             cmd.append("--resume")
         out.mkdir(parents=True, exist_ok=True)
         env = dict(os.environ)
