@@ -18,7 +18,7 @@ The arms, the per-run measures and the tests: mjx_grasp/comparison/rerun.py.
 from __future__ import annotations
 
 import argparse
-import os
+import json
 import subprocess
 import sys
 import threading
@@ -99,11 +99,7 @@ def train_one(arm: str, method: str, seed: int, args) -> str:
         if run_files.existing_run(out):  # killed before: continue from its newest intact checkpoint
             cmd.append("--resume")
         out.mkdir(parents=True, exist_ok=True)
-        env = dict(os.environ)
-        if args.jobs > 1:  # the runs share the host: one thread each
-            env.setdefault("MJX_GRASP_NATIVE_THREADS", "1")
-            env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
-                                " intra_op_parallelism_threads=1").strip()
+        env = run_files.shared_host_env(args.jobs) if args.jobs > 1 else None
         say(f"{arm}/{method} seed {seed}: training ({' '.join(cmd[2:])})")
         t0 = time.perf_counter()
         with open(out / "train.log", "a") as log:
@@ -111,11 +107,9 @@ def train_one(arm: str, method: str, seed: int, args) -> str:
         if rc != 0 or not (out / "summary.json").is_file():
             say(f"{arm}/{method} seed {seed}: FAILED (exit {rc}); see {out / 'train.log'}")
             return "failed"
-        import json
-
         summary = json.loads((out / "summary.json").read_text())
         summary["command_wall_s"] = time.perf_counter() - t0
-        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        run_files.write_json(out / "summary.json", summary)
     records.write_record(records.build_record(out, method, arm, seed), args.records)
     say(f"{arm}/{method} seed {seed}: recorded")
     return "trained"

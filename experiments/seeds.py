@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shlex
 import subprocess
 import sys
@@ -41,7 +40,7 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def run_seed(name: str, seed: int, train_args: list[str], runs: Path, skip_existing: bool,
-             threads: int = 0) -> dict:
+             jobs: int = 1) -> dict:
     out = runs / name / f"s{seed}"
     if skip_existing and (out / "summary.json").is_file():
         print(f"[seeds] {name} seed {seed}: reusing {out}", flush=True)
@@ -51,18 +50,14 @@ def run_seed(name: str, seed: int, train_args: list[str], runs: Path, skip_exist
         print(f"[seeds] {name} seed {seed}: {' '.join(cmd[1:])}", flush=True)
         out.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
-        env = dict(os.environ)
-        if threads:  # several seeds share the host: each gets its share of the cores
-            env["MJX_GRASP_NATIVE_THREADS"] = str(threads)
-            env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
-                                " intra_op_parallelism_threads=1").strip()
+        env = run_files.shared_host_env(jobs) if jobs > 1 else None
         with open(out / "train.log", "w") as log:
             done = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
         if done.returncode != 0:
             raise SystemExit(f"[seeds] seed {seed} failed (exit {done.returncode}); see {out / 'train.log'}")
         summary = json.loads((out / "summary.json").read_text())
         summary["command_wall_s"] = time.perf_counter() - t0
-        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        run_files.write_json(out / "summary.json", summary)
     return seed_record(seed, out)
 
 
@@ -253,10 +248,9 @@ def main(argv=None) -> dict:
     else:
         from concurrent.futures import ThreadPoolExecutor  # noqa: PLC0415
 
-        threads = max(1, (os.cpu_count() or 1) // args.jobs)
         with ThreadPoolExecutor(args.jobs) as pool:
             records = list(pool.map(lambda s: run_seed(args.name, s, train_args, args.runs,
-                                                       args.skip_existing, threads), args.seeds))
+                                                       args.skip_existing, args.jobs), args.seeds))
     targets = {"success": args.target_success, "seed_collisions": args.target_seed_collisions,
                "pooled_collisions": args.target_pooled_collisions, "wall_s": args.target_wall_s}
     agg = aggregate(records, targets)

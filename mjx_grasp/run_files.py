@@ -453,6 +453,18 @@ def provenance() -> dict:
             "device": device}
 
 
+def shared_host_env(jobs: int) -> dict:
+    """The environment of one of `jobs` training processes sharing this host: native threads
+    and XLA's CPU threads held to its share of the cores."""
+    import os
+
+    env = dict(os.environ)
+    env["MJX_GRASP_NATIVE_THREADS"] = str(max(1, (os.cpu_count() or 1) // jobs))
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
+                        " intra_op_parallelism_threads=1").strip()
+    return env
+
+
 def write_atomic(path: Path, data: bytes) -> None:
     """A kill or a full disk leaves the old file or the new one, never a part."""
     tmp = path.with_name(path.name + ".tmp")

@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 from pathlib import Path
 
 RECORD_VERSION = 1
@@ -141,11 +140,11 @@ def record_path(records_dir: Path, arm: str, method: str, seed: int) -> Path:
 
 def write_record(record: dict, records_dir: Path) -> Path:
     """Writes `record` atomically to its place under records_dir."""
+    from mjx_grasp.run_files import write_atomic
+
     path = record_path(records_dir, record["arm"], record["method"], record["seed"])
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(record, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+    write_atomic(path, (json.dumps(record, indent=1, sort_keys=True) + "\n").encode())
     return path
 
 
