@@ -277,9 +277,10 @@ def parse_args(argv):
             policy = NumpyPolicy.load(path)
         except PolicyFileError as e:
             p.exit(2, f"robustness.py: error: {e}\n")
-        if (policy.observation_size, policy.action_size) != (12, 6):
+        task_obs = env_config_for(policy, 1).task.observation_size
+        if (policy.observation_size, policy.action_size) != (task_obs, 6):
             p.exit(2, f"robustness.py: error: {path} maps {policy.observation_size} inputs to "
-                      f"{policy.action_size} actions; the task has 12 and 6\n")
+                      f"{policy.action_size} actions; its task has {task_obs} and 6\n")
         name = path.stem if path.name != "policy.npz" else path.parent.name
         if name in args.loaded:
             p.exit(2, f"robustness.py: error: both policies are named {name!r}\n")

@@ -74,7 +74,7 @@ class BraxGraspEnv(Env):
 
     @property
     def observation_size(self) -> int:
-        return GraspEnv.observation_size
+        return self.env.observation_size
 
     @property
     def action_size(self) -> int:

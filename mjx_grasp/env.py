@@ -75,13 +75,13 @@ class GraspEnv:
     truncation). `reset_one` / `step_one` are the unbatched pieces (no auto-reset).
     """
 
-    observation_size = 12
     action_size = 6
     jax_native = True  # stepped inside compiled code (see train.make_train)
 
     def __init__(self, config: EnvConfig = EnvConfig()):
         config.validate()
         self.config = config
+        self.observation_size = config.task.observation_size
         if config.impl == "warp" and not warp_installed():
             raise ValueError(WARP_INSTALL_HINT)
         if config.impl == "warp" and jax.default_backend() != "gpu":
@@ -142,6 +142,7 @@ class GraspEnv:
         if cfg.randomize.observation_noise:
             normal = jax.random.normal(jax.random.fold_in(key, 3), obs.shape)
             obs = domain.noisy_observation(obs, normal, cfg.randomize)
+        obs = cmdp.with_target_offset(obs, cfg.task)
         book = cmdp.initial_bookkeeping(tcp, tcp_rot, target_pos, arm_q, cfg.task)
         info = EpisodeInfo(rng=rng, domain=scene_domain, **strong_float32(book))
         return fields, info, obs
@@ -222,6 +223,7 @@ class GraspEnv:
             rng, key = jax.random.split(info.rng)
             obs = domain.noisy_observation(obs, jax.random.normal(key, obs.shape), cfg.randomize)
             info = info.replace(rng=rng)
+        obs = cmdp.with_target_offset(obs, cfg.task)
         return EnvState(data=data, obs=f32(obs), reward=f32(out["reward"]),
                         cost=f32(out["cost"]), terminated=out["terminated"],
                         truncated=out["truncated"], final_obs=f32(obs), info=info,

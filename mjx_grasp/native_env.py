@@ -53,7 +53,6 @@ class NativeGraspEnv:
     so that several runs sharing one host can be given a thread each.
     """
 
-    observation_size = 12
     action_size = 6
 
     def __init__(self, config: EnvConfig = EnvConfig(), seed: int = 0, nthread: int | None = None):
@@ -88,6 +87,7 @@ class NativeGraspEnv:
         self.potential = np.zeros((n, 2))
         self.episode_return = np.zeros(n)
         self.episode_cost = np.zeros(n)
+        self.observation_size = config.task.observation_size
         self._obs = np.zeros((n, self.observation_size), np.float32)
         self._all = np.arange(n)
         self._needs_reset = True
@@ -102,11 +102,14 @@ class NativeGraspEnv:
             self._scene_fields = {k: b.expand(k) for k in self._masks}
 
     # ---- state ----------------------------------------------------------------------------
-    def _observe(self, ids: np.ndarray) -> np.ndarray:
+    def _observe(self, ids: np.ndarray, offset: bool = True) -> np.ndarray:
         arm_q = self._qpos[ids][:, self.ids.arm_qpos]
         tcp = self._site_xpos[ids, self.ids.tcp_site]
         target = self._qpos[ids, self.ids.target_qpos:self.ids.target_qpos + 3]
-        return cmdp.observation(arm_q, tcp, target, self._range).astype(np.float32)
+        obs = cmdp.observation(arm_q, tcp, target, self._range)
+        if offset:
+            obs = cmdp.with_target_offset(obs, self.config.task)
+        return obs.astype(np.float32)
 
     def set_state(self, qpos, qvel=None, ctrl=None, mocap_pos=None, joint_target=None, *,
                   ids=None, target_start=None, step=0, grasp_timer=0, episode_return=0.0,
@@ -252,7 +255,7 @@ class NativeGraspEnv:
         mocap[:, i.obstacle_mocap, 2] = i.obstacle_half_height
         self.set_state(qpos, mocap_pos=mocap, ids=ids)
         if self.config.randomize.observation_noise:
-            self._obs[ids] = self._noisy(self._obs[ids])
+            self._obs[ids] = self._noisy(self._observe(ids, offset=False))
 
     def _apply_domain(self, ids: np.ndarray) -> dict:
         """Writes scenes `ids`' model fields and latency from their domain uniforms; returns
@@ -265,8 +268,10 @@ class NativeGraspEnv:
         return draw
 
     def _noisy(self, obs: np.ndarray) -> np.ndarray:
+        """Eq. 1's state obs (..., 12) with noise, then the policy's observation from it."""
         normal = self.rng.standard_normal(obs.shape)
-        return domain.noisy_observation(obs, normal, self.config.randomize).astype(np.float32)
+        noisy = domain.noisy_observation(obs, normal, self.config.randomize)
+        return cmdp.with_target_offset(noisy, self.config.task).astype(np.float32)
 
     def domain_draws(self) -> dict[str, np.ndarray] | None:
         """Each scene's current domain draw (domain.domain_from_uniforms), or None without
@@ -355,8 +360,8 @@ class NativeGraspEnv:
         with np.errstate(over="ignore"):  # a diverged scene's terms may overflow float32
             metrics = {k: f(v) for k, v in out["metrics"].items()}
         obs = f(out["obs"])
-        if cfg.randomize.observation_noise:
-            obs = self._noisy(obs)
+        obs = self._noisy(obs) if cfg.randomize.observation_noise else f(
+            cmdp.with_target_offset(obs, tcfg))
         reward, cost = out["reward"], out["cost"]
         terminated, truncated, done = out["terminated"], out["truncated"], out["done"]
 

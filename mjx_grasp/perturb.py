@@ -55,6 +55,7 @@ import mujoco.batch
 import numpy as np
 
 from mjx_grasp import domain, scene
+from mjx_grasp import task as cmdp
 from mjx_grasp.config import EnvConfig
 from mjx_grasp.native_env import NativeGraspEnv
 
@@ -421,7 +422,9 @@ def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.
         rng = noise_generator(seed, p)
 
     def act_step(_t, obs):
-        seen = add_noise(obs, rng, columns, std) if noisy else obs
+        # noise on Eq. 1's entries; the offset entries (observe_offset) are read from them
+        seen = (cmdp.with_target_offset(add_noise(obs[:, :12], rng, columns, std), config.task)
+                if noisy else obs)
         action = np.asarray(policy(seen))
         return action, np.zeros(len(obs)), delay.push(action)
 

@@ -71,6 +71,13 @@ class TaskConfig:
     # each step left to the time limit, as if the arm had stood still there until then, so
     # that ending an episode early by a collision never scores better than waiting.
     early_end_penalty: bool = False
+    # The policy also observes the TCP-to-target offset (target_offset_features), which Eq. 1
+    # leaves for the network to compute from two absolute positions.
+    observe_offset: bool = False
+
+    @property
+    def observation_size(self) -> int:
+        return 15 if self.observe_offset else 12
 
     def validate(self) -> None:
         if self.shaping not in SHAPINGS:
@@ -113,6 +120,22 @@ def observation(arm_q, tcp_pos, target_pos, joint_range):
         normalise(tcp_pos, WORKSPACE_LOW, WORKSPACE_HIGH),
         normalise(target_pos, WORKSPACE_LOW, WORKSPACE_HIGH),
     ], axis=-1)
+
+
+#: Offsets (m) much smaller than this enter the observation linearly, larger ones saturate.
+OFFSET_SCALE = 0.05
+
+
+def with_target_offset(obs, cfg: TaskConfig):
+    """The policy's observation from Eq. 1's state `obs` (..., 12): itself, and with
+    cfg.observe_offset also tanh(offset / OFFSET_SCALE) per axis, the offset from the TCP to
+    the target read from obs's own (possibly noisy) positions, so a grasp's last centimetres
+    are as visible to the policy as its first decimetres."""
+    if not cfg.observe_offset:
+        return obs
+    xp = _xp(obs)
+    offset = (obs[..., 9:12] - obs[..., 6:9]) * (WORKSPACE_HIGH - WORKSPACE_LOW).astype(obs.dtype)
+    return xp.concatenate([obs, xp.tanh(offset / OFFSET_SCALE)], axis=-1)
 
 
 def tait_bryan_deg(tcp_rot):

@@ -97,6 +97,18 @@ def test_records_of_another_config_are_not_pooled(tmp_path):
     assert summary["left_out"] == [{"seed": 2, "config_hash": c["config_hash"]}]
 
 
+def test_a_record_written_before_a_config_field_existed_pools_with_new_ones(tmp_path):
+    old = records.build_record(_run(tmp_path / "a", 0, 600_000), "dwl_ppo", "default", 0)
+    new = records.build_record(_run(tmp_path / "b", 1, 600_000), "dwl_ppo", "default", 1)
+    old["config"]["env_config"]["task"].pop("observe_offset")
+    old["config_hash"] = records.config_hash(old["config"])  # as the code of its day wrote it
+    assert old["config_hash"] != new["config_hash"]
+    for rec in (old, new):
+        records.write_record(rec, tmp_path / "records")
+    loaded = records.load_records(tmp_path / "records", "default")["dwl_ppo"]
+    assert rerun.summarize({"dwl_ppo": loaded})["dwl_ppo"]["seeds"] == [0, 1]
+
+
 def test_logrank_and_km_median_read_censored_times():
     fast, slow = [1.0, 2.0, 2.0, 3.0, 3.0, 4.0], [8.0, 9.0, 10.0, 10.0, 10.0, 10.0]
     slow_reached = [True, True, False, False, False, False]

@@ -11,14 +11,16 @@ import numpy as np
 import pytest
 
 from mjx_grasp import domain, scene
+from mjx_grasp import task as cmdp
 from mjx_grasp.config import EnvConfig, env_config_from_dict, evaluation_config
 from mjx_grasp.native_env import NativeGraspEnv
 
 N = 64
 
 
-def native(rand: domain.RandomizeConfig, n: int = N, seed: int = 0) -> NativeGraspEnv:
-    env = NativeGraspEnv(EnvConfig(num_envs=n, randomize=rand), seed=seed, nthread=1)
+def native(rand: domain.RandomizeConfig, n: int = N, seed: int = 0,
+           task: cmdp.TaskConfig = cmdp.TaskConfig()) -> NativeGraspEnv:
+    env = NativeGraspEnv(EnvConfig(num_envs=n, randomize=rand, task=task), seed=seed, nthread=1)
     env.reset(seed=seed)
     return env
 
@@ -51,6 +53,15 @@ def test_observation_noise_has_the_set_scale_on_its_entries_only():
     obs, *_ = env.step(np.zeros((256, 6)))
     diff = obs - env._observe(env._all)  # fresh noise every step (no scene ended at step 1)
     np.testing.assert_allclose(diff[:, :6].std(), 0.02, rtol=0.1)
+
+
+def test_target_offset_reads_the_noisy_positions():
+    rand = domain.RandomizeConfig(obs_noise_joints=0.02, obs_noise_target=0.005)
+    env = native(rand, n=64, task=cmdp.TaskConfig(observe_offset=True))
+    for obs in (env.observations(), env.step(np.zeros((64, 6)))[0]):
+        assert obs.shape == (64, 15)
+        np.testing.assert_allclose(obs, cmdp.with_target_offset(obs[:, :12], env.config.task),
+                                   atol=1e-6)
 
 
 def test_latency_delays_the_servo_targets_by_each_scenes_k_steps():

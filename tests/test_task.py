@@ -47,6 +47,21 @@ def test_batched_observation():
     assert obs.shape == (4, 12)
 
 
+def test_target_offset_is_appended_only_when_asked_and_saturates():
+    q = JOINT_RANGE.mean(1)
+    tcp = np.array([0.5, 0.0, 0.3])
+    offsets = np.array([[0.01, -0.02, 0.0], [0.4, -0.5, 0.3]])
+    obs = cmdp.observation(np.stack([q, q]), np.stack([tcp, tcp]), tcp + offsets, JOINT_RANGE)
+    assert cmdp.with_target_offset(obs, CFG) is obs and CFG.observation_size == 12
+    cfg = cmdp.TaskConfig(observe_offset=True)
+    full = cmdp.with_target_offset(obs, cfg)
+    assert full.shape == (2, cfg.observation_size) == (2, 15)
+    np.testing.assert_array_equal(full[:, :12], obs)
+    np.testing.assert_allclose(full[0, 12:], np.tanh(offsets[0] / cmdp.OFFSET_SCALE), atol=1e-9)
+    assert np.all(np.abs(full[1, 12:]) > 0.99)  # decimetres away: saturated, sign kept
+    np.testing.assert_array_equal(np.sign(full[1, 12:]), np.sign(offsets[1]))
+
+
 def test_grasp_rotation_reads_paper_angles_and_zero_orientation_term():
     np.testing.assert_allclose(cmdp.tait_bryan_deg(cmdp.GRASP_ROTATION), [-90.0, 0.0, -90.0], atol=1e-9)
     assert cmdp.orientation_error_deg(cmdp.GRASP_ROTATION) == pytest.approx(0.0, abs=1e-5)

@@ -149,13 +149,17 @@ def write_record(record: dict, records_dir: Path) -> Path:
 
 
 def load_records(records_dir: Path, arm: str) -> dict[str, list[dict]]:
-    """Per method of `arm`, its records sorted by seed."""
+    """Per method of `arm`, its records sorted by seed. Each config_hash is recomputed from the
+    record's config read through the current config classes, so that a field added after a
+    record was written (at its default) does not set the record apart from new ones."""
     out: dict[str, list[dict]] = {}
     base = Path(records_dir) / arm
     if not base.is_dir():
         return out
     for method_dir in sorted(p for p in base.iterdir() if p.is_dir()):
         recs = [json.loads(p.read_text()) for p in method_dir.glob("s*.json")]
+        for r in recs:
+            r["config_hash"] = config_hash(resolved_config(r["config"]))
         if recs:
             out[method_dir.name] = sorted(recs, key=lambda r: r["seed"])
     return out
