@@ -8,6 +8,10 @@
 #   bash experiments/gpu_measure.sh all     # both (about 10 minutes on one H100)
 #   bash experiments/gpu_measure.sh brax    # brax's own PPO (Playground's manipulation config,
 #                                           # 20 M env steps) and SAC (2 M), reward-only references
+#   bash experiments/gpu_measure.sh seeds NAME 1-8 [train.py flags]   # K seeds of one
+#                                           # configuration vmapped in one MJX run (impl=jax);
+#                                           # each seed's summary.json to $OUT/NAME/s<seed>/, for
+#                                           # `experiments/seeds.py --skip-existing` to table
 #   bash experiments/gpu_measure.sh native16k   # the default at 16,384 scenes, native backend on
 #                                               # the machine's CPU cores, 32 M env steps (122
 #                                               # updates, as many as 4 M steps at 2,048); a call
@@ -69,6 +73,20 @@ if [ "$what" = brax ]; then
     echo "brax_$algo: exit $?, $(( $(date +%s) - t0 )) s" | tee -a "$out/brax.txt"
     cp "$dir/summary.json" "$out/brax_$algo.json" 2>/dev/null
     cp "$dir/metrics.jsonl" "$out/brax_${algo}_metrics.jsonl" 2>/dev/null
+  done
+fi
+if [ "$what" = seeds ]; then
+  name=$2; seeds=$3; shift 3
+  dir=/tmp/mjx_grasp_gpu/seeds_$name
+  rm -rf "$dir"
+  t0=$(date +%s)
+  python experiments/train.py --seeds "$seeds" --impl jax --num-envs 2048 --no-progress \
+    --out "$dir/s{seed}" "$@" > "$out/seeds_$name.log" 2>&1
+  echo "seeds $name $seeds: exit $?, $(( $(date +%s) - t0 )) s" | tee -a "$out/seeds.txt"
+  for run_dir in "$dir"/s*; do
+    mkdir -p "$out/$name/$(basename "$run_dir")"
+    cp "$run_dir"/summary.json "$run_dir"/evaluation.json "$run_dir"/metrics.jsonl \
+      "$out/$name/$(basename "$run_dir")/" 2>/dev/null
   done
 fi
 if [ "$what" = native16k ]; then

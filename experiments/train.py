@@ -125,6 +125,9 @@ def parse_args(argv=None):
     p.add_argument("--edge-fraction", type=float, default=None,
                    help="training resets: probability that each reset coordinate is drawn at an "
                         "end of its range (evaluation always resets uniformly)")
+    p.add_argument("--corner-fraction", type=float, default=None,
+                   help="training resets: probability that a reset is a corner of the reset box, "
+                        "every coordinate at an end of its range (the boundary set's kind)")
     p.add_argument("--reset-margin", type=float, default=None,
                    help="training resets: widen every reset range by this fraction of its width "
                         "on each side (evaluation uses the ranges as they are)")
@@ -282,6 +285,7 @@ def main(argv=None) -> dict:
         env_config = EnvConfig(num_envs=cfgs[0].num_envs, impl=args.impl,
                                task=preset_task(args.preset, **args.task_overrides),
                                reset=preset_reset(args.preset, edge_fraction=args.edge_fraction,
+                                                  corner_fraction=args.corner_fraction,
                                                   range_margin=args.reset_margin),
                                randomize=(dataclasses.replace(domain.ROBUST,
                                                               **args.randomize_overrides)

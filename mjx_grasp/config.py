@@ -39,8 +39,9 @@ class EnvConfig:
             raise ValueError(f"n_substeps must be at least 1, got {self.n_substeps!r}")
         self.task.validate()
         self.randomize.validate()
-        if not 0.0 <= self.reset.edge_fraction <= 1.0:
-            raise ValueError(f"reset.edge_fraction is a probability, got {self.reset.edge_fraction}")
+        for name in ("edge_fraction", "corner_fraction"):
+            if not 0.0 <= getattr(self.reset, name) <= 1.0:
+                raise ValueError(f"reset.{name} is a probability, got {getattr(self.reset, name)}")
         if not 0.0 <= self.reset.range_margin <= 0.5:
             raise ValueError(f"reset.range_margin is a fraction of each range's width in [0, 0.5], "
                              f"got {self.reset.range_margin}")
@@ -50,7 +51,8 @@ def evaluation_config(config: EnvConfig, num_envs: int | None = None) -> EnvConf
     """The env an evaluation runs on: the training env's task and ranges, drawn uniformly
     (no edge-biased resets, no widened ranges), on the nominal scene (no randomisation), with
     num_envs scenes."""
-    reset = dataclasses.replace(config.reset, edge_fraction=0.0, range_margin=0.0)
+    reset = dataclasses.replace(config.reset, edge_fraction=0.0, corner_fraction=0.0,
+                                range_margin=0.0)
     return dataclasses.replace(config, reset=reset, randomize=domain.RandomizeConfig(),
                                num_envs=config.num_envs if num_envs is None else num_envs)
 

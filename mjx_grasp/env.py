@@ -117,6 +117,9 @@ class GraspEnv:
         if cfg.reset.edge_fraction > 0:
             v = jax.random.uniform(jax.random.fold_in(key, 1), u.shape)
             u = cmdp.edge_biased(u, v, cfg.reset.edge_fraction)
+        if cfg.reset.corner_fraction > 0:
+            w = jax.random.uniform(jax.random.fold_in(key, 2), ())
+            u = cmdp.cornered(u, w, cfg.reset.corner_fraction)
         arm_q, obstacle_xy, target_xy = cmdp.reset_from_uniforms(
             u, self._home, ids.target_radius, ids.obstacle_radius, cfg.reset)
         scene_domain = {}

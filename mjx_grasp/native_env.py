@@ -237,6 +237,8 @@ class NativeGraspEnv:
             u = self.rng.random((k, cmdp.N_RESET_UNIFORMS))
             if self.config.reset.edge_fraction > 0:
                 u = cmdp.edge_biased(u, self.rng.random(u.shape), self.config.reset.edge_fraction)
+            if self.config.reset.corner_fraction > 0:
+                u = cmdp.cornered(u, self.rng.random(k), self.config.reset.corner_fraction)
         arm_q, obstacle_xy, target_xy = cmdp.reset_from_uniforms(
             u, scene.HOME_QPOS, i.target_radius, i.obstacle_radius, self.config.reset)
         qpos = np.tile(self._qpos0, (k, 1))

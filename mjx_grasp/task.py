@@ -267,6 +267,10 @@ class ResetConfig:
     # probability (edge_biased), so the edges of the ranges come up far more often than a
     # uniform draw brings them. Evaluation always draws from the ranges as they are.
     edge_fraction: float = 0.0
+    # Training only: this fraction of resets puts every uniform at the nearer end of its range
+    # (cornered): a corner of the obstacle-target box with every joint at +-joint_noise, the
+    # kind of reset the boundary set is made of, which independent draws almost never give.
+    corner_fraction: float = 0.0
     # Training only: every range above is widened by this fraction of its width on each side
     # (joint_noise and target_arc_deg likewise), so the ends of the ranges evaluation draws
     # from lie inside what training saw. Evaluation always uses the ranges as they are.
@@ -280,6 +284,13 @@ def edge_biased(u, v, fraction: float):
     """Uniforms u with each entry moved to the nearer of 0 and 1 where v < fraction."""
     xp = _xp(u, v)
     return xp.where(v < fraction, xp.round(u), u)
+
+
+def cornered(u, w, fraction: float):
+    """Uniforms u (..., N_RESET_UNIFORMS) with every entry of a reset moved to the nearer of 0
+    and 1 where its w (...,) < fraction."""
+    xp = _xp(u, w)
+    return xp.where(xp.asarray(w)[..., None] < fraction, xp.round(u), u)
 
 
 def reset_from_uniforms(u, home_q, target_radius, obstacle_radius, cfg: ResetConfig):

@@ -186,6 +186,16 @@ def test_edge_biased_moves_the_chosen_uniforms_to_the_ends():
     np.testing.assert_array_equal(cmdp.edge_biased(u, v, 0.0), u)
 
 
+def test_cornered_moves_whole_resets_to_a_corner_of_the_box():
+    rng = np.random.default_rng(1)
+    u, w = rng.random((20_000, cmdp.N_RESET_UNIFORMS)), rng.random(20_000)
+    c = cmdp.cornered(u, w, 0.1)
+    moved = w < 0.1
+    np.testing.assert_array_equal(c[~moved], u[~moved])
+    np.testing.assert_array_equal(c[moved], np.round(u[moved]))
+    assert abs(moved.mean() - 0.1) < 0.01
+
+
 def test_edge_fraction_reaches_native_training_resets_but_never_evaluation():
     import dataclasses
 
@@ -208,6 +218,11 @@ def test_edge_fraction_reaches_native_training_resets_but_never_evaluation():
     assert at_end(obstacle_x(evaluation_config(biased))).mean() == 0.0
     with pytest.raises(ValueError, match="edge_fraction"):
         dataclasses.replace(base, reset=dataclasses.replace(base.reset, edge_fraction=1.5)).validate()
+    cornered = dataclasses.replace(base, reset=dataclasses.replace(base.reset, corner_fraction=0.5))
+    assert 0.35 < at_end(obstacle_x(cornered)).mean() < 0.65
+    assert at_end(obstacle_x(evaluation_config(cornered))).mean() == 0.0
+    with pytest.raises(ValueError, match="corner_fraction"):
+        dataclasses.replace(base, reset=dataclasses.replace(base.reset, corner_fraction=-0.1)).validate()
 
 
 def test_range_margin_widens_every_training_range_but_never_evaluation():
