@@ -164,6 +164,9 @@ def main(argv=None) -> dict:
                                          record_qpos=args.frames or args.video, uniforms=uniforms)
         i = report_backend("native", res, f"plain MuJoCo (NumPy policy, no JAX), {args.episodes} "
                            "episodes:", out, report)
+        if uniforms is not None:
+            report["native"]["corners"] = evaluation.corner_rates(res, cfg.reset)
+            print("  per corner of the boundary set:\n" + evaluation.format_corners(report["native"]["corners"]))
         if args.frames or args.video:
             res["control_dt"] = float(env.mj_model.opt.timestep) * cfg.n_substeps
             args.model_path = cfg.model_path

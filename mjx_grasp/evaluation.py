@@ -76,6 +76,26 @@ def boundary_uniforms(episodes_per_corner: int = 125, seed: int = 0) -> np.ndarr
     return u
 
 
+def corner_rates(result: dict, reset_cfg) -> list[dict]:
+    """Success and collision rate per corner of a boundary_uniforms evaluation (its episodes in
+    corner order), with where the corner is (reset_cfg: task.ResetConfig's ranges)."""
+    success = (result["success"] > 0).reshape(8, -1)
+    collided = np.any([result[k] > 0 for k in COLLISION_KINDS], 0).reshape(8, -1)
+    rows = []
+    for c, (x, y, a) in enumerate((x, y, a) for x in (0, 1) for y in (0, 1) for a in (0, 1)):
+        rows.append({"obstacle_x": reset_cfg.obstacle_x[x], "obstacle_y": reset_cfg.obstacle_y[y],
+                     "target_arc_deg": (2 * a - 1) * reset_cfg.target_arc_deg,
+                     "success_rate": float(success[c].mean()),
+                     "collision_rate": float(collided[c].mean())})
+    return rows
+
+
+def format_corners(rows: list[dict]) -> str:
+    return "\n".join(f"    obstacle ({r['obstacle_x']:.2f}, {r['obstacle_y']:+.2f}) m, target at "
+                     f"{r['target_arc_deg']:+.0f} deg: success {r['success_rate']:.3f}, "
+                     f"collisions {r['collision_rate']:.3f}" for r in rows)
+
+
 def evaluate_native(env, policy, seed: int = 0, record_qpos: bool = False,
                     uniforms=None) -> dict:
     """The same protocol on the plain-MuJoCo backend with a NumPy policy (no JAX); `uniforms`

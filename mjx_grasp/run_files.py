@@ -168,8 +168,9 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
                                                     seed=30_000 + seed)
             benv = make_env(backend, evaluation_config(base, len(uniforms)),
                             30_000 + seed, action_projection)
-            summary["boundary"] = evaluation.summarize(
-                evaluation.evaluate_native(benv, policy, seed=30_000 + seed, uniforms=uniforms))
+            bres = evaluation.evaluate_native(benv, policy, seed=30_000 + seed, uniforms=uniforms)
+            summary["boundary"] = {**evaluation.summarize(bres),
+                                   "corners": evaluation.corner_rates(bres, base.reset)}
             benv.close()
     else:
         env = make_env(backend, dataclasses.replace(cfg, impl=impl),
@@ -184,7 +185,8 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
     if "boundary" in summary:
         b = summary["boundary"]
         print(f"  boundary set ({b['episodes']} episodes at the edges of the reset ranges): "
-              f"success {b['success_rate']:.3f}, collisions {b['collision_rate']:.3f}")
+              f"success {b['success_rate']:.3f}, collisions {b['collision_rate']:.3f}; per corner:")
+        print(evaluation.format_corners(b["corners"]))
     return summary, env
 
 

@@ -79,3 +79,21 @@ def test_episode_outcome_names_what_ended_it():
     res["collision_obstacle"][1] = 1
     assert [render.episode_outcome(res, i) for i in range(3)] == [
         "success", "collision: obstacle", "no grasp"]
+
+
+def test_corner_rates_follow_the_boundary_sets_corner_order():
+    import numpy as np
+
+    from mjx_grasp import evaluation
+    from mjx_grasp.task import ResetConfig
+
+    u = evaluation.boundary_uniforms(4, seed=0)
+    far_left_low = (u[:, 6] == 1) & (u[:, 7] == 0) & (u[:, 8] == 0)  # x high, y low, arc low
+    result = {"success": (~far_left_low).astype(float)}
+    result.update({k: np.zeros(len(u)) for k in evaluation.COLLISION_KINDS})
+    result["collision_obstacle"][:4] = 1.0  # the first corner's episodes
+    rows = evaluation.corner_rates(result, ResetConfig())
+    assert len(rows) == 8
+    failed = [r for r in rows if r["success_rate"] == 0.0]
+    assert [(r["obstacle_x"], r["obstacle_y"], r["target_arc_deg"]) for r in failed] == [(0.62, -0.15, -20.0)]
+    assert rows[0]["collision_rate"] == 1.0 and all(r["collision_rate"] == 0.0 for r in rows[1:])
