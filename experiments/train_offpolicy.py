@@ -27,6 +27,7 @@ from mjx_grasp import networks as nets_lib  # noqa: E402
 from mjx_grasp.backends import make_env  # noqa: E402
 from mjx_grasp.config import BACKENDS, IMPLS, EnvConfig  # noqa: E402
 from mjx_grasp.offpolicy import ALGORITHMS, OffPolicyConfig, export_params, make_offpolicy  # noqa: E402
+from mjx_grasp.train import preset_env  # noqa: E402
 
 LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "constraint_violation_rate",
             "collision_table_rate", "collision_obstacle_rate", "collision_self_rate",
@@ -104,7 +105,8 @@ def main(argv=None) -> dict:
               f"{cfg.total_env_steps:,} env steps, backend={args.backend})", flush=True)
 
     impl = args.impl if mode != "native" else EnvConfig.impl  # plain MuJoCo has no MJX impl
-    env = make_env(args.backend, EnvConfig(num_envs=cfg.num_envs, impl=impl), seed=cfg.seed)
+    env = make_env(args.backend, preset_env("default", num_envs=cfg.num_envs, impl=impl),
+                   seed=cfg.seed)
     algo = make_offpolicy(env, cfg)
     meta = {"train_config": dataclasses.asdict(cfg), "env_config": dataclasses.asdict(env.config),
             "backend": args.backend, "command": " ".join(sys.argv),

@@ -50,11 +50,12 @@ def start(args, algorithm: str):
     """The env and the run folder of a brax script's parsed `args` (seed, num_envs, impl, out,
     num_eval_envs, compile_cache), with brax's compatibility shims installed."""
     from mjx_grasp import brax_env
-    from mjx_grasp.env import EnvConfig, GraspEnv
+    from mjx_grasp.env import GraspEnv
+    from mjx_grasp.train import preset_env
 
     run_files.enable_compile_cache(args.compile_cache)
     brax_env.install_brax_compat()
-    env = GraspEnv(EnvConfig(num_envs=args.num_envs, impl=args.impl))
+    env = GraspEnv(preset_env("default", num_envs=args.num_envs, impl=args.impl))
     return env, BraxRun(args.out or f"runs/{algorithm}_s{args.seed}", algorithm, args.num_eval_envs)
 
 

@@ -284,6 +284,14 @@ def preset_reset(name: str, **overrides):
                                **{k: v for k, v in overrides.items() if v is not None}})
 
 
+def preset_env(name: str = "default", **fields):
+    """The EnvConfig of a preset's task and training resets, with `fields` (num_envs, impl...)
+    on top: what every learner of the comparison trains on."""
+    from mjx_grasp.config import EnvConfig
+
+    return EnvConfig(task=preset_task(name), reset=preset_reset(name), **fields)
+
+
 def preset(name: str, **overrides) -> TrainConfig:
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {tuple(PRESETS)}")

@@ -295,7 +295,9 @@ def test_cli_native_run_writes_the_train_py_outputs_and_resumes(tmp_path):
     evaluation = json.loads((tmp_path / "evaluation.json").read_text())
     assert evaluation["episodes"] == 4
     policy = NumpyPolicy.load(tmp_path / "policy.npz")
-    assert policy.observation_size == 12 and policy.action_size == 6
+    from mjx_grasp.train import preset_task
+    assert (policy.observation_size, policy.action_size) == (preset_task("default").observation_size, 6)
+    assert policy.config["env_config"]["task"]["early_end_penalty"]  # the default preset's task
     # resuming a finished run restores the last checkpoint and trains no further
     again = main(flags + ["--resume"])
     assert again["env_steps"] == report["env_steps"]

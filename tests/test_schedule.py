@@ -48,6 +48,13 @@ def test_paper_preset_is_table_1():
     assert preset_task("default").early_end_penalty
 
 
+def test_every_learner_trains_on_the_default_presets_env():
+    from mjx_grasp.train import preset_env, preset_reset, preset_task
+
+    env = preset_env("default", num_envs=8, impl="jax")
+    assert (env.task, env.reset, env.num_envs) == (preset_task("default"), preset_reset("default"), 8)
+
+
 def test_minibatch_size_drops_the_remainder_instead_of_refusing():
     cfg = TrainConfig(num_envs=100, num_steps=16, minibatch_size=512)
     cfg.validate()
