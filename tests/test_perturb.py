@@ -42,6 +42,19 @@ class ZeroPolicy:
         return np.zeros((len(obs), 6))
 
 
+def test_target_offset_is_read_from_the_noisy_observation():
+    import dataclasses
+
+    seen = ZeroPolicy()
+    cfg = EnvConfig(num_envs=8)
+    cfg = dataclasses.replace(cfg, task=dataclasses.replace(cfg.task, observe_offset=True))
+    perturb.evaluate(seen, cfg, perturb.Perturbation("obs_noise_target", 0.05), uniforms(8),
+                     lift=None)
+    obs = np.concatenate(seen.seen)
+    assert obs.shape[1] == 15
+    np.testing.assert_allclose(obs, cmdp.with_target_offset(obs[:, :12], cfg.task), atol=1e-6)
+
+
 def test_noise_has_the_set_scale_on_its_part_only():
     """The std is the magnitude itself in the observation's units, on every entry of its part."""
     for family, cols in perturb.NOISE_COLUMNS.items():
