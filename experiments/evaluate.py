@@ -127,6 +127,9 @@ def main(argv=None) -> dict:
     p.add_argument("--boundary", action="store_true",
                    help="evaluate on the boundary set instead (8 corners of the reset ranges x "
                         "joints at +-joint_noise; --episodes is rounded to a multiple of 8)")
+    p.add_argument("--boundary-variants", action="store_true",
+                   help="with --boundary, also evaluate its corners with the joints at home and "
+                        "its joint signs at the centre of the box (evaluation.boundary_variants)")
     p.add_argument("--frames", action="store_true",
                    help="render frames of one successful grasp (native backend); offscreen GL "
                         "through MUJOCO_GL (egl unless set; osmesa needs libosmesa6)")
@@ -141,6 +144,8 @@ def main(argv=None) -> dict:
         p.error(f"--video-episodes must be positive, got {args.video_episodes}")
     if (args.video or args.frames) and args.backend == "mjx":
         p.error("--video and --frames render the native backend's episodes: use --backend native or both")
+    if args.boundary_variants and not args.boundary:
+        p.error("--boundary-variants goes with --boundary")
     if args.boundary:
         if args.backend != "native":
             p.error("--boundary runs on the native backend")
@@ -167,6 +172,17 @@ def main(argv=None) -> dict:
         if uniforms is not None:
             report["native"]["corners"] = evaluation.corner_rates(res, cfg.reset)
             print("  per corner of the boundary set:\n" + evaluation.format_corners(report["native"]["corners"]))
+        if uniforms is not None and args.boundary_variants:
+            report["variants"] = {}
+            for name, u in list(evaluation.boundary_variants(uniforms).items())[1:]:
+                venv = NativeGraspEnv(cfg, seed=args.seed)
+                vres = evaluation.evaluate_native(venv, policy, seed=args.seed, uniforms=u)
+                venv.close()
+                report["variants"][name] = {**evaluation.summarize(vres),
+                                            "corners": evaluation.corner_rates(vres, cfg.reset)}
+                v = report["variants"][name]
+                print(f"  {name}: success {v['success_rate']:.3f}, collisions "
+                      f"{v['collision_rate']:.3f}; per corner:\n" + evaluation.format_corners(v["corners"]))
         if args.frames or args.video:
             res["control_dt"] = float(env.mj_model.opt.timestep) * cfg.n_substeps
             args.model_path = cfg.model_path
