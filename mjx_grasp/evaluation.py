@@ -91,19 +91,27 @@ def corner_rates(result: dict, reset_cfg) -> list[dict]:
     corner order), with where the corner is (reset_cfg: task.ResetConfig's ranges)."""
     success = (result["success"] > 0).reshape(8, -1)
     collided = np.any([result[k] > 0 for k in COLLISION_KINDS], 0).reshape(8, -1)
+    nearest = None
+    if "distance_trace" in result:  # how close each episode came to the target (m)
+        nearest = np.where(result["active_trace"], result["distance_trace"], np.inf).min(0)
+        nearest = nearest.reshape(8, -1)
     rows = []
     for c, (x, y, a) in enumerate((x, y, a) for x in (0, 1) for y in (0, 1) for a in (0, 1)):
         rows.append({"obstacle_x": reset_cfg.obstacle_x[x], "obstacle_y": reset_cfg.obstacle_y[y],
                      "target_arc_deg": (2 * a - 1) * reset_cfg.target_arc_deg,
                      "success_rate": float(success[c].mean()),
                      "collision_rate": float(collided[c].mean())})
+        if nearest is not None:
+            rows[-1]["min_distance_mean"] = float(nearest[c].mean())
     return rows
 
 
 def format_corners(rows: list[dict]) -> str:
     return "\n".join(f"    obstacle ({r['obstacle_x']:.2f}, {r['obstacle_y']:+.2f}) m, target at "
                      f"{r['target_arc_deg']:+.0f} deg: success {r['success_rate']:.3f}, "
-                     f"collisions {r['collision_rate']:.3f}" for r in rows)
+                     f"collisions {r['collision_rate']:.3f}"
+                     + (f", nearest {100 * r['min_distance_mean']:.1f} cm" if "min_distance_mean" in r
+                        else "") for r in rows)
 
 
 def evaluate_native(env, policy, seed: int = 0, record_qpos: bool = False,
