@@ -174,7 +174,7 @@ def main(argv=None) -> dict:
             print("  per corner of the boundary set:\n" + evaluation.format_corners(report["native"]["corners"]))
         if uniforms is not None and args.boundary_variants:
             report["variants"] = {}
-            for name, u in list(evaluation.boundary_variants(uniforms).items())[1:]:
+            for name, u in evaluation.boundary_variants(uniforms).items():
                 venv = NativeGraspEnv(cfg, seed=args.seed)
                 vres = evaluation.evaluate_native(venv, policy, seed=args.seed, uniforms=u)
                 venv.close()

@@ -77,13 +77,13 @@ def boundary_uniforms(episodes_per_corner: int = 125, seed: int = 0) -> np.ndarr
 
 
 def boundary_variants(u: np.ndarray) -> dict[str, np.ndarray]:
-    """The boundary set's uniforms `u` (boundary_uniforms) and two halves of it that say which
-    part a failure comes from: its corners with every joint at the home pose, and its joint
-    signs with the obstacle and the target at the centres of their ranges."""
+    """Two halves of the boundary set's uniforms `u` (boundary_uniforms) that say which part a
+    failure comes from: its corners with every joint at the home pose, and its joint signs with
+    the obstacle and the target at the centres of their ranges."""
     home, centre = u.copy(), u.copy()
     home[:, :6] = 0.5
     centre[:, 6:9] = 0.5
-    return {"boundary": u, "corners_joints_at_home": home, "joints_at_edges_box_centre": centre}
+    return {"corners_joints_at_home": home, "joints_at_edges_box_centre": centre}
 
 
 def corner_rates(result: dict, reset_cfg) -> list[dict]:

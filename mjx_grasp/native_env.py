@@ -102,14 +102,12 @@ class NativeGraspEnv:
             self._scene_fields = {k: b.expand(k) for k in self._masks}
 
     # ---- state ----------------------------------------------------------------------------
-    def _observe(self, ids: np.ndarray, offset: bool = True) -> np.ndarray:
+    def _observe(self, ids: np.ndarray) -> np.ndarray:
+        """Eq. 1's state of scenes `ids` (len(ids), 12), noise-free."""
         arm_q = self._qpos[ids][:, self.ids.arm_qpos]
         tcp = self._site_xpos[ids, self.ids.tcp_site]
         target = self._qpos[ids, self.ids.target_qpos:self.ids.target_qpos + 3]
-        obs = cmdp.observation(arm_q, tcp, target, self._range)
-        if offset:
-            obs = cmdp.with_target_offset(obs, self.config.task)
-        return obs.astype(np.float32)
+        return cmdp.observation(arm_q, tcp, target, self._range).astype(np.float32)
 
     def set_state(self, qpos, qvel=None, ctrl=None, mocap_pos=None, joint_target=None, *,
                   ids=None, target_start=None, step=0, grasp_timer=0, episode_return=0.0,
@@ -156,7 +154,7 @@ class NativeGraspEnv:
         if bad.any():
             raise ValueError(f"set_state: MuJoCo found the state of scene(s) {ids[bad].tolist()} "
                              "unstable (values beyond 1e10) and reset them")
-        self._obs[ids] = self._observe(ids)
+        self._obs[ids] = self._policy_obs(self._observe(ids), noisy=False)
         tcp = self._site_xpos[ids, i.tcp_site]
         tcp_rot = self._site_xmat[ids, i.tcp_site].reshape(-1, 3, 3)
         self.potential[ids] = cmdp.initial_bookkeeping(
@@ -257,7 +255,7 @@ class NativeGraspEnv:
         mocap[:, i.obstacle_mocap, 2] = i.obstacle_half_height
         self.set_state(qpos, mocap_pos=mocap, ids=ids)
         if self.config.randomize.observation_noise:
-            self._obs[ids] = self._noisy(self._observe(ids, offset=False))
+            self._obs[ids] = self._policy_obs(self._observe(ids), noisy=True)
 
     def _apply_domain(self, ids: np.ndarray) -> dict:
         """Writes scenes `ids`' model fields and latency from their domain uniforms; returns
@@ -269,11 +267,13 @@ class NativeGraspEnv:
         self._latency[ids] = draw["latency"]
         return draw
 
-    def _noisy(self, obs: np.ndarray) -> np.ndarray:
-        """Eq. 1's state obs (..., 12) with noise, then the policy's observation from it."""
-        normal = self.rng.standard_normal(obs.shape)
-        noisy = domain.noisy_observation(obs, normal, self.config.randomize)
-        return cmdp.with_target_offset(noisy, self.config.task).astype(np.float32)
+    def _policy_obs(self, obs: np.ndarray, noisy: bool) -> np.ndarray:
+        """The policy's observation from Eq. 1's state obs (..., 12): with observation noise
+        where `noisy`, then task.with_target_offset."""
+        if noisy:
+            normal = self.rng.standard_normal(obs.shape)
+            obs = domain.noisy_observation(obs, normal, self.config.randomize)
+        return cmdp.with_target_offset(obs, self.config.task).astype(np.float32)
 
     def domain_draws(self) -> dict[str, np.ndarray] | None:
         """Each scene's current domain draw (domain.domain_from_uniforms), or None without
@@ -361,9 +361,7 @@ class NativeGraspEnv:
         f = lambda x: np.asarray(x, np.float32)
         with np.errstate(over="ignore"):  # a diverged scene's terms may overflow float32
             metrics = {k: f(v) for k, v in out["metrics"].items()}
-        obs = f(out["obs"])
-        obs = self._noisy(obs) if cfg.randomize.observation_noise else f(
-            cmdp.with_target_offset(obs, tcfg))
+        obs = self._policy_obs(f(out["obs"]), noisy=cfg.randomize.observation_noise)
         reward, cost = out["reward"], out["cost"]
         terminated, truncated, done = out["terminated"], out["truncated"], out["done"]
 

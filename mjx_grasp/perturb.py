@@ -423,8 +423,8 @@ def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.
 
     def act_step(_t, obs):
         # noise on Eq. 1's entries; the offset entries (observe_offset) are read from them
-        seen = (cmdp.with_target_offset(add_noise(obs[:, :12], rng, columns, std), config.task)
-                if noisy else obs)
+        seen = (cmdp.with_target_offset(add_noise(obs[:, :cmdp.STATE_SIZE], rng, columns, std),
+                                        config.task) if noisy else obs)
         action = np.asarray(policy(seen))
         return action, np.zeros(len(obs)), delay.push(action)
 

@@ -77,7 +77,7 @@ class TaskConfig:
 
     @property
     def observation_size(self) -> int:
-        return 15 if self.observe_offset else 12
+        return STATE_SIZE + 3 if self.observe_offset else STATE_SIZE
 
     def validate(self) -> None:
         if self.shaping not in SHAPINGS:
@@ -112,6 +112,9 @@ def normalise(x, low, high):
     return xp.clip((x - low) / (high - low), 0.0, 1.0)
 
 
+STATE_SIZE = 12  # Eq. 1
+
+
 def observation(arm_q, tcp_pos, target_pos, joint_range):
     """Eq. 1: the 12-D state, every entry in [0, 1]."""
     xp = _xp(arm_q, tcp_pos, target_pos)
@@ -127,7 +130,7 @@ OFFSET_SCALE = 0.05
 
 
 def with_target_offset(obs, cfg: TaskConfig):
-    """The policy's observation from Eq. 1's state `obs` (..., 12): itself, and with
+    """The policy's observation from Eq. 1's state `obs` (..., STATE_SIZE): itself, and with
     cfg.observe_offset also tanh(offset / OFFSET_SCALE) per axis, the offset from the TCP to
     the target read from obs's own (possibly noisy) positions, so a grasp's last centimetres
     are as visible to the policy as its first decimetres."""
