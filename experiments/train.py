@@ -99,6 +99,8 @@ def parse_args(argv=None):
     p.add_argument("--cost-limit-anneal", type=float, default=None)
     p.add_argument("--cost-limit-gate", type=float, default=None,
                    help="training success rate at which the d_max anneal starts (0: at once)")
+    p.add_argument("--lambda-waits-for-gate", action="store_true", default=None,
+                   help="hold the multiplier at --lambda-init until the success gate opens")
     p.add_argument("--cost-window", type=int, default=None,
                    help="env steps over which J_c averages finished episodes (0: the batch's)")
     p.add_argument("--cost-advantage", choices=COST_ADVANTAGES, default=None)
@@ -264,6 +266,7 @@ def main(argv=None) -> dict:
                      cost_limit_final=args.cost_limit_final,
                      cost_limit_anneal=args.cost_limit_anneal,
                      cost_limit_gate=args.cost_limit_gate,
+                     lambda_waits_for_gate=args.lambda_waits_for_gate,
                      cost_advantage=args.cost_advantage, lambda_method=args.lambda_method,
                      lambda_lr=args.lambda_lr, lambda_init=args.lambda_init, m0=args.m0,
                      mf=args.mf, entropy_coef=args.entropy_coef,

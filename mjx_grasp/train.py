@@ -80,6 +80,10 @@ class TrainConfig:
     # (averaged like J_c) first reaches it, and then takes cost_limit_anneal of the budget: the
     # limit tightens once the target has been found, however long that takes a seed.
     cost_limit_gate: float = 0.0
+    # With lambda_waits_for_gate the multiplier stays at lambda_init until that gate opens: the
+    # collisions of a policy that has not found the target yet do not push it away from the
+    # target.
+    lambda_waits_for_gate: bool = False
     lambda_init: float = 0.001
     lambda_lr: float = 0.035
     lambda_method: str = "adam"
@@ -175,6 +179,8 @@ class TrainConfig:
             raise ValueError(f"cost_limit_final cannot be negative, got {self.cost_limit_final}")
         if not 0.0 <= self.cost_limit_gate <= 1.0:
             raise ValueError(f"cost_limit_gate is a success rate in [0, 1], got {self.cost_limit_gate}")
+        if self.lambda_waits_for_gate and not self.cost_limit_gate > 0:
+            raise ValueError("lambda_waits_for_gate needs a success gate: set cost_limit_gate > 0")
         if not 0.0 < self.cost_limit_anneal <= 1.0:
             raise ValueError(f"cost_limit_anneal must be in (0, 1], got {self.cost_limit_anneal}")
         if self.log_std_final is not None and not (nets_lib.LOG_STD_MIN <= self.log_std_final
@@ -458,8 +464,10 @@ def make_train(env, config: TrainConfig) -> Trainer:
                 0, n_steps,
                 lambda _, s: lagrange.update(s, cost_estimate, cost_limit, cfg.lambda_lr,
                                              cfg.lambda_method, cfg.pid_gains), lam_state)
-            lam_state = jax.tree.map(lambda a, b: jnp.where(cost_count > 0, a, b), stepped,
-                                     lam_state)
+            steps_now = cost_count > 0
+            if cfg.lambda_waits_for_gate:
+                steps_now = steps_now & (gated_at >= 0)
+            lam_state = jax.tree.map(lambda a, b: jnp.where(steps_now, a, b), stepped, lam_state)
         weight = lagrange.dynamic_weight(progress, m0, mf)
 
         batch = {"obs": obs, "raw_action": traj.action,

@@ -3,6 +3,7 @@
 import dataclasses
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -51,6 +52,19 @@ def test_host_rollout_episode_cost_moves_the_multiplier(setup):
     new, metrics = update(state.replace(rng=rng), traj, state.env_state)
     assert float(metrics["episodes"]) >= cfg.num_envs
     assert float(new.lagrange.value) > float(state.lagrange.value)
+
+    # Waiting for the success gate: the same costs leave the multiplier where it was until the
+    # gate has opened.
+    waiting = make_train(env, dataclasses.replace(cfg, lambda_waits_for_gate=True,
+                                                  cost_limit_gate=0.2))
+    update = jax.jit(waiting.update)
+    shut, metrics = update(state.replace(rng=rng), traj, state.env_state)
+    assert float(metrics["success_estimate"]) < 0.2 and float(shut.gated_at) < 0
+    assert float(shut.lagrange.value) == float(state.lagrange.value)
+    opened, _ = update(state.replace(rng=rng, gated_at=jnp.zeros(())), traj, state.env_state)
+    assert float(opened.lagrange.value) == pytest.approx(float(new.lagrange.value))
+    with pytest.raises(ValueError, match="cost_limit_gate"):
+        dataclasses.replace(cfg, lambda_waits_for_gate=True).validate()
 
 
 def test_train_run_requires_a_jax_env(setup):
