@@ -12,7 +12,10 @@ held-out resets and on the 1,000-episode boundary set (exported NumPy policy, pl
 the native backend), time-to-95 % (evaluation.time_to_target), the training episodes' violation
 rate over the last 20 % of training, and the wall-clock of the whole command (compile and
 evaluation included). --combine puts the tables of earlier calls side by side, one row per
-configuration, into docs/results/seeds_<name>.json and .md; nothing trains.
+configuration, into docs/results/seeds_<name>.json and .md; nothing trains. --versus A,B tests
+A against B column by column (Welch's test on the rates, a log-rank test on time-to-95 % with
+the seeds that never got there censored), each an earlier table's name or a folder of the
+comparison's records (docs/results/records/<arm>/<method>); nothing trains either.
 """
 
 from __future__ import annotations
@@ -78,6 +81,14 @@ def seed_record(seed: int, out: Path) -> dict:
             "train_s": s["wall_clock_s"], "num_envs": s["num_envs"], "backend": s["backend"],
             "git_commit": (s.get("provenance") or {}).get("git_commit"),
             "host": (s.get("provenance") or {}).get("host")}
+
+
+def seed_span(seeds: list[int]) -> str:
+    """'200-218' for a run of consecutive seeds, else the list."""
+    seeds = sorted(seeds)
+    if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ", ".join(map(str, seeds))
 
 
 def mean_ci(values: list[float]) -> tuple[float, float, float] | None:
@@ -201,6 +212,87 @@ def combined_markdown(name: str, table: dict, command: str) -> str:
     return "\n".join(lines)
 
 
+VERSUS_COLUMNS = (("success", "success, held-out"), ("collisions", "collisions, held-out"),
+                  ("boundary_success", "success, boundary set"),
+                  ("boundary_collisions", "collisions, boundary set"),
+                  ("training_violation_rate_last20", "training violations, last 20 %"),
+                  ("wall_clock_s", "wall-clock"))
+
+
+def versus_rows(spec: str, results: Path) -> tuple[str, list[dict]]:
+    """The per-seed rows of an earlier table (by name) or of a folder of comparison records."""
+    folder = Path(spec)
+    if folder.is_dir():
+        from mjx_grasp.comparison import records, rerun  # noqa: PLC0415
+
+        recs = records.load_records(folder.parent.parent, folder.parent.name).get(folder.name)
+        if not recs:
+            raise SystemExit(f"[seeds] no records s<seed>.json in {folder}")
+        pooled, apart = records.poolable(recs)
+        if apart:
+            raise SystemExit(f"[seeds] {folder} mixes configurations (seeds "
+                             f"{[r['seed'] for r in apart]} differ); they are never pooled")
+        rows = []
+        for rec in pooled:
+            m = rerun.run_metrics(rec)
+            rows.append({"seed": rec["seed"], "success": m["success"], "collisions": m["collisions"],
+                         "boundary_success": m["boundary_success"],
+                         "boundary_collisions": m["boundary_collisions"],
+                         "training_violation_rate_last20": m["violations_last20"],
+                         "wall_clock_s": m["wall_s"], "env_steps": rec["env_steps"],
+                         "time_to_95_reached": m["reached"],
+                         "time_to_95_env_steps": m["time_to_95"] if m["reached"] else None})
+        return str(folder), rows
+    path = results / f"seeds_{spec}.json"
+    if not path.is_file():
+        raise SystemExit(f"[seeds] {spec!r} is neither a folder of records nor a table {path}")
+    return spec, json.loads(path.read_text())["seeds"]
+
+
+def versus(a: list[dict], b: list[dict]) -> dict:
+    """Mean, std and n of each column for A and B, Welch's p, and the log-rank p of time-to-95 %."""
+    out = {}
+    for key, _ in VERSUS_COLUMNS:
+        xa = [r[key] for r in a if r.get(key) is not None]
+        xb = [r[key] for r in b if r.get(key) is not None]
+        out[key] = {"a": inference.mean_ci(xa), "b": inference.mean_ci(xb),
+                    "welch_p": inference.welch(xa, xb)}
+
+    def times(rows):
+        return ([r["time_to_95_env_steps"] if r["time_to_95_reached"] else r["env_steps"]
+                 for r in rows], [bool(r["time_to_95_reached"]) for r in rows])
+
+    (ta, ra), (tb, rb) = times(a), times(b)
+    out["time_to_95"] = {"a": {"reached": sum(ra), "n": len(ra), "median_km": inference.km_median(ta, ra)},
+                         "b": {"reached": sum(rb), "n": len(rb), "median_km": inference.km_median(tb, rb)},
+                         "logrank_p": inference.logrank(ta, ra, tb, rb)}
+    return out
+
+
+def versus_markdown(name: str, a_name: str, b_name: str, table: dict, seeds_a, seeds_b,
+                    command: str) -> str:
+    def val(ms, key):
+        if not ms or not ms["n"]:
+            return "-"
+        f = (lambda x: f"{x:.0f} s") if key == "wall_clock_s" else pct
+        return f"{f(ms['mean'])} +- {f(ms['std'] or 0.0)} (n {ms['n']})"
+
+    p = lambda x: "-" if x is None else f"{x:.2g}"
+    lines = [f"# {name}", "", f"`{command}`", "",
+             f"A: {a_name} (seeds {seeds_a}). B: {b_name} (seeds {seeds_b}). Mean +- std over "
+             "seeds; Welch's test per column, uncorrected.", "",
+             "| | A | B | p |", "|---|---:|---:|---:|"]
+    for key, label in VERSUS_COLUMNS:
+        c = table[key]
+        lines.append(f"| {label} | {val(c['a'], key)} | {val(c['b'], key)} | {p(c['welch_p'])} |")
+    t = table["time_to_95"]
+    km = lambda m: "-" if m is None else f"{m / 1e6:.2f} M"
+    lines.append(f"| time to 95 %: seeds reaching it, Kaplan-Meier median | {t['a']['reached']} of "
+                 f"{t['a']['n']}, {km(t['a']['median_km'])} | {t['b']['reached']} of {t['b']['n']}, "
+                 f"{km(t['b']['median_km'])} | {p(t['logrank_p'])} (log-rank) |")
+    return "\n".join(lines + [""])
+
+
 def main(argv=None) -> dict:
     argv = list(sys.argv[1:] if argv is None else argv)
     train_args = []
@@ -222,12 +314,29 @@ def main(argv=None) -> dict:
     p.add_argument("--target-wall-s", type=float, default=None, help="wall-clock bound per seed")
     p.add_argument("--combine", default=None,
                    help="comma-separated names of earlier tables to put side by side (trains nothing)")
+    p.add_argument("--versus", default=None, metavar="A,B",
+                   help="test table or records folder A against B (trains nothing)")
     p.add_argument("--note", default="", help="a paragraph for the end of the --combine table")
     args = p.parse_args(argv)
     if not args.name.replace("_", "").replace("-", "").isalnum():
         p.error(f"--name takes letters, digits, '_' and '-', got {args.name!r}")
     command = "python experiments/seeds.py " + shlex.join(argv) + (
         " -- " + shlex.join(train_args) if train_args else "")
+    if args.versus is not None:
+        specs = [x for x in args.versus.split(",") if x]
+        if len(specs) != 2 or train_args:
+            p.error("--versus takes two names A,B and no train.py flags")
+        (a_name, a), (b_name, b) = (versus_rows(x, args.results) for x in specs)
+        table = {"name": args.name, "command": command, "a": a_name, "b": b_name,
+                 "seeds_a": [r["seed"] for r in a], "seeds_b": [r["seed"] for r in b],
+                 **versus(a, b)}
+        args.results.mkdir(parents=True, exist_ok=True)
+        (args.results / f"seeds_{args.name}.json").write_text(json.dumps(table, indent=2) + "\n")
+        text = versus_markdown(args.name, a_name, b_name, table, seed_span(table["seeds_a"]),
+                               seed_span(table["seeds_b"]), command)
+        (args.results / f"seeds_{args.name}.md").write_text(text + (f"\n{args.note}\n" if args.note else ""))
+        print(text)
+        return table
     if args.combine is not None:
         if train_args:
             p.error("--combine trains nothing: drop the train.py flags after --")

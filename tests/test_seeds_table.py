@@ -94,3 +94,21 @@ def test_combine_refuses_a_missing_table_and_train_flags(tmp_path, capsys):
     with pytest.raises(SystemExit):
         seeds.main(["--name", "x", "--results", str(tmp_path), "--combine", "a", "--", "--seed", "1"])
     assert "trains nothing" in capsys.readouterr().err
+
+
+def test_versus_tests_each_column_and_censors_time_to_95(tmp_path):
+    _table(tmp_path, "fast", {s: _summary(0.99, 0.0, 1_000_000 + 10_000 * s) for s in range(4)}, [])
+    _table(tmp_path, "slow", {0: _summary(0.90, 0.01, 3_000_000), 1: _summary(0.92, 0.02, None),
+                              2: _summary(0.91, 0.01, 3_200_000), 3: _summary(0.89, 0.02, None)}, [])
+    table = seeds.main(["--name", "fast_vs_slow", "--results", str(tmp_path), "--versus", "fast,slow"])
+    assert table["seeds_a"] == [0, 1, 2, 3]
+    assert table["success"]["a"]["mean"] == pytest.approx(0.99)
+    assert table["success"]["b"]["mean"] == pytest.approx(0.905)
+    assert table["success"]["welch_p"] < 0.01
+    t = table["time_to_95"]
+    assert (t["a"]["reached"], t["b"]["reached"]) == (4, 2)
+    assert t["a"]["median_km"] < 1.1e6 and t["logrank_p"] < 0.05
+    text = (tmp_path / "seeds_fast_vs_slow.md").read_text()
+    assert "4 of 4" in text and "2 of 4" in text and "log-rank" in text
+    with pytest.raises(SystemExit, match="neither a folder"):
+        seeds.main(["--name", "x", "--results", str(tmp_path), "--versus", "fast,absent"])
