@@ -97,7 +97,7 @@ def test_combine_refuses_a_missing_table_and_train_flags(tmp_path, capsys):
 
 
 def test_versus_tests_each_column_and_censors_time_to_95(tmp_path):
-    _table(tmp_path, "fast", {s: _summary(0.99, 0.0, 1_000_000 + 10_000 * s) for s in range(4)}, [])
+    _table(tmp_path, "fast", {s: _summary(0.99, 0.001 * s, 1_000_000 + 10_000 * s) for s in range(4)}, [])
     _table(tmp_path, "slow", {0: _summary(0.90, 0.01, 3_000_000), 1: _summary(0.92, 0.02, None),
                               2: _summary(0.91, 0.01, 3_200_000), 3: _summary(0.89, 0.02, None)}, [])
     table = seeds.main(["--name", "fast_vs_slow", "--results", str(tmp_path), "--versus", "fast,slow"])
