@@ -99,7 +99,7 @@ def parse_args(argv=None):
     p.add_argument("--cost-limit-anneal", type=float, default=None)
     p.add_argument("--cost-limit-gate", type=float, default=None,
                    help="training success rate at which the d_max anneal starts (0: at once)")
-    p.add_argument("--lambda-waits-for-gate", action="store_true", default=None,
+    p.add_argument("--lambda-waits-for-gate", action=argparse.BooleanOptionalAction, default=None,
                    help="hold the multiplier at --lambda-init until the success gate opens")
     p.add_argument("--cost-window", type=int, default=None,
                    help="env steps over which J_c averages finished episodes (0: the batch's)")

@@ -180,7 +180,8 @@ class TrainConfig:
         if not 0.0 <= self.cost_limit_gate <= 1.0:
             raise ValueError(f"cost_limit_gate is a success rate in [0, 1], got {self.cost_limit_gate}")
         if self.lambda_waits_for_gate and not self.cost_limit_gate > 0:
-            raise ValueError("lambda_waits_for_gate needs a success gate: set cost_limit_gate > 0")
+            raise ValueError("lambda_waits_for_gate needs a success gate: set cost_limit_gate > 0, "
+                             "or lambda_waits_for_gate to False")
         if not 0.0 < self.cost_limit_anneal <= 1.0:
             raise ValueError(f"cost_limit_anneal must be in (0, 1], got {self.cost_limit_anneal}")
         if self.log_std_final is not None and not (nets_lib.LOG_STD_MIN <= self.log_std_final
