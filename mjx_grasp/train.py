@@ -80,9 +80,9 @@ class TrainConfig:
     # (averaged like J_c) first reaches it, and then takes cost_limit_anneal of the budget: the
     # limit tightens once the target has been found, however long that takes a seed.
     cost_limit_gate: float = 0.0
-    # With lambda_waits_for_gate the multiplier stays at lambda_init until that gate opens: the
-    # collisions of a policy that has not found the target yet do not push it away from the
-    # target.
+    # With lambda_waits_for_gate the multiplier stays at lambda_init until that gate opens (with
+    # cost_limit_gate 0, at the first finished episodes, as without it): the collisions of a
+    # policy that has not found the target yet do not push it away from the target.
     lambda_waits_for_gate: bool = False
     lambda_init: float = 0.001
     lambda_lr: float = 0.035
@@ -179,9 +179,6 @@ class TrainConfig:
             raise ValueError(f"cost_limit_final cannot be negative, got {self.cost_limit_final}")
         if not 0.0 <= self.cost_limit_gate <= 1.0:
             raise ValueError(f"cost_limit_gate is a success rate in [0, 1], got {self.cost_limit_gate}")
-        if self.lambda_waits_for_gate and not self.cost_limit_gate > 0:
-            raise ValueError("lambda_waits_for_gate needs a success gate: set cost_limit_gate > 0, "
-                             "or lambda_waits_for_gate to False")
         if not 0.0 < self.cost_limit_anneal <= 1.0:
             raise ValueError(f"cost_limit_anneal must be in (0, 1], got {self.cost_limit_anneal}")
         if self.log_std_final is not None and not (nets_lib.LOG_STD_MIN <= self.log_std_final
@@ -241,11 +238,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     # once per 20,000 env steps on J_c averaged over the last ~20,000 env steps of episodes,
     # and d_max tightens from the paper's 25 to 2 (about 2 % colliding episodes) over a
     # quarter of the budget once 20 % of the training episodes succeed, against standardised
-    # cost advantages.
+    # cost advantages; the multiplier itself waits for that gate.
     "default": dict(num_steps=16, update_epochs=4, minibatch_size=128, cost_window=20_000,
                     stagger_episodes=True, cost_limit=25.0, cost_limit_final=2.0,
-                    cost_limit_gate=0.2, cost_limit_anneal=0.25, cost_advantage="standardize",
-                    total_env_steps=4_000_000),
+                    cost_limit_gate=0.2, cost_limit_anneal=0.25, lambda_waits_for_gate=True,
+                    cost_advantage="standardize", total_env_steps=4_000_000),
     # Table 1 of the paper: 20,000 steps per update, minibatch 64, 40 update iterations.
     "paper": dict(num_steps=10, update_epochs=40, learning_rate=3e-4, entropy_coef=0.0,
                   clip=0.2, gamma=0.99, gae_lambda=0.95, cost_limit=25.0, lambda_init=0.001,

@@ -63,8 +63,6 @@ def test_host_rollout_episode_cost_moves_the_multiplier(setup):
     assert float(shut.lagrange.value) == float(state.lagrange.value)
     opened, _ = update(state.replace(rng=rng, gated_at=jnp.zeros(())), traj, state.env_state)
     assert float(opened.lagrange.value) == pytest.approx(float(new.lagrange.value))
-    with pytest.raises(ValueError, match="cost_limit_gate"):
-        dataclasses.replace(cfg, lambda_waits_for_gate=True).validate()
 
 
 def test_train_run_requires_a_jax_env(setup):

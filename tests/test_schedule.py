@@ -42,6 +42,7 @@ def test_paper_preset_is_table_1():
         3e-4, 0.99, 0.95, 0.2, 0.0)
     assert (cfg.cost_limit, cfg.lambda_init, cfg.lambda_lr) == (25.0, 0.001, 0.035)
     assert cfg.hidden == (64, 64)
+    assert not cfg.lambda_waits_for_gate and preset("default").lambda_waits_for_gate
     from mjx_grasp.train import preset_task
 
     assert preset_task("paper") == cmdp.TaskConfig()  # the literal reward
