@@ -167,6 +167,17 @@ def test_frontier_methods_sweep_the_final_cost_limit():
         rerun.method_flags("frontier", "td3_d5")
 
 
+def test_previous_default_arm_restores_the_multiplier_stepping_from_the_start():
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import train as train_cli  # noqa: PLC0415
+
+    flags = rerun.method_flags("previous_default", "ppo_lag")
+    assert "--algorithm" in flags
+    args, _ = train_cli.parse_args(["--no-progress", *flags])
+    assert args.lambda_waits_for_gate is False
+    assert "--no-lambda-waits-for-gate" not in rerun.method_flags("default", "ppo_lag")
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--methods", "dwl_ppo,nope"], "unknown method 'nope'"),
     (["--seeds", "a-b"], "--seeds: expected numbers"),

@@ -30,6 +30,9 @@ from mjx_grasp.comparison.grid import COLORS, METHODS, PAPER_UPDATE
 
 ARMS = {
     "default": dict(label="the new default learner (2,048 scenes, 4 M env steps)", flags=[]),
+    "previous_default": dict(label="the previous default learner, its multiplier stepping from "
+                                   "the first update (2,048 scenes, 4 M env steps)",
+                             flags=["--no-lambda-waits-for-gate"]),
     "paper": dict(label="the paper's configuration (--preset paper, 64 scenes, 2 M env steps)",
                   flags=["--preset", "paper", "--num-envs", "64", "--total-steps", "2000000"]),
     "frontier": dict(label="the default learner with the final cost limit swept", flags=[]),
@@ -402,7 +405,7 @@ def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
              "its git commit and the hash of its config). Definitions: "
              "`mjx_grasp/comparison/rerun.py`.", ""]
     out = {"arms": {}}
-    for arm in ("default", "paper"):
+    for arm in ("default", "previous_default", "paper"):
         by_method = by_arm.get(arm, {})
         if not by_method:
             lines += [f"## Arm `{arm}`: {ARMS[arm]['label']}", "", "No records yet: "
