@@ -275,7 +275,10 @@ def preset_task(name: str, **overrides):
 
 
 # Reset-distribution fields each preset sets on top of task.ResetConfig's defaults.
-RESET_PRESETS: dict[str, dict[str, Any]] = {"default": {}, "paper": {}, "gpu": {}, "cpu": {}}
+# The default trains on ranges widened by 10 % of their width on each side, so the boundary set's
+# corners lie inside what training sees.
+RESET_PRESETS: dict[str, dict[str, Any]] = {"default": dict(range_margin=0.1), "paper": {},
+                                            "gpu": {}, "cpu": {}}
 
 
 def preset_reset(name: str, **overrides):

@@ -174,7 +174,7 @@ def test_previous_default_arm_restores_the_multiplier_stepping_from_the_start():
     flags = rerun.method_flags("previous_default", "ppo_lag")
     assert "--algorithm" in flags
     args, _ = train_cli.parse_args(["--no-progress", *flags])
-    assert args.lambda_waits_for_gate is False
+    assert args.lambda_waits_for_gate is False and args.reset_margin == 0.0
     assert "--no-lambda-waits-for-gate" not in rerun.method_flags("default", "ppo_lag")
 
 

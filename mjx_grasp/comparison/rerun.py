@@ -31,8 +31,9 @@ from mjx_grasp.comparison.grid import COLORS, METHODS, PAPER_UPDATE
 ARMS = {
     "default": dict(label="the new default learner (2,048 scenes, 4 M env steps)", flags=[]),
     "previous_default": dict(label="the previous default learner, its multiplier stepping from "
-                                   "the first update (2,048 scenes, 4 M env steps)",
-                             flags=["--no-lambda-waits-for-gate"]),
+                                   "the first update, on the reset ranges as they are (2,048 "
+                                   "scenes, 4 M env steps)",
+                             flags=["--no-lambda-waits-for-gate", "--reset-margin", "0"]),
     "paper": dict(label="the paper's configuration (--preset paper, 64 scenes, 2 M env steps)",
                   flags=["--preset", "paper", "--num-envs", "64", "--total-steps", "2000000"]),
     "frontier": dict(label="the default learner with the final cost limit swept", flags=[]),
