@@ -1,6 +1,6 @@
 """A fixed-seed learning regression test: the default learner on the native backend, 2,048
-scenes, 2 M env steps (half the default budget), seed 316. On the project's 2-core AMD EPYC
-machine this run evaluated at 99.0 % success with 0.5 % collisions on 200 held-out resets
+scenes, 2 M env steps (half the default budget), seed 320. On the project's 2-core AMD EPYC
+machine this run evaluated at 97.5 % success with 2.5 % collisions on 200 held-out resets
 (native runs repeat exactly for a seed on one machine; other CPUs may round differently, hence
 the margin)."""
 
@@ -18,7 +18,7 @@ import train as train_cli  # noqa: E402
 
 @pytest.mark.slow
 def test_default_learner_grasps_after_two_million_steps(tmp_path):
-    train_cli.main(["--seed", "316", "--total-steps", "2000000", "--eval-episodes", "200",
+    train_cli.main(["--seed", "320", "--total-steps", "2000000", "--eval-episodes", "200",
                     "--boundary-episodes", "0", "--eval-every", "0", "--backend", "native",
                     "--num-envs", "2048", "--out", str(tmp_path / "run"), "--no-progress"])
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
