@@ -118,6 +118,9 @@ def parse_args(argv=None):
     p.add_argument("--log-std-cap-by", choices=LOG_STD_CAP_BY, default=None,
                    help="what moves the --log-std-final cap: d_max's schedule (default) or the "
                         "training success rate (from the success gate to 90 %%)")
+    p.add_argument("--state-std", action="store_true", default=None,
+                   help="the actor's log-std as a second head of its network (a function of the "
+                        "observation) instead of one parameter per action")
     p.add_argument("--gamma", type=float, default=None)
     p.add_argument("--hidden", type=run_files.hidden_sizes, default=None,
                    help="hidden layer widths, e.g. 64,64")
@@ -271,7 +274,8 @@ def main(argv=None) -> dict:
                      lambda_lr=args.lambda_lr, lambda_init=args.lambda_init, m0=args.m0,
                      mf=args.mf, entropy_coef=args.entropy_coef,
                      log_std_final=args.log_std_final,
-                     log_std_cap_by=args.log_std_cap_by, gamma=args.gamma,
+                     log_std_cap_by=args.log_std_cap_by, state_std=args.state_std,
+                     gamma=args.gamma,
                      hidden=args.hidden, pid_gains=args.pid_gains)
     if args.num_minibatches is not None and args.minibatch_size is None:
         overrides["minibatch_size"] = 0

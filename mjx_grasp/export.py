@@ -8,19 +8,20 @@ import os
 
 import numpy as np
 
+from mjx_grasp.networks import mean_head
 from mjx_grasp.numpy_policy import FORMAT_VERSION
 
 
 def export_policy(path: str | os.PathLike, actor_params, normalizer, normalize_obs: bool,
                   config: dict) -> None:
-    mlp = actor_params["mlp"]
+    mlp, log_std = mean_head(actor_params)
     hidden = sorted((k for k in mlp if k.startswith("hidden_")), key=lambda k: int(k.split("_")[1]))
     arrays = {
         "format_version": np.array(FORMAT_VERSION),
         "num_hidden": np.array(len(hidden)),
         "out_kernel": np.asarray(mlp["out"]["kernel"], np.float32),
         "out_bias": np.asarray(mlp["out"]["bias"], np.float32),
-        "log_std": np.asarray(actor_params["log_std"], np.float32),
+        "log_std": np.asarray(log_std, np.float32),
         "obs_mean": np.asarray(normalizer.mean, np.float32),
         "obs_var": np.asarray(normalizer.var, np.float32),
         "normalize_obs": np.array(bool(normalize_obs)),
@@ -54,7 +55,7 @@ def actor_from_checkpoint(flat: dict) -> tuple[dict, dict]:
         for name in names[:-1]:
             node = node.setdefault(name, {})
         node[names[-1]] = np.asarray(value)
-    if "mlp" not in actor or "log_std" not in actor:
+    if "mlp" not in actor:
         raise ValueError("the checkpoint holds no actor (params['actor']): not a trainer's checkpoint")
     normalizer = {k: np.asarray(flat[f".normalizer.{k}"]) for k in ("mean", "var")}
     return actor, normalizer

@@ -28,17 +28,26 @@ class MLP(nn.Module):
 
 
 class Actor(nn.Module):
-    """Diagonal Gaussian over pre-squash actions u; the action is tanh(u), inside [-1, 1]."""
+    """Diagonal Gaussian over pre-squash actions u; the action is tanh(u), inside [-1, 1].
+
+    The log-std is one parameter per action, or with state_std a second head of the MLP (its
+    last action_size outputs, offset by init_log_std), so that the noise can shrink where it
+    costs collisions and stay where it explores."""
 
     action_size: int
     hidden: Sequence[int] = (64, 64)
     init_log_std: float = INIT_LOG_STD
+    state_std: bool = False
 
     @nn.compact
     def __call__(self, obs):
-        mean = MLP(self.hidden, self.action_size, out_scale=0.01, name="mlp")(obs)
-        log_std = self.param("log_std", nn.initializers.constant(self.init_log_std),
-                             (self.action_size,))
+        if self.state_std:
+            out = MLP(self.hidden, 2 * self.action_size, out_scale=0.01, name="mlp")(obs)
+            mean, log_std = out[..., :self.action_size], self.init_log_std + out[..., self.action_size:]
+        else:
+            mean = MLP(self.hidden, self.action_size, out_scale=0.01, name="mlp")(obs)
+            log_std = self.param("log_std", nn.initializers.constant(self.init_log_std),
+                                 (self.action_size,))
         return mean, jnp.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
 
 
@@ -96,9 +105,10 @@ class Networks:
     cost_critic: Critic = struct.field(pytree_node=False)
 
 
-def make_networks(obs_size: int, action_size: int, hidden: Sequence[int] = (64, 64)) -> Networks:
+def make_networks(obs_size: int, action_size: int, hidden: Sequence[int] = (64, 64),
+                  state_std: bool = False) -> Networks:
     hidden = tuple(hidden)
-    return Networks(actor=Actor(action_size, hidden), reward_critic=Critic(hidden),
+    return Networks(actor=Actor(action_size, hidden, state_std=state_std), reward_critic=Critic(hidden),
                     cost_critic=Critic(hidden))
 
 
@@ -110,6 +120,19 @@ def init_params(nets: Networks, rng, obs_size: int) -> dict:
         "reward_critic": nets.reward_critic.init(kr, dummy)["params"],
         "cost_critic": nets.cost_critic.init(kc, dummy)["params"],
     }
+
+
+def mean_head(actor_params) -> tuple[dict, jax.Array]:
+    """(the MLP's parameters reduced to the mean head, a log-std for reference): a state_std
+    actor's std head is dropped (its bias stands for the log-std), so that exported policies
+    look the same either way."""
+    mlp = actor_params["mlp"]
+    if "log_std" in actor_params:
+        return mlp, actor_params["log_std"]
+    out = mlp["out"]
+    act = out["kernel"].shape[-1] // 2
+    head = {"kernel": out["kernel"][:, :act], "bias": out["bias"][:act]}
+    return {**mlp, "out": head}, INIT_LOG_STD + out["bias"][act:]
 
 
 def deterministic_action(nets: Networks, actor_params, obs):

@@ -64,6 +64,9 @@ class TrainConfig:
     # at cost_limit_gate to log_std_final at CAP_FULL_SUCCESS: a seed that has not found the
     # target yet keeps its noise.
     log_std_cap_by: str = "schedule"
+    # The actor's log-std as a function of the observation (a second head, as brax's PPO has)
+    # instead of one parameter per action.
+    state_std: bool = False
     value_coef: float = 0.5
     max_grad_norm: float = 0.5
     hidden: tuple[int, ...] = (64, 64)
@@ -141,6 +144,9 @@ class TrainConfig:
                              f"choose one of {lagrange.METHODS}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"unknown lr_schedule {self.lr_schedule!r}; choose one of {LR_SCHEDULES}")
+        if self.state_std and self.log_std_final is not None:
+            raise ValueError("log_std_final caps the log-std parameter, which a state_std actor "
+                             "does not have; drop one of them")
         if self.log_std_cap_by not in LOG_STD_CAP_BY:
             raise ValueError(f"unknown log_std_cap_by {self.log_std_cap_by!r}; "
                              f"choose one of {LOG_STD_CAP_BY}")
@@ -362,7 +368,7 @@ def make_train(env, config: TrainConfig) -> Trainer:
     # A JAX env is stepped inside the compiled iteration; any other (the native MuJoCo
     # backend) is stepped on the host and fed to `update`.
     fused = bool(getattr(env, "jax_native", False))
-    nets = nets_lib.make_networks(env.observation_size, env.action_size, cfg.hidden)
+    nets = nets_lib.make_networks(env.observation_size, env.action_size, cfg.hidden, cfg.state_std)
     m0, mf = cfg.weights()
     use_lambda = cfg.algorithm != "ppo"
 

@@ -33,9 +33,9 @@ class _StubEnv:
         self.config = types.SimpleNamespace(num_envs=num_envs)
 
 
-def _trainer(normalize_obs):
+def _trainer(normalize_obs, state_std=False):
     cfg = TrainConfig(num_envs=2, num_steps=2, num_minibatches=1, hidden=HIDDEN,
-                      normalize_obs=normalize_obs)
+                      normalize_obs=normalize_obs, state_std=state_std)
     return make_train(_StubEnv(2), cfg)
 
 
@@ -90,6 +90,31 @@ def test_numpy_policy_matches_jax_policy(tmp_path, observations, normalize_obs):
     np.testing.assert_allclose(got, want, atol=1e-5, rtol=0)
     # A single observation gives the same action as its row of the batch.
     np.testing.assert_allclose(policy(observations[5]), got[5], atol=1e-12)
+
+
+def test_state_std_actor_exports_its_mean_head(tmp_path, observations):
+    """A state_std actor's noise depends on the observation; its export keeps the mean head
+    alone and acts as the trainer's deterministic policy does."""
+    trainer = _trainer(True, state_std=True)
+    params = _random_actor(trainer.nets, seed=4)
+    assert "log_std" not in params["actor"]
+    _, log_std = trainer.nets.actor.apply({"params": params["actor"]}, jnp.asarray(observations))
+    assert log_std.shape == (256, ACT) and float(jnp.std(log_std, axis=0).min()) > 0.01
+    normalizer = _normalizer()
+    path = tmp_path / "policy.npz"
+    export.export_policy(path, params["actor"], normalizer, True, trainer.config)
+    policy = NumpyPolicy.load(path)
+    assert policy.action_size == ACT
+    want = np.asarray(trainer.policy(params, normalizer, jnp.asarray(observations)))
+    np.testing.assert_allclose(policy(observations), want, atol=1e-5, rtol=0)
+    with np.load(path) as f:
+        bias = np.asarray(params["actor"]["mlp"]["out"]["bias"])[ACT:]
+        np.testing.assert_allclose(f["log_std"], nets_lib.INIT_LOG_STD + bias, rtol=1e-6)
+
+
+def test_state_std_rejects_the_log_std_cap():
+    with pytest.raises(ValueError, match="state_std"):
+        TrainConfig(state_std=True, log_std_final=-2.0).validate()
 
 
 def test_normalisation_flag_changes_the_actions(tmp_path, observations):
