@@ -137,7 +137,17 @@ def main(argv=None) -> dict:
                    help="write episodes.mp4 (with the `video` extra; else episodes.gif) of the first "
                         "--video-episodes evaluation episodes, rendered offscreen (native backend)")
     p.add_argument("--video-episodes", type=int, default=4)
+    p.add_argument("--action-noise", type=float, default=0.0, metavar="SCALE",
+                   help="sample actions as in training, with the policy's log-std times SCALE "
+                        "(1: the training policy's own noise; native backend)")
+    p.add_argument("--training-ranges", action="store_true",
+                   help="draw resets from the ranges the policy trained on (widened by its "
+                        "recorded reset margin) instead of the nominal ones")
     args = p.parse_args(argv)
+    if args.action_noise < 0:
+        p.error(f"--action-noise is a scale of the policy's noise, >= 0; got {args.action_noise}")
+    if args.action_noise and args.backend != "native":
+        p.error("--action-noise runs on the native backend")
     if args.episodes <= 0:
         p.error(f"--episodes must be positive, got {args.episodes}")
     if args.video and args.video_episodes <= 0:
@@ -159,13 +169,24 @@ def main(argv=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     cfg = env_config_for(policy, args.episodes)
     report = {"policy": str(policy_path), "episodes": args.episodes}
+    if args.training_ranges:
+        margin = ((policy.config.get("env_config") or {}).get("reset") or {}).get("range_margin", 0.0)
+        cfg = dataclasses.replace(cfg, reset=dataclasses.replace(cfg.reset, range_margin=margin))
+        report["range_margin"] = margin
 
     if args.backend in ("native", "both"):
         from mjx_grasp.native_env import NativeGraspEnv
 
         env = NativeGraspEnv(cfg, seed=args.seed)
         uniforms = evaluation.boundary_uniforms(args.episodes // 8, args.seed) if args.boundary else None
-        res = evaluation.evaluate_native(env, policy, seed=args.seed,
+        actor = policy
+        if args.action_noise:
+            try:
+                actor = policy.with_training_noise(args.action_noise, args.seed)
+            except ValueError as e:
+                p.exit(2, f"evaluate.py: error: {e}\n")
+            report["action_noise"] = args.action_noise
+        res = evaluation.evaluate_native(env, actor, seed=args.seed,
                                          record_qpos=args.frames or args.video, uniforms=uniforms)
         i = report_backend("native", res, f"plain MuJoCo (NumPy policy, no JAX), {args.episodes} "
                            "episodes:", out, report)

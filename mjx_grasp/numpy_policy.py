@@ -46,13 +46,15 @@ def check_layers(path, policy: "NumpyPolicy") -> None:
 class NumpyPolicy:
     """Deterministic actor: action = tanh(MLP(normalise(obs))), in [-1, 1]^6."""
 
-    def __init__(self, layers, obs_mean, obs_var, normalize_obs: bool, config: dict):
+    def __init__(self, layers, obs_mean, obs_var, normalize_obs: bool, config: dict,
+                 log_std=None):
         self.layers = layers  # list of (kernel, bias); tanh between them
         self.obs_mean = obs_mean
         self.obs_var = obs_var
         self.obs_std = np.sqrt(obs_var + 1e-8)
         self.normalize_obs = bool(normalize_obs)
         self.config = config
+        self.log_std = log_std  # the training policy's noise, per action (pre-squash)
         self.observation_size = layers[0][0].shape[0]
         self.action_size = layers[-1][0].shape[1]
 
@@ -80,7 +82,8 @@ class NumpyPolicy:
             layers.append((data["out_kernel"].astype(np.float64), data["out_bias"].astype(np.float64)))
             config = json.loads(str(data["config_json"]))
             policy = cls(layers, data["obs_mean"].astype(np.float64),
-                         data["obs_var"].astype(np.float64), bool(data["normalize_obs"]), config)
+                         data["obs_var"].astype(np.float64), bool(data["normalize_obs"]), config,
+                         data["log_std"].astype(np.float64) if "log_std" in data else None)
         except KeyError as e:
             raise PolicyFileError(f"{path} lacks the entry {e.args[0]!r}") from e
         except json.JSONDecodeError as e:
@@ -89,6 +92,10 @@ class NumpyPolicy:
         return policy
 
     def __call__(self, obs) -> np.ndarray:
+        return np.tanh(self.pre_squash(obs))
+
+    def pre_squash(self, obs) -> np.ndarray:
+        """The Gaussian's mean u before the action's tanh."""
         obs = np.asarray(obs, dtype=np.float64)
         if obs.shape[-1:] != (self.observation_size,):
             raise ValueError(f"observation must have last dimension {self.observation_size}, "
@@ -99,4 +106,20 @@ class NumpyPolicy:
         for kernel, bias in self.layers[:-1]:
             x = np.tanh(x @ kernel + bias)
         kernel, bias = self.layers[-1]
-        return np.tanh(x @ kernel + bias)
+        return x @ kernel + bias
+
+    def with_training_noise(self, scale: float, seed: int):
+        """A stochastic copy: tanh(u + scale exp(log_std) N(0, 1)), the training policy's
+        sampling at scale 1."""
+        if self.log_std is None:
+            raise ValueError("this policy file records no log_std to sample with")
+        if (self.config.get("train_config") or {}).get("state_std"):
+            raise ValueError("a state_std actor's noise depends on the observation, and its "
+                             "export keeps the mean head alone: sample it from a checkpoint")
+        rng = np.random.default_rng(seed)
+        std = scale * np.exp(self.log_std)
+
+        def act(obs):
+            u = self.pre_squash(obs)
+            return np.tanh(u + std * rng.standard_normal(u.shape))
+        return act

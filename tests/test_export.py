@@ -214,3 +214,30 @@ def test_wrong_observation_shape_raises_naming_expected_size(tmp_path, good_arra
     policy = NumpyPolicy.load(path)
     with pytest.raises(ValueError, match=rf"dimension {OBS}\b"):
         policy(np.zeros(shape))
+
+
+def test_training_noise_samples_around_the_mean(tmp_path, observations):
+    """with_training_noise draws tanh(u + scale std N): scale 0 is the deterministic policy, and
+    the pre-squash spread follows scale * exp(log_std)."""
+    trainer = _trainer(True)
+    params = _random_actor(trainer.nets, seed=2)
+    path = tmp_path / "policy.npz"
+    export.export_policy(path, params["actor"], _normalizer(), True, trainer.config)
+    policy = NumpyPolicy.load(path)
+    np.testing.assert_allclose(policy.with_training_noise(0.0, seed=0)(observations),
+                               policy(observations), atol=1e-12)
+    obs = np.repeat(observations[:1], 20_000, axis=0)
+    u = np.arctanh(np.clip(policy.with_training_noise(0.5, seed=1)(obs), -1 + 1e-12, 1 - 1e-12))
+    want = 0.5 * np.exp(np.asarray(params["actor"]["log_std"]))
+    np.testing.assert_allclose(u.std(axis=0), want, rtol=0.05)
+    np.testing.assert_allclose(u.mean(axis=0), policy.pre_squash(observations[0]), atol=0.05)
+
+
+def test_training_noise_refuses_a_state_std_policy(tmp_path):
+    trainer = _trainer(True, state_std=True)
+    params = _random_actor(trainer.nets, seed=3)
+    path = tmp_path / "policy.npz"
+    export.export_policy(path, params["actor"], _normalizer(), True,
+                         {"train_config": {"state_std": True}})
+    with pytest.raises(ValueError, match="state_std"):
+        NumpyPolicy.load(path).with_training_noise(1.0, seed=0)
