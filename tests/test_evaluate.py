@@ -97,3 +97,22 @@ def test_corner_rates_follow_the_boundary_sets_corner_order():
     failed = [r for r in rows if r["success_rate"] == 0.0]
     assert [(r["obstacle_x"], r["obstacle_y"], r["target_arc_deg"]) for r in failed] == [(0.62, -0.15, -20.0)]
     assert rows[0]["collision_rate"] == 1.0 and all(r["collision_rate"] == 0.0 for r in rows[1:])
+
+
+def test_action_noise_samples_the_training_policy_on_its_training_ranges(tmp_path):
+    """--action-noise 1 --training-ranges: the training policy's own sampling, on the widened
+    ranges its file records; a negative scale is refused before any work."""
+    import pytest
+
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import evaluate
+
+    policy = str(ROOT / "policies" / "dwl_ppo.npz")
+    quiet = evaluate.main([policy, "--episodes", "64", "--out", str(tmp_path / "a")])
+    noisy = evaluate.main([policy, "--episodes", "64", "--action-noise", "1", "--training-ranges",
+                           "--out", str(tmp_path / "b")])
+    assert noisy["action_noise"] == 1.0 and noisy["range_margin"] > 0
+    assert "action_noise" not in quiet
+    assert noisy["native"]["mean_return"] != quiet["native"]["mean_return"]
+    with pytest.raises(SystemExit):
+        evaluate.main([policy, "--episodes", "8", "--action-noise", "-1"])
