@@ -10,7 +10,7 @@ report from the records.
 Each (method, seed) without a record trains into runs/compare/<arm>/<method>/s<seed> (an
 interrupted run resumes from its checkpoint), and its record goes to
 docs/results/records/<arm>/<method>/s<seed>.json, which is committed: the report
-(docs/results/comparison.md and .json, docs/figures/comparison_*.png) reads the records only.
+(docs/results.md, docs/results/comparison.json, docs/figures/comparison_*.png) reads the records only.
 --adopt METHOD=DIR records finished runs of the same arm trained elsewhere (DIR/s<seed>).
 The arms, the per-run measures and the tests: mjx_grasp/comparison/rerun.py.
 """
@@ -60,7 +60,8 @@ def parse_args(argv=None):
     p.add_argument("--jobs", type=int, default=2, help="training processes at a time")
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "compare")
     p.add_argument("--records", type=Path, default=ROOT / "docs" / "results" / "records")
-    p.add_argument("--report", type=Path, default=ROOT / "docs" / "results" / "comparison.md")
+    p.add_argument("--report", type=Path, default=ROOT / "docs" / "results.md")
+    p.add_argument("--report-json", type=Path, default=ROOT / "docs" / "results" / "comparison.json")
     p.add_argument("--figures", type=Path, default=ROOT / "docs" / "figures")
     p.add_argument("--adopt", action="append", default=[], metavar="METHOD=DIR",
                    help="record the finished runs DIR/s<seed> as METHOD of --arm")
@@ -135,7 +136,7 @@ def report(args) -> None:
                      + ",".join(sorted(by_arm[arm])) + " --seeds "
                      + rerun.seed_text(sorted({r["seed"] for rs in by_arm[arm].values() for r in rs}))
                 for arm in by_arm if by_arm[arm]}
-    rerun.write_report(by_arm, args.report, args.report.with_suffix(".json"), args.figures, commands)
+    rerun.write_report(by_arm, args.report, args.report_json, args.figures, commands)
     say(f"report: {args.report}")
 
 

@@ -7,8 +7,8 @@
 
 Each run is a subprocess (experiments/train.py, train_offpolicy.py or train_brax_sac.py with the
 method's flags), --parallel of them at a time; on a GPU, `--backend mjx --vmap-seeds` trains all
-seeds of a PPO-family method in one process. The aggregate goes to docs/results.md,
-docs/results/reproduce.json and docs/figures/reproduce_*.png; runs missing from --runs-dir
+seeds of a PPO-family method in one process. The aggregate goes to
+docs/results/old_learner_grid.md, docs/results/reproduce.json and docs/figures/reproduce_*.png; runs missing from --runs-dir
 enter it through their records in the earlier reproduce.json.
 
 The methods, the scheduling, the statistics and the report are mjx_grasp.comparison's grid,
@@ -51,7 +51,7 @@ def parse_args(argv=None):
     p.add_argument("--skip-existing", action="store_true",
                    help="reuse runs that have summary.json; resume interrupted ones")
     p.add_argument("--report-only", action="store_true", help="aggregate existing runs only")
-    p.add_argument("--report", default="docs/results.md")
+    p.add_argument("--report", default="docs/results/old_learner_grid.md")
     p.add_argument("--json", default="docs/results/reproduce.json")
     p.add_argument("--figures-dir", default="docs/figures")
     p.add_argument("--records", default=None,

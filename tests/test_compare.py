@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -157,6 +158,8 @@ def test_report_compares_dwl_ppo_with_holm_and_draws_the_figures(tmp_path):
     assert "DWL-PPO differs from PPO-Lag (Adam) in success, held-out resets" in text
     assert (tmp_path / "fig" / "comparison_default_training_collisions.png").stat().st_size > 0
     assert (tmp_path / "fig" / "comparison_default_time_to_95.png").stat().st_size > 0
+    links = re.findall(r"!\[[^]]*\]\(([^)]+)\)", text)
+    assert links and all((tmp_path / link).is_file() for link in links)  # relative to the report
 
 
 def test_frontier_methods_sweep_the_final_cost_limit():
@@ -197,7 +200,7 @@ def test_adopted_runs_become_records_and_the_report_reads_only_those(tmp_path):
     for seed in (5, 6):
         _run(tmp_path / "runs", seed, 400_000)
     files = ["--records", str(tmp_path / "records"), "--report", str(tmp_path / "cmp.md"),
-             "--figures", str(tmp_path / "fig")]
+             "--report-json", str(tmp_path / "cmp.json"), "--figures", str(tmp_path / "fig")]
     compare.main(["--arm", "default", "--adopt", f"dwl_ppo={tmp_path / 'runs'}", *files])
     assert sorted(p.name for p in (tmp_path / "records" / "default" / "dwl_ppo").iterdir()) == ["s5.json", "s6.json"]
     for run in (tmp_path / "runs").iterdir():  # the report needs the records only

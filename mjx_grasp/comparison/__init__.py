@@ -5,7 +5,7 @@
                several at a time, reusing or resuming finished runs
     stats      reading runs (or an earlier report's records of them) and their statistics:
                final reward / cost, convergence, sample efficiency, seed means, Welch's tests
-    report     docs/results.md, docs/results/reproduce.json; figures draws the curves
+    report     docs/results/old_learner_grid.md, docs/results/reproduce.json; figures draws the curves
 
 experiments/reproduce.py is the command line over them. The definitions the report uses are
 in stats' docstring; each run's cost limit is the one its recorded train_config states.

@@ -1,4 +1,4 @@
-"""The comparison's report: docs/results.md (Markdown), docs/results/reproduce.json (every run's
+"""The old learner's grid report: docs/results/old_learner_grid.md (Markdown), docs/results/reproduce.json (every run's
 record, which a later report can carry over) and the figures.
 
 Every number in the prose is computed from the aggregated runs (stats.aggregate), their recorded
