@@ -128,14 +128,21 @@ def adopt(arm: str, method: str, folder: Path, records_dir: Path) -> int:
     return n
 
 
+def arm_commands(arm: str, by_method: dict) -> str:
+    """The commands that train an arm's records: one per set of seeds shared by its methods."""
+    by_seeds: dict[str, list[str]] = {}
+    for method in sorted(by_method):
+        seeds = rerun.seed_text(sorted({r["seed"] for r in by_method[method]}))
+        by_seeds.setdefault(seeds, []).append(method)
+    return "`; `".join(f"python experiments/compare.py --arm {arm} --methods {','.join(methods)} "
+                       f"--seeds {seeds}" for seeds, methods in by_seeds.items())
+
+
 def report(args) -> None:
     by_arm = {arm: records.load_records(args.records, arm) for arm in rerun.ARMS}
     if not any(by_arm.values()):
         raise SystemExit(f"no records under {args.records}: train some first")
-    commands = {arm: f"python experiments/compare.py --arm {arm} --methods "
-                     + ",".join(sorted(by_arm[arm])) + " --seeds "
-                     + rerun.seed_text(sorted({r["seed"] for rs in by_arm[arm].values() for r in rs}))
-                for arm in by_arm if by_arm[arm]}
+    commands = {arm: arm_commands(arm, by_arm[arm]) for arm in by_arm if by_arm[arm]}
     rerun.write_report(by_arm, args.report, args.report_json, args.figures, commands)
     say(f"report: {args.report}")
 

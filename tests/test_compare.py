@@ -211,3 +211,17 @@ def test_adopted_runs_become_records_and_the_report_reads_only_those(tmp_path):
     text = (tmp_path / "cmp.md").read_text()
     assert "| DWL-PPO | 2 | 98.0 +- 0.0 % |" in text
     assert "--seeds 5,6" in text
+
+
+def test_seed_text_is_read_back_by_compare_and_commands_follow_each_methods_seeds():
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import compare
+
+    seeds = [320, 321, 322, 340, 341, 342, 343, 350, 352]
+    assert rerun.seed_text(seeds) == "320-322,340-343,350,352"
+    assert compare.parse_seeds(rerun.seed_text(seeds)) == seeds
+    by_method = {"dwl_ppo": [{"seed": s} for s in (1, 2, 3, 7)], "ppo_lag": [{"seed": s} for s in (1, 2, 3, 7)],
+                 "ppo": [{"seed": s} for s in (1, 2, 3)]}
+    assert compare.arm_commands("default", by_method).split("`; `") == [
+        "python experiments/compare.py --arm default --methods dwl_ppo,ppo_lag --seeds 1-3,7",
+        "python experiments/compare.py --arm default --methods ppo --seeds 1-3"]

@@ -268,9 +268,16 @@ def arm_markdown(arm: str, summary: dict, tests: list[dict], command: str) -> li
 
 
 def seed_text(seeds: list[int]) -> str:
-    if seeds and seeds == list(range(seeds[0], seeds[-1] + 1)) and len(seeds) > 2:
-        return f"{seeds[0]}-{seeds[-1]}"
-    return ",".join(map(str, seeds))
+    """Sorted seeds as compare.py's --seeds reads them, runs of three or more as ranges."""
+    parts, run = [], []
+    for seed in sorted(seeds):
+        if run and seed != run[-1] + 1:
+            parts.append(run)
+            run = []
+        run.append(seed)
+    if run:
+        parts.append(run)
+    return ",".join(f"{r[0]}-{r[-1]}" if len(r) > 2 else ",".join(map(str, r)) for r in parts)
 
 
 def verdict(summary: dict, tests: list[dict]) -> list[str]:
