@@ -225,3 +225,17 @@ def test_seed_text_is_read_back_by_compare_and_commands_follow_each_methods_seed
     assert compare.arm_commands("default", by_method).split("`; `") == [
         "python experiments/compare.py --arm default --methods dwl_ppo,ppo_lag --seeds 1-3,7",
         "python experiments/compare.py --arm default --methods ppo --seeds 1-3"]
+
+
+def test_m_schedule_equivalence_covers_both_success_rates():
+    def runs(values):
+        return {"runs": [{"success": v, "boundary_success": v - 0.05} for v in values]}
+
+    close = rerun.equivalence({"dwl_ppo": runs([0.98, 0.99, 0.97, 0.99]),
+                               rerun.M_SCHEDULE_METHOD: runs([0.99, 0.98, 0.98, 0.97])})
+    apart = rerun.equivalence({"dwl_ppo": runs([0.98, 0.99, 0.97, 0.99]),
+                               rerun.M_SCHEDULE_METHOD: runs([0.80, 0.85, 0.90, 0.75])})
+    assert set(close["metrics"]) == {"success", "boundary_success"}
+    assert close["metrics"]["success"]["p"] < 0.05 and apart["metrics"]["success"]["p"] > 0.5
+    assert "TOST" in rerun.equivalence_markdown(close)
+    assert rerun.equivalence({"dwl_ppo": runs([0.9, 0.9])}) is None

@@ -173,14 +173,28 @@ def compare(summary: dict, reference: str = REFERENCE) -> list[dict]:
 
 
 def equivalence(summary: dict, a: str = REFERENCE, b: str = M_SCHEDULE_METHOD,
-                margin: float = TOST_MARGIN) -> dict | None:
-    """TOST on final success of two methods (the m(t) schedule question)."""
+                margin: float = TOST_MARGIN,
+                metrics: tuple[str, ...] = ("success", "boundary_success")) -> dict | None:
+    """TOST on the final success rates of two methods (the m(t) schedule question): per metric,
+    the mean difference a - b and the p-value of equivalence within +-margin."""
     if a not in summary or b not in summary:
         return None
-    xa = [r["success"] for r in summary[a]["runs"]]
-    xb = [r["success"] for r in summary[b]["runs"]]
-    return {"a": a, "b": b, "margin": margin, "p": inference.tost(xa, xb, margin),
-            "difference": float(np.mean(xa) - np.mean(xb)) if xa and xb else None}
+    out = {"a": a, "b": b, "margin": margin, "metrics": {}}
+    for metric in metrics:
+        xa = [r[metric] for r in summary[a]["runs"] if r.get(metric) is not None]
+        xb = [r[metric] for r in summary[b]["runs"] if r.get(metric) is not None]
+        if len(xa) > 1 and len(xb) > 1:
+            out["metrics"][metric] = {"p": inference.tost(xa, xb, margin),
+                                      "difference": float(np.mean(xa) - np.mean(xb))}
+    return out
+
+
+def equivalence_markdown(eq: dict) -> str:
+    parts = [f"{METRICS[m][0]} {100 * r['difference']:+.1f} points (p = {_p(r['p'])})"
+             for m, r in eq["metrics"].items()]
+    return (f"The m(t) schedule: {METHODS[eq['a']]['label']} minus {METHODS[eq['b']]['label']}, "
+            f"equivalence within +-{100 * eq['margin']:.0f} points (TOST): " + "; ".join(parts) + ". "
+            "A p below 0.05 shows the two equivalent within the margin; a larger one shows nothing.")
 
 
 def frontier_points(by_arm: dict[str, dict[str, list[dict]]]) -> dict:
@@ -436,10 +450,8 @@ def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
         lines += ["", f"![training collisions]({figs}/{coll.name})",
                   f"![time to 95 %]({figs}/{reached.name})", ""]
         eq = equivalence(summary)
-        if eq is not None:
-            lines += [f"The m(t) schedule: final success of {eq['a']} minus {eq['b']} is "
-                      f"{100 * eq['difference']:+.1f} points; equivalence within +-{100 * eq['margin']:.0f} "
-                      f"points (TOST): p = {_p(eq['p'])}.", ""]
+        if eq is not None and eq["metrics"]:
+            lines += [equivalence_markdown(eq), ""]
         out["arms"][arm] = {"summary": {m: {k: v for k, v in s.items()} for m, s in summary.items()},
                             "tests": tests, "equivalence": eq}
     points = frontier_points(by_arm)
