@@ -143,6 +143,10 @@ def main(argv=None) -> dict:
     p.add_argument("--training-ranges", action="store_true",
                    help="draw resets from the ranges the policy trained on (widened by its "
                         "recorded reset margin) instead of the nominal ones")
+    p.add_argument("--hold-at-grasp", action=argparse.BooleanOptionalAction, default=None,
+                   help="the arm stops where the grasp triggered (task.hold_at_grasp) or keeps "
+                        "servoing to its last targets (--no-hold-at-grasp); default: as the "
+                        "policy trained")
     args = p.parse_args(argv)
     if args.action_noise < 0:
         p.error(f"--action-noise is a scale of the policy's noise, >= 0; got {args.action_noise}")
@@ -169,6 +173,10 @@ def main(argv=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     cfg = env_config_for(policy, args.episodes)
     report = {"policy": str(policy_path), "episodes": args.episodes}
+    if args.hold_at_grasp is not None:
+        cfg = dataclasses.replace(cfg, task=dataclasses.replace(cfg.task,
+                                                                hold_at_grasp=args.hold_at_grasp))
+    report["hold_at_grasp"] = cfg.task.hold_at_grasp
     if args.training_ranges:
         margin = ((policy.config.get("env_config") or {}).get("reset") or {}).get("range_margin", 0.0)
         cfg = dataclasses.replace(cfg, reset=dataclasses.replace(cfg.reset, range_margin=margin))

@@ -17,8 +17,8 @@ ROLLOUT_METRICS = ("success", "grasp_failed", "collision_table", "collision_obst
                    "collision_self", "collision_target", "target_knocked",
                    "constraint_violation", "diverged", "episode_done", "episode_return",
                    "episode_cost", "episode_length")
-#: Extra per-step metrics an evaluation keeps (how close each episode came).
-EVAL_METRICS = ROLLOUT_METRICS + ("distance", "orientation_error")
+#: Extra per-step metrics an evaluation keeps (how close each episode came, when it grasped).
+EVAL_METRICS = ROLLOUT_METRICS + ("distance", "orientation_error", "grasp_triggered")
 
 
 class Transition(NamedTuple):

@@ -145,7 +145,8 @@ class GraspEnv:
         if cfg.randomize.observation_noise:
             normal = jax.random.normal(jax.random.fold_in(key, 3), obs.shape)
             obs = domain.noisy_observation(obs, normal, cfg.randomize)
-        obs = cmdp.with_target_offset(obs, cfg.task)
+        obstacle = cmdp.obstacle_features(obstacle_xy, target_pos)
+        obs = cmdp.policy_observation(obs, obstacle, cfg.task)
         book = cmdp.initial_bookkeeping(tcp, tcp_rot, target_pos, arm_q, cfg.task)
         info = EpisodeInfo(rng=rng, domain=scene_domain, **strong_float32(book))
         return fields, info, obs
@@ -186,7 +187,7 @@ class GraspEnv:
         model = self.scene_model(info.domain)
         joint_target, finger = cmdp.control_targets(
             info.joint_target, data.qpos[ids.arm_qpos], action, approaching, self._range,
-            cfg.dtheta_max, cfg.target_band)
+            cfg.dtheta_max, cfg.target_band, cmdp.arm_holds(info.grasp_timer, cfg.task))
         ctrl = data.ctrl.at[ids.arm_actuators].set(joint_target).at[ids.finger_actuators].set(finger)
         data = data.replace(ctrl=ctrl)
 
@@ -226,7 +227,9 @@ class GraspEnv:
             rng, key = jax.random.split(info.rng)
             obs = domain.noisy_observation(obs, jax.random.normal(key, obs.shape), cfg.randomize)
             info = info.replace(rng=rng)
-        obs = cmdp.with_target_offset(obs, cfg.task)
+        obstacle = cmdp.obstacle_features(data.mocap_pos[ids.obstacle_mocap, :2],
+                                          readout["target_pos"])
+        obs = cmdp.policy_observation(obs, obstacle, cfg.task)
         return EnvState(data=data, obs=f32(obs), reward=f32(out["reward"]),
                         cost=f32(out["cost"]), terminated=out["terminated"],
                         truncated=out["truncated"], final_obs=f32(obs), info=info,

@@ -44,13 +44,19 @@ def evaluate_mjx(env, policy_fn, rng, num_steps: int | None = None, params=None,
 
 def first_episodes(traj) -> dict:
     """Per-scene statistics of the first episode in a [T, N] acting.Transition (EVAL_METRICS):
-    success, cost, return, length, whether each collision kind happened, a non-finite action or
-    divergence, and the per-step distance, orientation error and active mask."""
+    success, cost, return, length, whether each collision kind happened, whether it collided
+    while the gripper closed (after the grasp triggered), a non-finite action or divergence, and
+    the per-step distance, orientation error and active mask."""
     done = np.asarray(traj.done, bool)
     active = np.concatenate([np.ones_like(done[:1]), np.cumprod(~done[:-1], axis=0, dtype=bool)])
     m = traj.metrics
     first = lambda x: np.where(active, np.asarray(x, np.float64), 0.0)
     out = {k: first(m[k]).max(axis=0) for k in COLLISION_KINDS + ("diverged", "success")}
+    if "grasp_triggered" in m:
+        triggered = np.cumsum(first(m["grasp_triggered"]), axis=0) > 0
+        closing = np.concatenate([np.zeros_like(triggered[:1]), triggered[:-1]])
+        collided = first(m["constraint_violation"]) > 0
+        out["collision_while_closing"] = (collided & closing).any(axis=0).astype(np.float64)
     out["cost"] = first(traj.cost).sum(axis=0)
     out["ret"] = first(traj.reward).sum(axis=0)
     out["length"] = active.sum(axis=0).astype(np.float64)
@@ -157,6 +163,8 @@ def summarize(result: dict) -> dict:
     }
     for k in COLLISION_KINDS:
         summary[k + "_rate"] = float((result[k] > 0).mean())
+    if "collision_while_closing" in result:
+        summary["collision_while_closing_rate"] = float((result["collision_while_closing"] > 0).mean())
     if "distance_trace" in result:
         # How close each episode came, and its orientation error there (a grasp needs both).
         dist = np.where(result["active_trace"], result["distance_trace"], np.inf)

@@ -154,7 +154,7 @@ class NativeGraspEnv:
         if bad.any():
             raise ValueError(f"set_state: MuJoCo found the state of scene(s) {ids[bad].tolist()} "
                              "unstable (values beyond 1e10) and reset them")
-        self._obs[ids] = self._policy_obs(self._observe(ids), noisy=False)
+        self._obs[ids] = self._policy_obs(self._observe(ids), noisy=False, ids=ids)
         tcp = self._site_xpos[ids, i.tcp_site]
         tcp_rot = self._site_xmat[ids, i.tcp_site].reshape(-1, 3, 3)
         self.potential[ids] = cmdp.initial_bookkeeping(
@@ -255,7 +255,7 @@ class NativeGraspEnv:
         mocap[:, i.obstacle_mocap, 2] = i.obstacle_half_height
         self.set_state(qpos, mocap_pos=mocap, ids=ids)
         if self.config.randomize.observation_noise:
-            self._obs[ids] = self._policy_obs(self._observe(ids), noisy=True)
+            self._obs[ids] = self._policy_obs(self._observe(ids), noisy=True, ids=ids)
 
     def _apply_domain(self, ids: np.ndarray) -> dict:
         """Writes scenes `ids`' model fields and latency from their domain uniforms; returns
@@ -267,13 +267,16 @@ class NativeGraspEnv:
         self._latency[ids] = draw["latency"]
         return draw
 
-    def _policy_obs(self, obs: np.ndarray, noisy: bool) -> np.ndarray:
-        """The policy's observation from Eq. 1's state obs (..., 12): with observation noise
-        where `noisy`, then task.with_target_offset."""
+    def _policy_obs(self, obs: np.ndarray, noisy: bool, ids: np.ndarray) -> np.ndarray:
+        """The policy's observation of scenes `ids` from their Eq. 1 state obs (len(ids), 12):
+        with observation noise where `noisy`, then task.policy_observation."""
         if noisy:
             normal = self.rng.standard_normal(obs.shape)
             obs = domain.noisy_observation(obs, normal, self.config.randomize)
-        return cmdp.with_target_offset(obs, self.config.task).astype(np.float32)
+        i = self.ids
+        obstacle = cmdp.obstacle_features(self._mocap_pos[ids, i.obstacle_mocap, :2],
+                                          self._qpos[ids, i.target_qpos:i.target_qpos + 3])
+        return cmdp.policy_observation(obs, obstacle, self.config.task).astype(np.float32)
 
     def domain_draws(self) -> dict[str, np.ndarray] | None:
         """Each scene's current domain draw (domain.domain_from_uniforms), or None without
@@ -319,7 +322,7 @@ class NativeGraspEnv:
                                                                 self._latency)
         joint_target, finger = cmdp.control_targets(
             self.joint_target, self._qpos[:, i.arm_qpos], actions, approaching, self._range,
-            cfg.dtheta_max, cfg.target_band)
+            cfg.dtheta_max, cfg.target_band, cmdp.arm_holds(self.grasp_timer, cfg.task))
         self._ctrl[:, i.arm_actuators] = joint_target
         self._ctrl[:, i.finger_actuators] = finger[:, None]
 
@@ -361,7 +364,8 @@ class NativeGraspEnv:
         f = lambda x: np.asarray(x, np.float32)
         with np.errstate(over="ignore"):  # a diverged scene's terms may overflow float32
             metrics = {k: f(v) for k, v in out["metrics"].items()}
-        obs = self._policy_obs(f(out["obs"]), noisy=cfg.randomize.observation_noise)
+        obs = self._policy_obs(f(out["obs"]), noisy=cfg.randomize.observation_noise,
+                               ids=self._all)
         reward, cost = out["reward"], out["cost"]
         terminated, truncated, done = out["terminated"], out["truncated"], out["done"]
 

@@ -422,9 +422,12 @@ def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.
         rng = noise_generator(seed, p)
 
     def act_step(_t, obs):
-        # noise on Eq. 1's entries; the offset entries (observe_offset) are read from them
-        seen = (cmdp.with_target_offset(add_noise(obs[:, :cmdp.STATE_SIZE], rng, columns, std),
-                                        config.task) if noisy else obs)
+        # noise on Eq. 1's entries; the offset entries (observe_offset) are read from them and
+        # the obstacle's (observe_obstacle, the last two) are kept as observed
+        seen = obs
+        if noisy:
+            seen = cmdp.policy_observation(add_noise(obs[:, :cmdp.STATE_SIZE], rng, columns, std),
+                                           obs[:, -2:] * cmdp.OFFSET_SCALE, config.task)
         action = np.asarray(policy(seen))
         return action, np.zeros(len(obs)), delay.push(action)
 

@@ -74,10 +74,20 @@ class TaskConfig:
     # The policy also observes the TCP-to-target offset (target_offset_features), which Eq. 1
     # leaves for the network to compute from two absolute positions.
     observe_offset: bool = False
+    # The policy also observes where the obstacle stands relative to the target
+    # (obstacle_features). Eq. 1 has no obstacle: the paper's stands still, this scene's is
+    # drawn anew at every reset (ResetConfig), so without it the state does not say which side
+    # of the target the obstacle is on.
+    observe_obstacle: bool = False
+    # On the step after the grasp triggers, the arm's servo targets are set to the joint angles
+    # it has reached, so the arm stops where the grasp triggered while the gripper closes. Off,
+    # the targets stay as the last action left them, up to target_band ahead of the arm, and
+    # the arm keeps moving (about 0.05 rad per joint at the default's speeds) into the closing.
+    hold_at_grasp: bool = False
 
     @property
     def observation_size(self) -> int:
-        return STATE_SIZE + 3 if self.observe_offset else STATE_SIZE
+        return STATE_SIZE + 3 * self.observe_offset + 2 * self.observe_obstacle
 
     def validate(self) -> None:
         if self.shaping not in SHAPINGS:
@@ -129,16 +139,28 @@ def observation(arm_q, tcp_pos, target_pos, joint_range):
 OFFSET_SCALE = 0.05
 
 
-def with_target_offset(obs, cfg: TaskConfig):
-    """The policy's observation from Eq. 1's state `obs` (..., STATE_SIZE): itself, and with
+def policy_observation(obs, obstacle_offset, cfg: TaskConfig):
+    """The policy's observation from Eq. 1's state `obs` (..., STATE_SIZE): itself; with
     cfg.observe_offset also tanh(offset / OFFSET_SCALE) per axis, the offset from the TCP to
     the target read from obs's own (possibly noisy) positions, so a grasp's last centimetres
-    are as visible to the policy as its first decimetres."""
-    if not cfg.observe_offset:
+    are as visible to the policy as its first decimetres; with cfg.observe_obstacle also
+    obstacle_offset (..., 2; obstacle_features) in units of OFFSET_SCALE."""
+    if not (cfg.observe_offset or cfg.observe_obstacle):
         return obs
     xp = _xp(obs)
-    offset = (obs[..., 9:12] - obs[..., 6:9]) * (WORKSPACE_HIGH - WORKSPACE_LOW).astype(obs.dtype)
-    return xp.concatenate([obs, xp.tanh(offset / OFFSET_SCALE)], axis=-1)
+    parts = [obs]
+    scale = (WORKSPACE_HIGH - WORKSPACE_LOW).astype(obs.dtype)
+    if cfg.observe_offset:
+        offset = (obs[..., 9:12] - obs[..., 6:9]) * scale
+        parts.append(xp.tanh(offset / OFFSET_SCALE))
+    if cfg.observe_obstacle:
+        parts.append(xp.asarray(obstacle_offset, dtype=obs.dtype) / OFFSET_SCALE)
+    return xp.concatenate(parts, axis=-1)
+
+
+def obstacle_features(obstacle_xy, target_pos):
+    """The obstacle's xy relative to the target's true xy (..., 2), for policy_observation."""
+    return obstacle_xy - target_pos[..., :2]
 
 
 def tait_bryan_deg(tcp_rot):
@@ -317,18 +339,27 @@ def reset_from_uniforms(u, home_q, target_radius, obstacle_radius, cfg: ResetCon
 # ---- one control step, shared by every backend ------------------------------------------------
 
 def control_targets(joint_target, arm_q, action, approaching, joint_range, dtheta_max: float,
-                    target_band: float):
+                    target_band: float, hold=None):
     """Eq. 2 before physics: the new servo targets of the arm (a * dtheta_max added to the old
     ones while approaching, kept within target_band of the joint angles and inside the joint
-    limits) and the finger command (open while approaching, closed once the grasp triggered).
-    Non-finite actions count as 0, and actions are clipped to [-1, 1]."""
+    limits; the joint angles themselves where `hold`) and the finger command (open while
+    approaching, closed once the grasp triggered). Non-finite actions count as 0, and actions
+    are clipped to [-1, 1]."""
     xp = _xp(joint_target, arm_q, action)
     action = xp.clip(xp.nan_to_num(action), -1.0, 1.0)
     delta = xp.where(approaching[..., None], action * dtheta_max, 0.0)
+    if hold is not None:
+        joint_target = xp.where(hold[..., None], arm_q, joint_target)
     target = xp.clip(joint_target + delta, arm_q - target_band, arm_q + target_band)
     target = xp.clip(target, joint_range[:, 0], joint_range[:, 1])
     finger = xp.where(approaching, scene.FINGER_OPEN, scene.FINGER_CLOSED)
     return target, finger
+
+
+def arm_holds(grasp_timer, cfg: TaskConfig):
+    """control_targets' `hold`: with hold_at_grasp, the scenes on the first step of the
+    closing; without, None."""
+    return grasp_timer == 1 if cfg.hold_at_grasp else None
 
 
 def staggered_clock(u, cfg: TaskConfig):

@@ -60,8 +60,24 @@ def test_target_offset_reads_the_noisy_positions():
     env = native(rand, n=64, task=cmdp.TaskConfig(observe_offset=True))
     for obs in (env.observations(), env.step(np.zeros((64, 6)))[0]):
         assert obs.shape == (64, 15)
-        np.testing.assert_allclose(obs, cmdp.with_target_offset(obs[:, :12], env.config.task),
-                                   atol=1e-6)
+        np.testing.assert_allclose(obs, cmdp.policy_observation(obs[:, :12], None,
+                                                                 env.config.task), atol=1e-6)
+
+
+def test_obstacle_entries_are_where_the_obstacle_stands_and_noise_free():
+    rand = domain.RandomizeConfig(obs_noise_joints=0.02, obs_noise_target=0.005)
+    env = native(rand, n=64, task=cmdp.TaskConfig(observe_obstacle=True))
+    i = env.ids
+    gap = i.target_radius + i.obstacle_radius
+    for stepped in (False, True):
+        obs = env.step(np.zeros((64, 6)))[0] if stepped else env.observations()
+        assert obs.shape == (64, 14)
+        offset = obs[:, 12:] * cmdp.OFFSET_SCALE
+        truth = (env._mocap_pos[:, i.obstacle_mocap, :2]
+                 - env._qpos[:, i.target_qpos:i.target_qpos + 2])
+        np.testing.assert_allclose(offset, truth, atol=1e-6)
+        np.testing.assert_allclose(np.linalg.norm(offset, axis=1), gap, atol=2e-3)
+        assert np.all(np.abs(np.degrees(np.arctan2(offset[:, 1], offset[:, 0]))) <= 20.5)
 
 
 def test_latency_delays_the_servo_targets_by_each_scenes_k_steps():

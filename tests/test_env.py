@@ -262,3 +262,22 @@ def test_diverged_scene_is_terminated_and_finite(env, step_fn, edit_scene, initi
     assert host(again.metrics["diverged"])[0] == 0.0
     assert np.all(np.isfinite(host(again.data.qpos)))
     assert not host(again.terminated)[0]
+
+
+@pytest.mark.slow
+def test_mjx_arm_stops_where_the_grasp_triggered_with_hold_at_grasp(edit_scene, initial_state):
+    """The MJX step applies task.hold_at_grasp as the native one does (test_native.py): the
+    servo targets of the step after the trigger are the joint angles the arm had reached."""
+    hold_env = GraspEnv(EnvConfig(num_envs=2, impl="jax",
+                                  task=cmdp.TaskConfig(hold_at_grasp=True)))
+    step = jax.jit(hold_env.step)
+    state = edit_scene(initial_state, 0, arm_q=GRASP_Q, target_pos=GRASP_TARGET,
+                       obstacle_pos=OBSTACLE_POS)
+    ahead = jnp.asarray(GRASP_Q, jnp.float32) + 0.05
+    state = state.replace(info=state.info.replace(
+        joint_target=state.info.joint_target.at[0].set(ahead)))
+    state = step(state, ZERO)
+    assert host(state.info.grasp_timer)[0] == 1
+    reached = host(state.data.qpos)[0, hold_env.ids.arm_qpos]
+    state = step(state, ZERO)
+    np.testing.assert_allclose(host(state.info.joint_target)[0], reached, atol=1e-6)

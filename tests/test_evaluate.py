@@ -114,5 +114,34 @@ def test_action_noise_samples_the_training_policy_on_its_training_ranges(tmp_pat
     assert noisy["action_noise"] == 1.0 and noisy["range_margin"] > 0
     assert "action_noise" not in quiet
     assert noisy["native"]["mean_return"] != quiet["native"]["mean_return"]
+    assert quiet["hold_at_grasp"] is False and "collision_while_closing_rate" in quiet["native"]
+    held = evaluate.main([policy, "--episodes", "64", "--hold-at-grasp", "--out",
+                          str(tmp_path / "c")])
+    assert held["hold_at_grasp"] is True
     with pytest.raises(SystemExit):
         evaluate.main([policy, "--episodes", "8", "--action-noise", "-1"])
+
+
+def test_collisions_after_the_grasp_triggered_count_as_while_closing():
+    """Scene 0 triggers at step 1 and collides at step 3 (closing); scene 1 collides at step 2
+    without a trigger; scene 2 triggers in a second episode only, after a collision in its first."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from mjx_grasp import evaluation
+
+    t, n = 6, 3
+    trig, coll, done = (np.zeros((t, n)) for _ in range(3))
+    trig[1, 0], coll[3, 0], done[3, 0] = 1, 1, 1
+    coll[2, 1], done[2, 1] = 1, 1
+    coll[1, 2], done[1, 2], trig[3, 2] = 1, 1, 1
+    metrics = {k: np.zeros((t, n)) for k in evaluation.COLLISION_KINDS + (
+        "diverged", "success", "distance", "orientation_error")}
+    metrics.update(grasp_triggered=trig, constraint_violation=coll, collision_obstacle=coll)
+    traj = SimpleNamespace(done=done, metrics=metrics, cost=coll * 100, reward=np.zeros((t, n)),
+                           action=np.zeros((t, n, 6)))
+    out = evaluation.first_episodes(traj)
+    np.testing.assert_array_equal(out["collision_while_closing"], [1, 0, 0])
+    summary = evaluation.summarize(out)
+    assert summary["collision_while_closing_rate"] == 1 / 3 and summary["collision_rate"] == 1.0

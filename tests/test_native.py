@@ -298,3 +298,24 @@ def test_parity_rollout_covers_the_events(parity_log):
     assert m["grasp_triggered"][:10, 1].any() and m["success"][:10, 1].any()
     assert m["collision_table"][10:, 0].any() and m["collision_obstacle"][10:, 1].any()
     assert m["episode_done"][:, 0].any() and m["episode_done"][:, 1].any()
+
+
+@pytest.mark.parametrize("hold", [False, True])
+def test_the_arm_stops_where_the_grasp_triggered_with_hold_at_grasp(hold):
+    """A grasp pose servoing 0.05 rad further on: the grasp triggers on the first step; with
+    hold_at_grasp the next step's servo targets are the joint angles the arm had reached."""
+    task = cmdp.TaskConfig(hold_at_grasp=hold)
+    env = NativeGraspEnv(EnvConfig(num_envs=1, task=task), seed=0, nthread=1)
+    env.reset(seed=0)
+    i = env.ids
+    target = env._qpos[0, i.target_qpos:i.target_qpos + 3].copy()
+    q = tcp_ik(env.mj_model, scene.HOME_QPOS, target + [0, 0, 0.004])
+    ahead = q + 0.05
+    qpos = env._qpos[:1].copy()
+    qpos[0, i.arm_qpos] = q
+    env.set_state(qpos, joint_target=ahead[None])
+    env.step(np.zeros((1, 6)))
+    assert env.grasp_timer[0] == 1
+    reached = env._qpos[0, i.arm_qpos].copy()
+    env.step(np.zeros((1, 6)))
+    np.testing.assert_allclose(env.joint_target[0], reached if hold else ahead, atol=1e-9)

@@ -52,7 +52,8 @@ def test_target_offset_is_read_from_the_noisy_observation():
                      lift=None)
     obs = np.concatenate(seen.seen)
     assert obs.shape[1] == 15
-    np.testing.assert_allclose(obs, cmdp.with_target_offset(obs[:, :12], cfg.task), atol=1e-6)
+    np.testing.assert_allclose(obs, cmdp.policy_observation(obs[:, :12], None, cfg.task),
+                               atol=1e-6)
 
 
 def test_noise_has_the_set_scale_on_its_part_only():

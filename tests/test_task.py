@@ -52,14 +52,28 @@ def test_target_offset_is_appended_only_when_asked_and_saturates():
     tcp = np.array([0.5, 0.0, 0.3])
     offsets = np.array([[0.01, -0.02, 0.0], [0.4, -0.5, 0.3]])
     obs = cmdp.observation(np.stack([q, q]), np.stack([tcp, tcp]), tcp + offsets, JOINT_RANGE)
-    assert cmdp.with_target_offset(obs, CFG) is obs and CFG.observation_size == 12
+    assert cmdp.policy_observation(obs, None, CFG) is obs and CFG.observation_size == 12
     cfg = cmdp.TaskConfig(observe_offset=True)
-    full = cmdp.with_target_offset(obs, cfg)
+    full = cmdp.policy_observation(obs, None, cfg)
     assert full.shape == (2, cfg.observation_size) == (2, 15)
     np.testing.assert_array_equal(full[:, :12], obs)
     np.testing.assert_allclose(full[0, 12:], np.tanh(offsets[0] / cmdp.OFFSET_SCALE), atol=1e-9)
     assert np.all(np.abs(full[1, 12:]) > 0.99)  # decimetres away: saturated, sign kept
     np.testing.assert_array_equal(np.sign(full[1, 12:]), np.sign(offsets[1]))
+
+
+def test_obstacle_offset_is_appended_last_in_offset_units():
+    obs = np.zeros((2, 12), np.float32)
+    obstacle_xy = np.array([[0.55, 0.1], [0.5, -0.1]])
+    target_pos = np.array([[0.48, 0.12, 0.04], [0.43, -0.1, 0.04]])
+    cfg = cmdp.TaskConfig(observe_offset=True, observe_obstacle=True)
+    full = cmdp.policy_observation(obs, cmdp.obstacle_features(obstacle_xy, target_pos), cfg)
+    assert full.shape == (2, cfg.observation_size) == (2, 17) and full.dtype == np.float32
+    np.testing.assert_allclose(full[:, -2:] * cmdp.OFFSET_SCALE, [[0.07, -0.02], [0.07, 0.0]],
+                               atol=1e-6)
+    only = cmdp.policy_observation(obs, cmdp.obstacle_features(obstacle_xy, target_pos),
+                                   cmdp.TaskConfig(observe_obstacle=True))
+    np.testing.assert_array_equal(only, np.concatenate([obs, full[:, -2:]], axis=1))
 
 
 def test_grasp_rotation_reads_paper_angles_and_zero_orientation_term():
@@ -250,3 +264,21 @@ def test_range_margin_widens_every_training_range_but_never_evaluation():
     assert evaluation_config(widened).reset == cmdp.ResetConfig()
     with pytest.raises(ValueError, match="range_margin"):
         dataclasses.replace(widened, reset=cmdp.ResetConfig(range_margin=0.8)).validate()
+
+
+def test_hold_sets_the_targets_to_the_joint_angles_where_asked_only():
+    joint_target = np.full((2, 6), 0.1)
+    arm_q = np.zeros((2, 6))
+    approaching = np.array([False, False])
+    rng = np.column_stack([np.full(6, -3.0), np.full(6, 3.0)])
+    kept, _ = cmdp.control_targets(joint_target, arm_q, np.ones((2, 6)), approaching, rng,
+                                   0.035, 0.2)
+    np.testing.assert_array_equal(kept, joint_target)
+    held, finger = cmdp.control_targets(joint_target, arm_q, np.ones((2, 6)), approaching, rng,
+                                        0.035, 0.2, hold=np.array([True, False]))
+    np.testing.assert_array_equal(held, [arm_q[0], joint_target[1]])
+    assert np.all(finger == scene.FINGER_CLOSED)
+    timer = np.array([0, 1, 2])
+    assert cmdp.arm_holds(timer, cmdp.TaskConfig()) is None
+    np.testing.assert_array_equal(cmdp.arm_holds(timer, cmdp.TaskConfig(hold_at_grasp=True)),
+                                  [False, True, False])
