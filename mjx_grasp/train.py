@@ -265,8 +265,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 # Task (reward) fields each preset sets on top of task.TaskConfig's defaults.
 TASK_PRESETS: dict[str, dict[str, Any]] = {
     # A collision also pays the shaping of the steps it skips; orientation weighs 4x Eq. 4's
-    # default k (2e-3 per deg^2: 20 deg off in one angle costs 0.8 per step).
-    "default": dict(early_end_penalty=True, k_orientation=(2e-3, 2e-3, 2e-3)),
+    # default k (2e-3 per deg^2: 20 deg off in one angle costs 0.8 per step); the arm stops
+    # where the grasp triggered while the gripper closes.
+    "default": dict(early_end_penalty=True, k_orientation=(2e-3, 2e-3, 2e-3), hold_at_grasp=True),
     "paper": {}, "gpu": {}, "cpu": {},
 }
 

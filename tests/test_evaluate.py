@@ -114,10 +114,11 @@ def test_action_noise_samples_the_training_policy_on_its_training_ranges(tmp_pat
     assert noisy["action_noise"] == 1.0 and noisy["range_margin"] > 0
     assert "action_noise" not in quiet
     assert noisy["native"]["mean_return"] != quiet["native"]["mean_return"]
-    assert quiet["hold_at_grasp"] is False and "collision_while_closing_rate" in quiet["native"]
-    held = evaluate.main([policy, "--episodes", "64", "--hold-at-grasp", "--out",
-                          str(tmp_path / "c")])
-    assert held["hold_at_grasp"] is True
+    # the shipped policy trained with the arm stopping at the grasp, and is evaluated so
+    assert quiet["hold_at_grasp"] is True and "collision_while_closing_rate" in quiet["native"]
+    drift = evaluate.main([policy, "--episodes", "64", "--no-hold-at-grasp", "--out",
+                           str(tmp_path / "c")])
+    assert drift["hold_at_grasp"] is False
     with pytest.raises(SystemExit):
         evaluate.main([policy, "--episodes", "8", "--action-noise", "-1"])
 

@@ -30,14 +30,20 @@ from mjx_grasp.comparison import inference, records
 from mjx_grasp.comparison.grid import COLORS, METHODS, PAPER_UPDATE
 
 ARMS = {
-    "default": dict(label="the new default learner (2,048 scenes, 4 M env steps)", flags=[]),
+    # Every arm's records predate hold_at_grasp: their runs keep the arm servoing while the
+    # gripper closes, as the default did then.
+    "default": dict(label="the new default learner (2,048 scenes, 4 M env steps), before the "
+                          "arm stopped at the grasp (--task hold_at_grasp=false)",
+                    flags=["--task", "hold_at_grasp=false"]),
     "previous_default": dict(label="the previous default learner, its multiplier stepping from "
                                    "the first update, on the reset ranges as they are (2,048 "
                                    "scenes, 4 M env steps)",
-                             flags=["--no-lambda-waits-for-gate", "--reset-margin", "0"]),
+                             flags=["--no-lambda-waits-for-gate", "--reset-margin", "0",
+                                    "--task", "hold_at_grasp=false"]),
     "paper": dict(label="the paper's configuration (--preset paper, 64 scenes, 2 M env steps)",
                   flags=["--preset", "paper", "--num-envs", "64", "--total-steps", "2000000"]),
-    "frontier": dict(label="the default learner with the final cost limit swept", flags=[]),
+    "frontier": dict(label="the default arm's learner with the final cost limit swept",
+                     flags=["--task", "hold_at_grasp=false"]),
 }
 ARM_METHODS = ("dwl_ppo", "ppo_lag", "pid_lag", "ppo", "optlayer")
 FRONTIER_BASES = ("dwl_ppo", "ppo_lag", "pid_lag")
@@ -82,7 +88,8 @@ def method_flags(arm: str, method: str) -> list[str]:
                              f"{', '.join(FRONTIER_BASES)}, got {method!r}")
         base, limit = point
         start = max(25.0, limit)
-        return [*METHODS[base]["flags"], "--cost-limit", f"{start:g}", "--cost-limit-final", f"{limit:g}"]
+        return [*ARMS[arm]["flags"], *METHODS[base]["flags"], "--cost-limit", f"{start:g}",
+                "--cost-limit-final", f"{limit:g}"]
     if method not in METHODS or METHODS[method].get("script", "").endswith("offpolicy.py"):
         raise ValueError(f"unknown method {method!r} for arm {arm}; choose from "
                          f"{', '.join(m for m in METHODS if 'script' not in METHODS[m])}")
