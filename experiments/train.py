@@ -115,6 +115,9 @@ def parse_args(argv=None):
     p.add_argument("--log-std-final", type=float, default=None,
                    help="cap on the actor's log-std, moving linearly from its initial -0.5 to this "
                         "on d_max's schedule (once the success gate opens)")
+    p.add_argument("--no-log-std-cap", action="store_true",
+                   help="no cap on the actor's log-std, whatever the preset sets (a --state-std "
+                        "actor has none to cap either)")
     p.add_argument("--log-std-cap-by", choices=LOG_STD_CAP_BY, default=None,
                    help="what moves the --log-std-final cap: d_max's schedule (default) or the "
                         "training success rate (from the success gate to 90 %%)")
@@ -203,6 +206,8 @@ def parse_args(argv=None):
         p.error(str(e))
     if args.randomize_set and not args.randomize:
         p.error("--randomize-set changes the ranges of --randomize; add --randomize")
+    if args.no_log_std_cap and (args.log_std_final is not None or args.log_std_cap_by):
+        p.error("--no-log-std-cap leaves no cap for --log-std-final or --log-std-cap-by to set")
     return args, gpu
 
 
@@ -244,21 +249,10 @@ def field_overrides(defaults, items: list[str], flag: str) -> dict:
     return out
 
 
-def main(argv=None) -> dict:
-    # Multi-host: before any JAX computation. Process 0 evaluates alone after training; the
-    # others wait for it at exit (JAX's default shutdown timeout is 5 min).
-    distributed.initialize_from_env(shutdown_timeout_seconds=3600)
-    primary = distributed.is_primary()
-    args, gpu = parse_args(argv)
-    seeds = args.seeds or (args.seed,)
-    try:
-        mode = assembly.choose_mode(args.backend, len(seeds), args.impl, len(jax.devices()),
-                                    jax.process_count())
-    except ValueError as e:
-        usage_error(str(e))
-    args.impl = args.impl or "jax"
+def run_configs(args, gpu: bool, seeds) -> tuple[list, EnvConfig]:
+    """The TrainConfig of each seed and the EnvConfig a run's flags ask for, validated; a bad
+    combination raises ValueError."""
     mjx_on_cpu = args.backend == "mjx" and not gpu
-    run_files.enable_compile_cache(args.compile_cache)
     num_envs = (args.num_envs or PRESETS[args.preset].get("num_envs")
                 or (GPU_NUM_ENVS if gpu else CPU_NUM_ENVS))
     overrides = dict(num_envs=num_envs, total_env_steps=args.total_steps, num_steps=args.num_steps,
@@ -284,20 +278,40 @@ def main(argv=None) -> dict:
         overrides.update(num_envs=8, num_steps=args.num_steps or 16, minibatch_size=0,
                          num_minibatches=args.num_minibatches or 2,
                          total_env_steps=args.total_steps or 1_280)
+    cfgs = [preset(args.preset, algorithm=args.algorithm, seed=seed, **overrides)
+            for seed in seeds]
+    if args.no_log_std_cap or (args.state_std and args.log_std_final is None):
+        cfgs = [dataclasses.replace(c, log_std_final=None) for c in cfgs]
+    for c in cfgs:
+        c.validate()
+    env_config = EnvConfig(num_envs=cfgs[0].num_envs, impl=args.impl or "jax",
+                           task=preset_task(args.preset, **args.task_overrides),
+                           reset=preset_reset(args.preset, edge_fraction=args.edge_fraction,
+                                              corner_fraction=args.corner_fraction,
+                                              range_margin=args.reset_margin),
+                           randomize=(dataclasses.replace(domain.ROBUST, **args.randomize_overrides)
+                                      if args.randomize else domain.RandomizeConfig()))
+    env_config.validate()
+    return cfgs, env_config
+
+
+def main(argv=None) -> dict:
+    # Multi-host: before any JAX computation. Process 0 evaluates alone after training; the
+    # others wait for it at exit (JAX's default shutdown timeout is 5 min).
+    distributed.initialize_from_env(shutdown_timeout_seconds=3600)
+    primary = distributed.is_primary()
+    args, gpu = parse_args(argv)
+    seeds = args.seeds or (args.seed,)
     try:
-        cfgs = [preset(args.preset, algorithm=args.algorithm, seed=seed, **overrides)
-                for seed in seeds]
-        for c in cfgs:
-            c.validate()
-        env_config = EnvConfig(num_envs=cfgs[0].num_envs, impl=args.impl,
-                               task=preset_task(args.preset, **args.task_overrides),
-                               reset=preset_reset(args.preset, edge_fraction=args.edge_fraction,
-                                                  corner_fraction=args.corner_fraction,
-                                                  range_margin=args.reset_margin),
-                               randomize=(dataclasses.replace(domain.ROBUST,
-                                                              **args.randomize_overrides)
-                                          if args.randomize else domain.RandomizeConfig()))
-        env_config.validate()
+        mode = assembly.choose_mode(args.backend, len(seeds), args.impl, len(jax.devices()),
+                                    jax.process_count())
+    except ValueError as e:
+        usage_error(str(e))
+    args.impl = args.impl or "jax"
+    mjx_on_cpu = args.backend == "mjx" and not gpu
+    run_files.enable_compile_cache(args.compile_cache)
+    try:
+        cfgs, env_config = run_configs(args, gpu, seeds)
     except ValueError as e:
         usage_error(str(e))
     if args.impl == "warp":  # only with --backend mjx (choose_mode)

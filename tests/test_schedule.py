@@ -163,3 +163,22 @@ def test_log_std_cap_by_success_follows_the_training_success_rate_not_the_clock(
         assert float(cfg.log_std_cap_at(progress, 0.05, success=0.99)) == pytest.approx(-2.0)
     with pytest.raises(ValueError, match="log_std_cap_by"):
         TrainConfig(log_std_cap_by="clock").validate()
+
+
+def test_no_log_std_cap_clears_a_cap_and_a_state_std_actor_takes_none():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
+    from train import parse_args, run_configs
+
+    def log_std_final(*flags):
+        args, gpu = parse_args(["--backend", "native", *flags])
+        cfgs, _ = run_configs(args, gpu, (0,))
+        return cfgs[0].log_std_final
+
+    assert log_std_final("--log-std-final", "-2") == -2.0
+    assert log_std_final("--no-log-std-cap") is None
+    assert log_std_final("--state-std") is None
+    with pytest.raises(SystemExit):
+        parse_args(["--no-log-std-cap", "--log-std-final", "-2"])
