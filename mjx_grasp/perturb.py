@@ -426,8 +426,9 @@ def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.
         # the obstacle's (observe_obstacle, the last two) are kept as observed
         seen = obs
         if noisy:
+            obstacle = obs[:, -2:] * cmdp.OFFSET_SCALE if config.task.observe_obstacle else None
             seen = cmdp.policy_observation(add_noise(obs[:, :cmdp.STATE_SIZE], rng, columns, std),
-                                           obs[:, -2:] * cmdp.OFFSET_SCALE, config.task)
+                                           obstacle, config.task)
         action = np.asarray(policy(seen))
         return action, np.zeros(len(obs)), delay.push(action)
 

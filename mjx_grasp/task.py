@@ -149,8 +149,8 @@ def policy_observation(obs, obstacle_offset, cfg: TaskConfig):
         return obs
     xp = _xp(obs)
     parts = [obs]
-    scale = (WORKSPACE_HIGH - WORKSPACE_LOW).astype(obs.dtype)
     if cfg.observe_offset:
+        scale = (WORKSPACE_HIGH - WORKSPACE_LOW).astype(obs.dtype)
         offset = (obs[..., 9:12] - obs[..., 6:9]) * scale
         parts.append(xp.tanh(offset / OFFSET_SCALE))
     if cfg.observe_obstacle:
