@@ -179,11 +179,13 @@ def test_previous_default_arm_restores_the_multiplier_stepping_from_the_start():
     args, _ = train_cli.parse_args(["--no-progress", *flags])
     assert args.lambda_waits_for_gate is False and args.reset_margin == 0.0
     assert "--no-lambda-waits-for-gate" not in rerun.method_flags("default", "ppo_lag")
-    # the arms' records predate hold_at_grasp: their runs pin it off
-    for arm, method in (("default", "dwl_ppo"), ("frontier", "dwl_ppo_d10"),
-                        ("previous_default", "dwl_ppo")):
+    # the older arms' records predate hold_at_grasp: their runs pin it off; the default's don't
+    for arm, method in (("before_hold", "dwl_ppo"), ("previous_default", "dwl_ppo")):
         args, _ = train_cli.parse_args(["--no-progress", *rerun.method_flags(arm, method)])
         assert args.task_overrides == {"hold_at_grasp": False}
+    for arm, method in (("default", "ppo_lag"), ("frontier", "dwl_ppo_d10")):
+        args, _ = train_cli.parse_args(["--no-progress", *rerun.method_flags(arm, method)])
+        assert "hold_at_grasp" not in (args.task_overrides or {})
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -30,11 +30,13 @@ from mjx_grasp.comparison import inference, records
 from mjx_grasp.comparison.grid import COLORS, METHODS, PAPER_UPDATE
 
 ARMS = {
-    # Every arm's records predate hold_at_grasp: their runs keep the arm servoing while the
-    # gripper closes, as the default did then.
-    "default": dict(label="the new default learner (2,048 scenes, 4 M env steps), before the "
-                          "arm stopped at the grasp (--task hold_at_grasp=false)",
-                    flags=["--task", "hold_at_grasp=false"]),
+    "default": dict(label="the default learner (2,048 scenes, 4 M env steps, the arm stopped "
+                          "while the gripper closes)", flags=[]),
+    # The records of the arms below predate hold_at_grasp: their runs keep the arm servoing
+    # while the gripper closes, as the default did then.
+    "before_hold": dict(label="the default learner before the arm stopped at the grasp "
+                              "(--task hold_at_grasp=false; 2,048 scenes, 4 M env steps)",
+                        flags=["--task", "hold_at_grasp=false"]),
     "previous_default": dict(label="the previous default learner, its multiplier stepping from "
                                    "the first update, on the reset ranges as they are (2,048 "
                                    "scenes, 4 M env steps)",
@@ -42,8 +44,7 @@ ARMS = {
                                     "--task", "hold_at_grasp=false"]),
     "paper": dict(label="the paper's configuration (--preset paper, 64 scenes, 2 M env steps)",
                   flags=["--preset", "paper", "--num-envs", "64", "--total-steps", "2000000"]),
-    "frontier": dict(label="the default arm's learner with the final cost limit swept",
-                     flags=["--task", "hold_at_grasp=false"]),
+    "frontier": dict(label="the default learner with the final cost limit swept", flags=[]),
 }
 ARM_METHODS = ("dwl_ppo", "ppo_lag", "pid_lag", "ppo", "optlayer")
 FRONTIER_BASES = ("dwl_ppo", "ppo_lag", "pid_lag")
@@ -440,7 +441,7 @@ def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
              "including TD3, DDPG and SAC, 2 M env steps on the `cpu` preset) is "
              f"[{old_grid}]({old_grid}).", ""]
     out = {"arms": {}}
-    for arm in ("default", "previous_default", "paper"):
+    for arm in ("default", "before_hold", "previous_default", "paper"):
         by_method = by_arm.get(arm, {})
         if not by_method:
             lines += [f"## Arm `{arm}`: {ARMS[arm]['label']}", "", "No records yet: "
