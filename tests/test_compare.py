@@ -162,6 +162,21 @@ def test_report_compares_dwl_ppo_with_holm_and_draws_the_figures(tmp_path):
     assert links and all((tmp_path / link).is_file() for link in links)  # relative to the report
 
 
+def test_frontier_joins_the_default_arms_limit_and_reports_the_boundary_set(tmp_path):
+    default = {"dwl_ppo": [records.build_record(_run(tmp_path / "d", s, 400_000), "dwl_ppo", "default", s)
+                           for s in (0, 1)]}
+    frontier = {"dwl_ppo_d0": [records.build_record(_run(tmp_path / "f", s, None, success=0.9,
+                                                         collide_per_iter=2), "dwl_ppo_d0", "frontier", s)
+                               for s in (0, 1)]}
+    out = rerun.write_report({"default": default, "frontier": frontier}, tmp_path / "cmp.md",
+                             tmp_path / "cmp.json", tmp_path / "fig", {})
+    assert [p["cost_limit_final"] for p in out["frontier"]["dwl_ppo"]] == [0.0, rerun.DEFAULT_FINAL_LIMIT]
+    text = (tmp_path / "cmp.md").read_text()
+    # final d_max 0 (two seeds): held-out 90 %, boundary set 80 % success and 2 % collisions, 2 % late violations
+    assert "| DWL-PPO | 0 | 2 | 90.0 +- 0.0 % | 1.0 +- 0.0 % | 80.0 +- 0.0 % | 2.0 +- 0.0 % | 2.0 +- 0.0 % |" in text
+    assert (tmp_path / "fig" / "comparison_frontier.png").stat().st_size > 0
+
+
 def test_frontier_methods_sweep_the_final_cost_limit():
     assert rerun.method_flags("frontier", "ppo_lag_d10")[-4:] == ["--cost-limit", "25", "--cost-limit-final", "10"]
     assert rerun.method_flags("frontier", "dwl_ppo_d50")[-4:] == ["--cost-limit", "50", "--cost-limit-final", "50"]

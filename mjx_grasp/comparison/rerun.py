@@ -402,28 +402,46 @@ def plot_reached(summary: dict, path: Path, title: str) -> None:
 
 
 def plot_frontier(points: dict, path: Path) -> None:
-    """Final success against collision rate, one curve per method over the cost limits, with
-    the seeds' standard deviations as error bars."""
+    """Final success against collision rate, one curve per method over the cost limits, on the
+    held-out resets and on the boundary set, with the seeds' standard deviations as error bars;
+    and the late training violations against the final cost limit."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    def stat(s, key, field="mean"):
+        v = s["stats"][key][field]
+        return float("nan") if v is None else 100 * v
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.4))
     for base, pts in points.items():
-        xs = [100 * p[1]["stats"]["collisions"]["mean"] for p in pts]
-        ys = [100 * p[1]["stats"]["success"]["mean"] for p in pts]
-        xe = [100 * (p[1]["stats"]["collisions"]["std"] or 0) for p in pts]
-        ye = [100 * (p[1]["stats"]["success"]["std"] or 0) for p in pts]
-        ax.errorbar(xs, ys, xerr=xe, yerr=ye, marker="o", capsize=3, color=COLORS.get(base),
-                    label=METHODS[base]["label"])
-        for (limit, s), x, y in zip(pts, xs, ys):
-            ax.annotate(f"d={limit:g} (n={len(s['seeds'])})", (x, y), fontsize=7,
-                        textcoords="offset points", xytext=(4, 4))
-    ax.set_xlabel("collision rate, held-out resets (%)")
-    ax.set_ylabel("success, held-out resets (%)")
-    ax.set_title("success-collision frontier over the final cost limit d_max")
-    _save(fig, ax, path)
+        color, name = COLORS.get(base), METHODS[base]["label"]
+        for ax, (success, collisions) in zip(axes[:2], (("success", "collisions"),
+                                                        ("boundary_success", "boundary_collisions"))):
+            xs = [stat(s, collisions) for _, s in pts]
+            ys = [stat(s, success) for _, s in pts]
+            ax.errorbar(xs, ys, xerr=[stat(s, collisions, "std") for _, s in pts],
+                        yerr=[stat(s, success, "std") for _, s in pts], marker="o", capsize=3,
+                        color=color, label=name)
+            for (limit, s), x, y in zip(pts, xs, ys):
+                ax.annotate(f"d={limit:g} (n={len(s['seeds'])})", (x, y), fontsize=7,
+                            textcoords="offset points", xytext=(4, 4))
+        axes[2].errorbar([limit for limit, _ in pts], [stat(s, "violations_last20") for _, s in pts],
+                         yerr=[stat(s, "violations_last20", "std") for _, s in pts], marker="o",
+                         capsize=3, color=color, label=name)
+    for ax, where in zip(axes[:2], ("held-out resets", "boundary set")):
+        ax.set_xlabel(f"collision rate, {where} (%)")
+        ax.set_ylabel(f"success, {where} (%)")
+        ax.set_title(f"final policy, {where}")
+    axes[2].set_xscale("symlog", linthresh=1.0)
+    axes[2].set_xlabel("final cost limit d_max")
+    axes[2].set_ylabel("colliding training episodes, last 20 % (%)")
+    axes[2].set_title("collisions paid while learning")
+    for ax in axes[:2]:
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    _save(fig, axes[2], path)
 
 
 def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
@@ -467,13 +485,15 @@ def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
         path = fig_dir / "comparison_frontier.png"
         plot_frontier(points, path)
         lines += ["## The success-collision frontier", "", f"`{commands.get('frontier', '')}`", "",
-                  "| method | final d_max | seeds | success | collisions | training violations, last 20 % |",
-                  "|---|---:|---:|---:|---:|---:|"]
+                  "| method | final d_max | seeds | success | collisions | boundary success "
+                  "| boundary collisions | training violations, last 20 % |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|"]
         for base, pts in points.items():
             for limit, s in pts:
                 st = s["stats"]
                 lines.append(f"| {METHODS[base]['label']} | {limit:g} | {len(s['seeds'])} "
                              f"| {_pct(st['success'])} | {_pct(st['collisions'])} "
+                             f"| {_pct(st['boundary_success'])} | {_pct(st['boundary_collisions'])} "
                              f"| {_pct(st['violations_last20'])} |")
         lines += ["", f"![frontier]({figs}/{path.name})", ""]
         out["frontier"] = {b: [{"cost_limit_final": l, "seeds": s["seeds"], "stats": s["stats"]}
