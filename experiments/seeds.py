@@ -6,7 +6,7 @@
     python experiments/seeds.py --name configs --combine default_2048,paper_64
 
 Everything after `--` goes to experiments/train.py unchanged. Each seed trains into
-runs/seeds/<name>/s<seed> (finished seeds are reused with --skip-existing) and the table goes
+runs/seeds/<name>/s<seed> (with --skip-existing, finished seeds are reused and killed ones resume) and the table goes
 to docs/results/seeds_<name>.json and .md: per seed, final success and collision rate on 1,000
 held-out resets and on the 1,000-episode boundary set (exported NumPy policy, plain MuJoCo, for
 the native backend), time-to-95 % (evaluation.time_to_target), the training episodes' violation
@@ -50,16 +50,22 @@ def run_seed(name: str, seed: int, train_args: list[str], runs: Path, skip_exist
     else:
         cmd = [sys.executable, str(ROOT / "experiments" / "train.py"), "--seed", str(seed),
                "--out", str(out), "--no-progress", *train_args]
+        # a run killed before: continued from its newest intact checkpoint (with --skip-existing)
+        resumed = skip_existing and run_files.existing_run(out)
+        if resumed:
+            cmd.append("--resume")
         print(f"[seeds] {name} seed {seed}: {' '.join(cmd[1:])}", flush=True)
         out.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
         env = run_files.shared_host_env(jobs) if jobs > 1 else None
-        with open(out / "train.log", "w") as log:
+        with open(out / "train.log", "a" if resumed else "w") as log:
             done = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
         if done.returncode != 0:
             raise SystemExit(f"[seeds] seed {seed} failed (exit {done.returncode}); see {out / 'train.log'}")
         summary = json.loads((out / "summary.json").read_text())
-        summary["command_wall_s"] = time.perf_counter() - t0
+        # a resumed run's command timed its last part only: no whole-run wall-clock
+        summary["command_wall_s"] = None if resumed else time.perf_counter() - t0
+        summary["resumed"] = bool(resumed)
         run_files.write_json(out / "summary.json", summary)
     return seed_record(seed, out)
 
@@ -110,7 +116,8 @@ def aggregate(records: list[dict], targets: dict) -> dict:
                                 / sum(r["episodes"] for r in records))
     agg["seeds_reaching_95"] = sum(r["time_to_95_reached"] for r in records)
     ok = lambda r: (r["success"] >= targets["success"] and r["collisions"] <= targets["seed_collisions"]
-                    and (targets["wall_s"] is None or (r["wall_clock_s"] or 0) <= targets["wall_s"]))
+                    and (targets["wall_s"] is None
+                         or (r["wall_clock_s"] is not None and r["wall_clock_s"] <= targets["wall_s"])))
     agg["seeds_meeting_target"] = sum(ok(r) for r in records)
     agg["all_seeds_meet_target"] = (agg["seeds_meeting_target"] == len(records)
                                     and agg["pooled_collisions"] <= targets["pooled_collisions"])
@@ -304,7 +311,7 @@ def main(argv=None) -> dict:
     p.add_argument("--seeds", type=parse_seeds, default=parse_seeds("100-104"))
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "seeds")
     p.add_argument("--results", type=Path, default=ROOT / "docs" / "results")
-    p.add_argument("--skip-existing", action="store_true", help="reuse seeds that finished before")
+    p.add_argument("--skip-existing", action="store_true", help="reuse seeds that finished before and continue killed ones from their checkpoints")
     p.add_argument("--jobs", type=int, default=1,
                    help="seeds trained at once, each on (cores / jobs) native threads; the "
                         "wall-clock column then measures a shared host")

@@ -112,3 +112,24 @@ def test_versus_tests_each_column_and_censors_time_to_95(tmp_path):
     assert "4 of 4" in text and "2 of 4" in text and "log-rank" in text
     with pytest.raises(SystemExit, match="neither a folder"):
         seeds.main(["--name", "x", "--results", str(tmp_path), "--versus", "fast,absent"])
+
+
+def test_a_killed_seed_resumes_and_claims_no_whole_run_wall_clock(tmp_path, monkeypatch):
+    calls = []
+
+    def fake_run(cmd, stdout, stderr, cwd, env):
+        calls.append(cmd)
+        out = Path(cmd[cmd.index("--out") + 1])
+        (out / "summary.json").write_text(json.dumps(_summary(0.99, 0.0, 1_000_000)))
+        return type("Done", (), {"returncode": 0})()
+
+    monkeypatch.setattr(seeds.subprocess, "run", fake_run)
+    killed = tmp_path / "n" / "s1"
+    killed.mkdir(parents=True)
+    (killed / "metrics.jsonl").write_text('{"iteration": 0}\n')
+    resumed = seeds.run_seed("n", 1, ["--num-envs", "64"], tmp_path, skip_existing=True)
+    fresh = seeds.run_seed("n", 2, ["--num-envs", "64"], tmp_path, skip_existing=True)
+    assert calls[0][-1] == "--resume" and "--resume" not in calls[1]
+    assert resumed["wall_clock_s"] is None and fresh["wall_clock_s"] is not None
+    targets = {"success": 0.95, "seed_collisions": 0.02, "pooled_collisions": 0.01, "wall_s": 300.0}
+    assert seeds.aggregate([resumed, fresh], targets)["seeds_meeting_target"] == 1
