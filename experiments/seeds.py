@@ -6,7 +6,8 @@
     python experiments/seeds.py --name configs --combine default_2048,paper_64
 
 Everything after `--` goes to experiments/train.py unchanged. Each seed trains into
-runs/seeds/<name>/s<seed> (with --skip-existing, finished seeds are reused and killed ones resume) and the table goes
+runs/seeds/<name>/s<seed> (with --skip-existing, finished seeds are reused and killed ones
+resume) and the table goes
 to docs/results/seeds_<name>.json and .md: per seed, final success and collision rate on 1,000
 held-out resets and on the 1,000-episode boundary set (exported NumPy policy, plain MuJoCo, for
 the native backend), time-to-95 % (evaluation.time_to_target), the training episodes' violation
@@ -311,7 +312,8 @@ def main(argv=None) -> dict:
     p.add_argument("--seeds", type=parse_seeds, default=parse_seeds("100-104"))
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "seeds")
     p.add_argument("--results", type=Path, default=ROOT / "docs" / "results")
-    p.add_argument("--skip-existing", action="store_true", help="reuse seeds that finished before and continue killed ones from their checkpoints")
+    p.add_argument("--skip-existing", action="store_true",
+                   help="reuse seeds that finished before; continue killed ones from their checkpoints")
     p.add_argument("--jobs", type=int, default=1,
                    help="seeds trained at once, each on (cores / jobs) native threads; the "
                         "wall-clock column then measures a shared host")
