@@ -107,6 +107,8 @@ def parse_args(argv=None):
     p.add_argument("--lambda-method", choices=lagrange.METHODS, default=None)
     p.add_argument("--lambda-lr", type=float, default=None)
     p.add_argument("--lambda-init", type=float, default=None)
+    p.add_argument("--lambda-update-every", type=int, default=None,
+                   help="env steps per multiplier step (default 20,000, the paper's update)")
     p.add_argument("--pid-gains", type=_gains, default=None,
                    help="Kp,Ki,Kd of --lambda-method pid (default 0.1,0.01,0.01)")
     p.add_argument("--m0", type=float, default=None)
@@ -265,7 +267,8 @@ def run_configs(args, gpu: bool, seeds) -> tuple[list, EnvConfig]:
                      cost_limit_gate=args.cost_limit_gate,
                      lambda_waits_for_gate=args.lambda_waits_for_gate,
                      cost_advantage=args.cost_advantage, lambda_method=args.lambda_method,
-                     lambda_lr=args.lambda_lr, lambda_init=args.lambda_init, m0=args.m0,
+                     lambda_lr=args.lambda_lr, lambda_init=args.lambda_init,
+                     lambda_update_every=args.lambda_update_every, m0=args.m0,
                      mf=args.mf, entropy_coef=args.entropy_coef,
                      log_std_final=args.log_std_final,
                      log_std_cap_by=args.log_std_cap_by, state_std=args.state_std,

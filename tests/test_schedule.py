@@ -182,3 +182,19 @@ def test_no_log_std_cap_clears_a_cap_and_a_state_std_actor_takes_none():
     assert log_std_final("--state-std") is None
     with pytest.raises(SystemExit):
         parse_args(["--no-log-std-cap", "--log-std-final", "-2"])
+
+
+def test_lambda_update_every_reaches_the_config_and_sets_the_steps_per_iteration():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
+    from train import parse_args, run_configs
+
+    def cfg(*flags):
+        args, gpu = parse_args(["--backend", "native", "--num-envs", "16384", *flags])
+        return run_configs(args, gpu, (0,))[0][0]
+
+    assert cfg().lambda_update_every == 20_000
+    slow = cfg("--lambda-update-every", "262144")
+    assert slow.lambda_update_every == 262_144 and slow.lambda_steps_per_iteration == 1.0
