@@ -13,7 +13,7 @@
 #                                           # each seed's summary.json to $OUT/NAME/s<seed>/, for
 #                                           # `experiments/seeds.py --skip-existing` to table
 #   bash experiments/gpu_measure.sh native16k   # the default at 16,384 scenes, native backend on
-#                                               # the machine's CPU cores, 32 M env steps (122
+#                                               # the machine's CPU cores, 32 M env steps (123
 #                                               # updates, as many as 4 M steps at 2,048); a call
 #                                               # that stops early is continued by the next one
 #
@@ -90,6 +90,6 @@ if [ "$what" = seeds ]; then
   done
 fi
 if [ "$what" = native16k ]; then
-  RESUME=1 run native_16384 --backend native --num-envs 16384 --total-steps 32000000
+  RESUME=1 run native_16384 --backend native --num-envs 16384
 fi
 cat "$out/card.txt"

@@ -83,7 +83,9 @@ def parse_args(argv=None):
     p.add_argument("--algorithm", choices=ALGORITHMS, default="dwl_ppo")
     p.add_argument("--preset", choices=tuple(PRESETS), default="default",
                    help="'paper': Table 1's hyperparameters and the paper's literal reward")
-    p.add_argument("--total-steps", type=int, default=None, help="env steps to train for")
+    p.add_argument("--total-steps", type=int, default=None,
+                   help="env steps to train for (default 4 M; beyond 2,048 scenes x 16 steps, "
+                        "scaled with the batch to keep 123 updates)")
     p.add_argument("--num-steps", type=int, default=None, help="rollout length per env per iteration")
     p.add_argument("--update-epochs", type=int, default=None)
     p.add_argument("--minibatch-size", type=int, default=None, help="samples per SGD step")
@@ -108,7 +110,8 @@ def parse_args(argv=None):
     p.add_argument("--lambda-lr", type=float, default=None)
     p.add_argument("--lambda-init", type=float, default=None)
     p.add_argument("--lambda-update-every", type=int, default=None,
-                   help="env steps per multiplier step (default 20,000, the paper's update)")
+                   help="env steps per multiplier step (default 20,000, the paper's update; "
+                        "beyond 2,048 scenes x 16 steps, scaled with the batch)")
     p.add_argument("--pid-gains", type=_gains, default=None,
                    help="Kp,Ki,Kd of --lambda-method pid (default 0.1,0.01,0.01)")
     p.add_argument("--m0", type=float, default=None)

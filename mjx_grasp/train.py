@@ -244,7 +244,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     # once per 20,000 env steps on J_c averaged over the last ~20,000 env steps of episodes,
     # and d_max tightens from the paper's 25 to 2 (about 2 % colliding episodes) over a
     # quarter of the budget once 20 % of the training episodes succeed, against standardised
-    # cost advantages; the multiplier itself waits for that gate.
+    # cost advantages; the multiplier itself waits for that gate. Beyond 2,048 scenes the
+    # budget and the multiplier's cadence scale with the batch (scaled_to_batch).
     "default": dict(num_steps=16, update_epochs=4, minibatch_size=128, cost_window=20_000,
                     stagger_episodes=True, cost_limit=25.0, cost_limit_final=2.0,
                     cost_limit_gate=0.2, cost_limit_anneal=0.25, lambda_waits_for_gate=True,
@@ -306,11 +307,32 @@ def preset_env(name: str = "default", **fields):
     return EnvConfig(task=preset_task(name), reset=preset_reset(name), **fields)
 
 
+# The batch the default's budget and multiplier cadence were tuned at: 2,048 scenes x 16 steps.
+DEFAULT_TUNED_BATCH = 2048 * 16
+
+
+def scaled_to_batch(fields: dict) -> dict:
+    """The default beyond its tuned batch: with s = batch / DEFAULT_TUNED_BATCH > 1, the budget
+    and the env steps per multiplier step are s times the default's, so a run makes the same
+    123 updates with the same 1.6 multiplier steps per J_c estimate; up to 2,048 scenes nothing
+    changes. Fields set explicitly (in `fields`) are kept."""
+    num_envs = fields.get("num_envs", TrainConfig.num_envs)
+    scale = max(1.0, num_envs * fields["num_steps"] / DEFAULT_TUNED_BATCH)
+    out = dict(fields)
+    out.setdefault("total_env_steps", round(PRESETS["default"]["total_env_steps"] * scale))
+    out.setdefault("lambda_update_every", round(TrainConfig.lambda_update_every * scale))
+    return out
+
+
 def preset(name: str, **overrides) -> TrainConfig:
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {tuple(PRESETS)}")
-    fields = dict(PRESETS[name])
-    fields.update({k: v for k, v in overrides.items() if v is not None})
+    given = {k: v for k, v in overrides.items() if v is not None}
+    if name == "default":
+        fields = {k: v for k, v in PRESETS[name].items() if k != "total_env_steps"}
+        fields = scaled_to_batch({**fields, **given})
+    else:
+        fields = {**PRESETS[name], **given}
     if name == "paper":
         # 20,000 steps per update and minibatches of about 64, whatever the number of envs.
         num_envs = fields.get("num_envs", TrainConfig.num_envs)

@@ -19,12 +19,33 @@ def test_default_schedule_is_set_in_samples(small, large):
     assert a.sgd_steps_per_env_step == pytest.approx(b.sgd_steps_per_env_step)
     assert a.sgd_batch == b.sgd_batch
     assert a.update_epochs == b.update_epochs and a.num_steps == b.num_steps
-    # The multiplier: the same number of steps per env step, whatever the batch.
+    # The multiplier: steps are counted per env step (exactly, over a run).
     for cfg in (a, b):
         steps = sum(int(lambda_steps(i * cfg.batch_size, cfg.batch_size, cfg.lambda_update_every))
                     for i in range(cfg.num_iterations))
         assert steps == cfg.num_iterations * cfg.batch_size // cfg.lambda_update_every
     assert a.cost_window == b.cost_window > 0
+
+
+def test_default_beyond_2048_scenes_keeps_the_updates_and_multiplier_steps_per_update():
+    tuned = preset("default", num_envs=2048)
+    assert (tuned.total_env_steps, tuned.lambda_update_every) == (4_000_000, 20_000)
+    for n in (64, 512):  # at or below the tuned batch nothing scales
+        c = preset("default", num_envs=n)
+        assert (c.total_env_steps, c.lambda_update_every) == (4_000_000, 20_000)
+    for n in (4096, 16384):
+        c = preset("default", num_envs=n)
+        assert c.num_iterations == tuned.num_iterations == 123
+        assert c.lambda_steps_per_iteration == pytest.approx(tuned.lambda_steps_per_iteration)
+    big = preset("default", num_envs=16384)
+    assert (big.total_env_steps, big.lambda_update_every) == (32_000_000, 160_000)
+    # An explicit budget or cadence is kept; the cadence still follows the batch.
+    short = preset("default", num_envs=16384, total_env_steps=8_000_000)
+    assert (short.total_env_steps, short.lambda_update_every) == (8_000_000, 160_000)
+    assert preset("default", num_envs=16384, lambda_update_every=20_000).lambda_update_every == 20_000
+    longer_rollouts = preset("default", num_envs=2048, num_steps=32)
+    assert longer_rollouts.lambda_steps_per_iteration == pytest.approx(tuned.lambda_steps_per_iteration)
+    assert preset("paper", num_envs=16384).lambda_update_every == 20_000  # the paper's, literally
 
 
 def test_lambda_steps_count_multiples_crossed():
@@ -195,6 +216,7 @@ def test_lambda_update_every_reaches_the_config_and_sets_the_steps_per_iteration
         args, gpu = parse_args(["--backend", "native", "--num-envs", "16384", *flags])
         return run_configs(args, gpu, (0,))[0][0]
 
-    assert cfg().lambda_update_every == 20_000
+    assert cfg().lambda_update_every == 160_000 and cfg().total_env_steps == 32_000_000
+    assert cfg("--num-envs", "2048").lambda_update_every == 20_000
     slow = cfg("--lambda-update-every", "262144")
     assert slow.lambda_update_every == 262_144 and slow.lambda_steps_per_iteration == 1.0
