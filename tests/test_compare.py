@@ -134,6 +134,39 @@ def test_tost_separates_equivalent_from_different_means():
     assert inference.tost(a, a - 0.1, margin=0.03) > 0.5
 
 
+def test_difference_interval_is_welchs_and_tost_agrees_with_it():
+    a, b = [0.0, 1.0, 2.0], [10.0, 11.0, 12.0, 13.0]
+    d = inference.difference(a, b)
+    assert d["difference"] == pytest.approx(-10.5)
+    # Welch: se^2 = 1/3 + 1.6667/4, df from Welch-Satterthwaite
+    se = np.sqrt(1 / 3 + (5 / 3) / 4)
+    assert d["high"] - d["difference"] == pytest.approx(d["difference"] - d["low"])
+    assert 2.5 * se < d["high"] - d["difference"] < 3.2 * se
+    assert inference.difference([1.0], b) is None
+    # TOST at 5 % calls equivalent what a 90 % interval puts inside +-margin
+    rng = np.random.default_rng(1)
+    x = 0.95 + 0.01 * rng.standard_normal(30)
+    inside = inference.difference(x, x + 0.005, level=0.90)
+    assert -0.03 < inside["low"] and inside["high"] < 0.03
+    assert inference.tost(x, x + 0.005, margin=0.03) < 0.05
+
+
+def test_report_gives_each_rate_difference_with_its_interval():
+    summary = {"dwl_ppo": {"label": "DWL-PPO", "runs": [
+                   dict(success=s, collisions=0.0, boundary_success=s, boundary_collisions=0.0,
+                        time_to_95=1e6, reached=True, colliding_until_95=10.0, violations_last20=0.01)
+                   for s in (0.99, 0.98, 0.97)]},
+               "ppo": {"label": "PPO", "runs": [
+                   dict(success=s, collisions=0.01, boundary_success=s, boundary_collisions=0.01,
+                        time_to_95=2e6, reached=True, colliding_until_95=30.0, violations_last20=0.05)
+                   for s in (0.89, 0.88, 0.87)]}}
+    tests = {t["metric"]: t for t in rerun.compare(summary)}
+    assert tests["success"]["difference"]["difference"] == pytest.approx(0.10)
+    assert tests["time_to_95"]["difference"] is None
+    assert rerun._difference("success", tests["success"]["difference"]).startswith("+10.0 [")
+    assert rerun._difference("colliding_until_95", tests["colliding_until_95"]["difference"]).startswith("-20 [")
+
+
 def test_mean_ci_is_a_t_interval():
     ci = inference.mean_ci([0.0, 1.0])
     assert ci["mean"] == 0.5 and ci["n"] == 2

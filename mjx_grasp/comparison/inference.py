@@ -7,6 +7,7 @@
     km_curve   the Kaplan-Meier estimate of 'not yet reached' at each event time
     km_median  the Kaplan-Meier median of censored times (None while half the seeds are censored)
     holm       Holm's step-down adjustment of a family of p-values
+    difference mean(a) - mean(b) and its 95 % Welch interval
     tost       two one-sided Welch tests: is |mean(a) - mean(b)| < margin?
 """
 
@@ -87,20 +88,37 @@ def holm(pvalues: dict) -> dict:
     return out
 
 
+def _welch_terms(a, b) -> tuple[float, float, float]:
+    """mean(a) - mean(b), its standard error and Welch-Satterthwaite degrees of freedom."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    se = math.sqrt(va + vb)
+    denom = (va ** 2 / (a.size - 1) if va else 0) + (vb ** 2 / (b.size - 1) if vb else 0)
+    df = (va + vb) ** 2 / denom if denom else math.inf
+    return float(a.mean() - b.mean()), se, df
+
+
+def difference(a, b, level: float = 0.95) -> dict | None:
+    """mean(a) - mean(b) with the bounds of its Welch t-interval; None below two per sample."""
+    from scipy import stats
+
+    if len(a) < 2 or len(b) < 2:
+        return None
+    diff, se, df = _welch_terms(a, b)
+    half = float(stats.t.ppf(0.5 + level / 2, df) * se) if se else 0.0
+    return {"difference": diff, "low": diff - half, "high": diff + half}
+
+
 def tost(a, b, margin: float) -> float | None:
     """p-value of the equivalence |mean(a) - mean(b)| < margin (Welch's two one-sided tests:
     the larger of the two one-sided p-values)."""
     from scipy import stats
 
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    if a.size < 2 or b.size < 2:
+    if len(a) < 2 or len(b) < 2:
         return None
-    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
-    se = math.sqrt(va + vb)
-    diff = a.mean() - b.mean()
+    diff, se, df = _welch_terms(a, b)
     if se == 0:
         return 0.0 if abs(diff) < margin else 1.0
-    df = (va + vb) ** 2 / ((va ** 2 / (a.size - 1) if va else 0) + (vb ** 2 / (b.size - 1) if vb else 0))
     p_lower = 1 - stats.t.cdf((diff + margin) / se, df)
     p_upper = stats.t.cdf((diff - margin) / se, df)
     return float(max(p_lower, p_upper))

@@ -62,6 +62,7 @@ METRICS = {  # key: (label, kind) -- kind "rate" is tested with Welch, "time" wi
 }
 TOST_MARGIN = 0.03
 M_SCHEDULE_METHOD = "dwl_ppo_m0.05_mf0.95"
+EQUIVALENCE_AGAINST = ("ppo_lag", M_SCHEDULE_METHOD)  # how close is "no difference"?
 
 
 def frontier_method(base: str, limit: float) -> str:
@@ -172,7 +173,8 @@ def compare(summary: dict, reference: str = REFERENCE) -> list[dict]:
                 b = [r[key] for r in s["runs"] if r[key] is not None]
                 p = inference.welch(a, b)
                 test = "Welch"
-            tests.append({"method": method, "metric": key, "test": test, "p": p})
+            tests.append({"method": method, "metric": key, "test": test, "p": p,
+                          "difference": None if kind == "time" else inference.difference(a, b)})
             pvals[(method, key)] = p
     adjusted = inference.holm(pvals)
     for t in tests:
@@ -183,8 +185,9 @@ def compare(summary: dict, reference: str = REFERENCE) -> list[dict]:
 def equivalence(summary: dict, a: str = REFERENCE, b: str = M_SCHEDULE_METHOD,
                 margin: float = TOST_MARGIN,
                 metrics: tuple[str, ...] = ("success", "boundary_success")) -> dict | None:
-    """TOST on the final success rates of two methods (the m(t) schedule question): per metric,
-    the mean difference a - b and the p-value of equivalence within +-margin."""
+    """TOST on the final success rates of two methods (the m(t) schedule, or DWL-PPO against
+    PPO-Lag): per metric, the mean difference a - b with its 95 % interval and the p-value of
+    equivalence within +-margin."""
     if a not in summary or b not in summary:
         return None
     out = {"a": a, "b": b, "margin": margin, "metrics": {}}
@@ -192,17 +195,22 @@ def equivalence(summary: dict, a: str = REFERENCE, b: str = M_SCHEDULE_METHOD,
         xa = [r[metric] for r in summary[a]["runs"] if r.get(metric) is not None]
         xb = [r[metric] for r in summary[b]["runs"] if r.get(metric) is not None]
         if len(xa) > 1 and len(xb) > 1:
-            out["metrics"][metric] = {"p": inference.tost(xa, xb, margin),
-                                      "difference": float(np.mean(xa) - np.mean(xb))}
+            ci = inference.difference(xa, xb)
+            out["metrics"][metric] = {"p": inference.tost(xa, xb, margin), "n": [len(xa), len(xb)],
+                                      "difference": ci["difference"], "low": ci["low"],
+                                      "high": ci["high"]}
     return out
 
 
 def equivalence_markdown(eq: dict) -> str:
-    parts = [f"{METRICS[m][0]} {100 * r['difference']:+.1f} points (p = {_p(r['p'])})"
+    parts = [f"{METRICS[m][0]} {100 * r['difference']:+.1f} points, 95 % interval "
+             f"[{100 * r['low']:+.1f}, {100 * r['high']:+.1f}] (TOST p = {_p(r['p'])})"
              for m, r in eq["metrics"].items()]
-    return (f"The m(t) schedule: {METHODS[eq['a']]['label']} minus {METHODS[eq['b']]['label']}, "
-            f"equivalence within +-{100 * eq['margin']:.0f} points (TOST): " + "; ".join(parts) + ". "
-            "A p below 0.05 shows the two equivalent within the margin; a larger one shows nothing.")
+    n = next(iter(eq["metrics"].values()))["n"]
+    return (f"Equivalence, {METHODS[eq['a']]['label']} ({n[0]} seeds) minus "
+            f"{METHODS[eq['b']]['label']} ({n[1]} seeds), within +-{100 * eq['margin']:.0f} points: "
+            + "; ".join(parts) + ". A TOST p below 0.05 shows the two equivalent within the margin; "
+            "a larger one shows nothing either way.")
 
 
 def frontier_points(by_arm: dict[str, dict[str, list[dict]]]) -> dict:
@@ -245,6 +253,15 @@ def _ttt(t: dict) -> str:
     return f"{when}; {t['reached']} of {t['n']} reached"
 
 
+def _difference(metric: str, d: dict | None) -> str:
+    """A difference and its interval: episodes for counts, points for rates."""
+    if d is None:
+        return "-"
+    if metric == "colliding_until_95":
+        return f"{d['difference']:+,.0f} [{d['low']:+,.0f}, {d['high']:+,.0f}]"
+    return f"{100 * d['difference']:+.1f} [{100 * d['low']:+.1f}, {100 * d['high']:+.1f}]"
+
+
 def _p(p) -> str:
     return "-" if p is None else f"{p:.2g}"
 
@@ -279,10 +296,13 @@ def arm_markdown(arm: str, summary: dict, tests: list[dict], command: str) -> li
                      + "; ".join(f"{m}: " + ", ".join(f"seed {x['seed']} ({x['config_hash']})" for x in v)
                                  for m, v in apart.items()) + ".")
     if tests:
-        lines += ["", f"DWL-PPO against each method (Holm's correction over all {len(tests)} tests):", "",
-                  "| method | metric | test | p | p (Holm) |", "|---|---|---|---:|---:|"]
+        lines += ["", f"DWL-PPO against each method (Holm's correction over all {len(tests)} tests; "
+                  "the difference is DWL-PPO minus the method, in points for rates, with its 95 % "
+                  "Welch interval):", "",
+                  "| method | metric | difference | test | p | p (Holm) |", "|---|---|---:|---|---:|---:|"]
         for t in tests:
-            lines.append(f"| {summary[t['method']]['label']} | {METRICS[t['metric']][0]} | {t['test']} "
+            lines.append(f"| {summary[t['method']]['label']} | {METRICS[t['metric']][0]} "
+                         f"| {_difference(t['metric'], t.get('difference'))} | {t['test']} "
                          f"| {_p(t['p'])} | {_p(t['p_holm'])} |")
     lines.append("")
     lines += verdict(summary, tests)
@@ -475,11 +495,12 @@ def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
         plot_reached(summary, reached, f"time to 95 % ({arm} arm)")
         lines += ["", f"![training collisions]({figs}/{coll.name})",
                   f"![time to 95 %]({figs}/{reached.name})", ""]
-        eq = equivalence(summary)
-        if eq is not None and eq["metrics"]:
+        equivalences = [eq for b in EQUIVALENCE_AGAINST
+                        if (eq := equivalence(summary, b=b)) is not None and eq["metrics"]]
+        for eq in equivalences:
             lines += [equivalence_markdown(eq), ""]
         out["arms"][arm] = {"summary": {m: {k: v for k, v in s.items()} for m, s in summary.items()},
-                            "tests": tests, "equivalence": eq}
+                            "tests": tests, "equivalence": equivalences}
     points = frontier_points(by_arm)
     if any(len(p) > 1 for p in points.values()):
         path = fig_dir / "comparison_frontier.png"
