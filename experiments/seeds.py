@@ -34,6 +34,7 @@ sys.path.insert(0, str(ROOT))
 
 from mjx_grasp import run_files  # noqa: E402
 from mjx_grasp.comparison import inference  # noqa: E402
+from mjx_grasp.evaluation import POOLED_COLLISIONS_TARGET, SEED_TARGETS  # noqa: E402
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -317,9 +318,9 @@ def main(argv=None) -> dict:
     p.add_argument("--jobs", type=int, default=1,
                    help="seeds trained at once, each on (cores / jobs) native threads; the "
                         "wall-clock column then measures a shared host")
-    p.add_argument("--target-success", type=float, default=0.95)
-    p.add_argument("--target-seed-collisions", type=float, default=0.02)
-    p.add_argument("--target-pooled-collisions", type=float, default=0.01)
+    p.add_argument("--target-success", type=float, default=SEED_TARGETS["success"])
+    p.add_argument("--target-seed-collisions", type=float, default=SEED_TARGETS["collisions"])
+    p.add_argument("--target-pooled-collisions", type=float, default=POOLED_COLLISIONS_TARGET)
     p.add_argument("--target-wall-s", type=float, default=None, help="wall-clock bound per seed")
     p.add_argument("--combine", default=None,
                    help="comma-separated names of earlier tables to put side by side (trains nothing)")

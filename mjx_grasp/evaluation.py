@@ -177,6 +177,29 @@ def summarize(result: dict) -> dict:
 
 
 TARGET_SUCCESS, TARGET_COLLISIONS = 0.95, 0.01
+# The learning issue's bar for one seed of the main command: held-out and boundary-set
+# success and collisions of the final policy, and the training episodes' violation rate over
+# the last 20 % of training.
+SEED_TARGETS = {"success": 0.95, "collisions": 0.02, "boundary_success": 0.95,
+                "boundary_collisions": 0.02, "violations_last20": 0.05}
+POOLED_COLLISIONS_TARGET = 0.01
+
+
+def seed_targets_met(run: dict) -> dict:
+    """Which of SEED_TARGETS one seed's final figures meet: held_out, boundary and
+    late_violations, each True, False or None where the figure is missing."""
+    def at_most(key):
+        return None if run.get(key) is None else run[key] <= SEED_TARGETS[key]
+
+    def at_least(key):
+        return None if run.get(key) is None else run[key] >= SEED_TARGETS[key]
+
+    def both(a, b):
+        return None if a is None or b is None else a and b
+
+    return {"held_out": both(at_least("success"), at_most("collisions")),
+            "boundary": both(at_least("boundary_success"), at_most("boundary_collisions")),
+            "late_violations": at_most("violations_last20")}
 
 
 def time_to_target(rows: list[dict], success: float = TARGET_SUCCESS,

@@ -294,3 +294,20 @@ def test_m_schedule_equivalence_covers_both_success_rates():
     assert close["metrics"]["success"]["p"] < 0.05 and apart["metrics"]["success"]["p"] > 0.5
     assert "TOST" in rerun.equivalence_markdown(close)
     assert rerun.equivalence({"dwl_ppo": runs([0.9, 0.9])}) is None
+
+
+def test_seed_targets_are_judged_per_seed_and_counted_in_the_report():
+    from mjx_grasp.evaluation import seed_targets_met
+
+    good = dict(success=0.99, collisions=0.0, boundary_success=0.97, boundary_collisions=0.01,
+                violations_last20=0.04)
+    assert seed_targets_met(good) == {"held_out": True, "boundary": True, "late_violations": True}
+    corner = dict(good, boundary_success=0.87)
+    assert seed_targets_met(corner)["boundary"] is False
+    assert seed_targets_met(dict(good, collisions=0.03))["held_out"] is False
+    assert seed_targets_met(dict(good, boundary_success=None))["boundary"] is None
+    summary = {"dwl_ppo": {"label": "DWL-PPO", "runs": [good, corner],
+                           "stats": {"seeds_meeting": {"held_out": 2, "boundary": 1,
+                                                       "late_violations": 2}}}}
+    row = [line for line in rerun.seed_targets_markdown(summary) if line.startswith("| DWL-PPO")]
+    assert row == ["| DWL-PPO | 2 | 2 | 1 | 2 | 1 |"]

@@ -28,6 +28,7 @@ import numpy as np
 
 from mjx_grasp.comparison import inference, records
 from mjx_grasp.comparison.grid import COLORS, METHODS, PAPER_UPDATE
+from mjx_grasp.evaluation import SEED_TARGETS, seed_targets_met
 
 ARMS = {
     "default": dict(label="the default learner (2,048 scenes, 4 M env steps, the arm stopped "
@@ -144,6 +145,8 @@ def summarize(by_method: dict[str, list[dict]]) -> dict:
         stats["time_to_95"] = {"median_km": inference.km_median(times, reached),
                                "reached": int(sum(reached)), "n": len(runs)}
         stats["wall_s"] = inference.mean_ci([r["wall_s"] for r in runs])
+        met = [seed_targets_met(r) for r in runs]
+        stats["seeds_meeting"] = {k: int(sum(bool(m[k]) for m in met)) for k in met[0]} if met else {}
         out[method] = {"label": label(method), "seeds": [r["seed"] for r in pooled],
                        "config_hash": pooled[0]["config_hash"] if pooled else None,
                        "git_commits": sorted({(r["git_commit"] or "?")[:7] for r in pooled}),
@@ -281,6 +284,7 @@ def arm_markdown(arm: str, summary: dict, tests: list[dict], command: str) -> li
                      f"| {_pct(st['violations_last20'])} "
                      f"| {_secs(wall)} |")
     lines.append("")
+    lines += seed_targets_markdown(summary)
     lines.append("Means with 95 % t-intervals over seeds. Time to 95 %: the first periodic evaluation "
                  "(256 held-out resets) with >= 95 % success and <= 1 % collisions; seeds that never "
                  "got there are censored at the budget, and so is their count of colliding training "
@@ -307,6 +311,26 @@ def arm_markdown(arm: str, summary: dict, tests: list[dict], command: str) -> li
     lines.append("")
     lines += verdict(summary, tests)
     return lines
+
+
+def seed_targets_markdown(summary: dict) -> list[str]:
+    """How many seeds of each method meet the learning issue's per-seed targets."""
+    t = SEED_TARGETS
+    lines = [f"Seeds meeting the learning issue's per-seed targets: held-out (success >= "
+             f"{100 * t['success']:.0f} %, collisions <= {100 * t['collisions']:.0f} %), boundary set "
+             f"(success >= {100 * t['boundary_success']:.0f} %, collisions <= "
+             f"{100 * t['boundary_collisions']:.0f} %), training violations over the last 20 % <= "
+             f"{100 * t['violations_last20']:.0f} %, and all three:", "",
+             "| method | seeds | held-out | boundary set | late violations | all three |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for s in summary.values():
+        met = [seed_targets_met(r) for r in s["runs"]]
+        every = sum(all(m.values()) for m in met)
+        c = s["stats"]["seeds_meeting"]
+        if met:
+            lines.append(f"| {s['label']} | {len(met)} | {c['held_out']} | {c['boundary']} "
+                         f"| {c['late_violations']} | {every} |")
+    return lines + [""]
 
 
 def seed_text(seeds: list[int]) -> str:
