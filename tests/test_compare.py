@@ -308,6 +308,6 @@ def test_seed_targets_are_judged_per_seed_and_counted_in_the_report():
     assert seed_targets_met(dict(good, boundary_success=None))["boundary"] is None
     summary = {"dwl_ppo": {"label": "DWL-PPO", "runs": [good, corner],
                            "stats": {"seeds_meeting": {"held_out": 2, "boundary": 1,
-                                                       "late_violations": 2}}}}
+                                                       "late_violations": 2, "all_three": 1}}}}
     row = [line for line in rerun.seed_targets_markdown(summary) if line.startswith("| DWL-PPO")]
     assert row == ["| DWL-PPO | 2 | 2 | 1 | 2 | 1 |"]

@@ -147,6 +147,7 @@ def summarize(by_method: dict[str, list[dict]]) -> dict:
         stats["wall_s"] = inference.mean_ci([r["wall_s"] for r in runs])
         met = [seed_targets_met(r) for r in runs]
         stats["seeds_meeting"] = {k: int(sum(bool(m[k]) for m in met)) for k in met[0]} if met else {}
+        stats["seeds_meeting"]["all_three"] = int(sum(all(m.values()) for m in met))
         out[method] = {"label": label(method), "seeds": [r["seed"] for r in pooled],
                        "config_hash": pooled[0]["config_hash"] if pooled else None,
                        "git_commits": sorted({(r["git_commit"] or "?")[:7] for r in pooled}),
@@ -197,8 +198,8 @@ def equivalence(summary: dict, a: str = REFERENCE, b: str = M_SCHEDULE_METHOD,
     for metric in metrics:
         xa = [r[metric] for r in summary[a]["runs"] if r.get(metric) is not None]
         xb = [r[metric] for r in summary[b]["runs"] if r.get(metric) is not None]
-        if len(xa) > 1 and len(xb) > 1:
-            ci = inference.difference(xa, xb)
+        ci = inference.difference(xa, xb)
+        if ci is not None:
             out["metrics"][metric] = {"p": inference.tost(xa, xb, margin), "n": [len(xa), len(xb)],
                                       "difference": ci["difference"], "low": ci["low"],
                                       "high": ci["high"]}
@@ -324,12 +325,10 @@ def seed_targets_markdown(summary: dict) -> list[str]:
              "| method | seeds | held-out | boundary set | late violations | all three |",
              "|---|---:|---:|---:|---:|---:|"]
     for s in summary.values():
-        met = [seed_targets_met(r) for r in s["runs"]]
-        every = sum(all(m.values()) for m in met)
         c = s["stats"]["seeds_meeting"]
-        if met:
-            lines.append(f"| {s['label']} | {len(met)} | {c['held_out']} | {c['boundary']} "
-                         f"| {c['late_violations']} | {every} |")
+        if s["runs"]:
+            lines.append(f"| {s['label']} | {len(s['runs'])} | {c['held_out']} | {c['boundary']} "
+                         f"| {c['late_violations']} | {c['all_three']} |")
     return lines + [""]
 
 
