@@ -167,6 +167,11 @@ def test_report_gives_each_rate_difference_with_its_interval():
     assert rerun._difference("colliding_until_95", tests["colliding_until_95"]["difference"]).startswith("-20 [")
 
 
+def test_seed_counts_asked_are_thirty_only_for_the_default_arms_two_lagrangians():
+    assert rerun.seeds_asked("default", "dwl_ppo") == rerun.seeds_asked("default", "ppo_lag") == 30
+    assert rerun.seeds_asked("default", "pid_lag") == rerun.seeds_asked("paper", "dwl_ppo") == 10
+
+
 def test_mean_ci_is_a_t_interval():
     ci = inference.mean_ci([0.0, 1.0])
     assert ci["mean"] == 0.5 and ci["n"] == 2
@@ -189,6 +194,7 @@ def test_report_compares_dwl_ppo_with_holm_and_draws_the_figures(tmp_path):
     assert tests[("ppo_lag", "time_to_95")]["p_holm"] < 0.05
     text = (tmp_path / "cmp.md").read_text()
     assert "DWL-PPO differs from PPO-Lag (Adam) in success, held-out resets" in text
+    assert "Fewer seeds so far than the comparison asks for: dwl_ppo (6 of 30), ppo_lag (6 of 30)." in text
     assert (tmp_path / "fig" / "comparison_default_training_collisions.png").stat().st_size > 0
     assert (tmp_path / "fig" / "comparison_default_time_to_95.png").stat().st_size > 0
     links = re.findall(r"!\[[^]]*\]\(([^)]+)\)", text)

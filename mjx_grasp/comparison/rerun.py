@@ -310,7 +310,7 @@ def arm_markdown(arm: str, summary: dict, tests: list[dict], command: str) -> li
                          f"| {_difference(t['metric'], t.get('difference'))} | {t['test']} "
                          f"| {_p(t['p'])} | {_p(t['p_holm'])} |")
     lines.append("")
-    lines += verdict(summary, tests)
+    lines += verdict(arm, summary, tests)
     return lines
 
 
@@ -345,7 +345,7 @@ def seed_text(seeds: list[int]) -> str:
     return ",".join(f"{r[0]}-{r[-1]}" if len(r) > 2 else ",".join(map(str, r)) for r in parts)
 
 
-def verdict(summary: dict, tests: list[dict]) -> list[str]:
+def verdict(arm: str, summary: dict, tests: list[dict]) -> list[str]:
     """What the data support, in plain words, from the tests as they came out."""
     if REFERENCE not in summary:
         return ["No DWL-PPO records in this arm yet: nothing is compared."]
@@ -368,12 +368,17 @@ def verdict(summary: dict, tests: list[dict]) -> list[str]:
                     else f"{_count(ref[key])} against {_count(other[key])}")
         out.append(f"- DWL-PPO differs from {summary[t['method']]['label']} in "
                    f"{METRICS[key][0]} ({desc}; p = {t['p_holm']:.2g} after Holm).")
-    small = [m for m, s in summary.items() if len(s["seeds"]) < 10]
-    if small:
-        out.append("")
-        out.append("Fewer than 10 seeds so far for: " + ", ".join(small)
-                   + "; the issue asks for >= 30 for DWL-PPO and PPO-Lag and >= 10 for the others.")
+    short = [f"{m} ({len(s['seeds'])} of {seeds_asked(arm, m)})" for m, s in summary.items()
+             if len(s["seeds"]) < seeds_asked(arm, m)]
+    if short:
+        out += ["", "Fewer seeds so far than the comparison asks for: " + ", ".join(short) + "."]
     return out
+
+
+def seeds_asked(arm: str, method: str) -> int:
+    """The comparison issue's seed counts: 30 for DWL-PPO and PPO-Lag on the default arm (the
+    effect size it asks about needs that many), 10 for every other method and arm."""
+    return 30 if arm == "default" and method in (REFERENCE, "ppo_lag") else 10
 
 
 # ------------------------------------------------------------------------------ figures
