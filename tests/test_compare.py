@@ -195,6 +195,7 @@ def test_report_compares_dwl_ppo_with_holm_and_draws_the_figures(tmp_path):
     text = (tmp_path / "cmp.md").read_text()
     assert "DWL-PPO differs from PPO-Lag (Adam) in success, held-out resets" in text
     assert "Fewer seeds so far than the comparison asks for: dwl_ppo (6 of 30), ppo_lag (6 of 30)." in text
+    assert "Holm's correction over the 7 tests with a p-value;" in text
     assert (tmp_path / "fig" / "comparison_default_training_collisions.png").stat().st_size > 0
     assert (tmp_path / "fig" / "comparison_default_time_to_95.png").stat().st_size > 0
     links = re.findall(r"!\[[^]]*\]\(([^)]+)\)", text)

@@ -301,7 +301,12 @@ def arm_markdown(arm: str, summary: dict, tests: list[dict], command: str) -> li
                      + "; ".join(f"{m}: " + ", ".join(f"seed {x['seed']} ({x['config_hash']})" for x in v)
                                  for m, v in apart.items()) + ".")
     if tests:
-        lines += ["", f"DWL-PPO against each method (Holm's correction over all {len(tests)} tests; "
+        tested = sum(t["p"] is not None for t in tests)
+        untested = (f"; the other {len(tests) - tested} have none: fewer than two seeds a side, or "
+                    "no seed at 95 % for the log-rank test"
+                    if tested < len(tests) else "")
+        lines += ["", f"DWL-PPO against each method (Holm's correction over the {tested} tests with "
+                  f"a p-value{untested}; "
                   "the difference is DWL-PPO minus the method, in points for rates, with its 95 % "
                   "Welch interval):", "",
                   "| method | metric | difference | test | p | p (Holm) |", "|---|---|---:|---|---:|---:|"]
