@@ -172,6 +172,13 @@ def test_seed_counts_asked_are_thirty_only_for_the_default_arms_two_lagrangians(
     assert rerun.seeds_asked("default", "pid_lag") == rerun.seeds_asked("paper", "dwl_ppo") == 10
 
 
+def test_methods_of_the_ppo_family_without_records_are_named_in_the_two_method_arms():
+    summary = {"dwl_ppo": {}, "ppo_lag": {}, "pid_lag": {}, "ppo": {}}
+    assert rerun.methods_not_run("paper", summary) == ["optlayer"]
+    assert rerun.methods_not_run("default", {**summary, "optlayer": {}}) == []
+    assert rerun.methods_not_run("frontier", {}) == []
+
+
 def test_mean_ci_is_a_t_interval():
     ci = inference.mean_ci([0.0, 1.0])
     assert ci["mean"] == 0.5 and ci["n"] == 2

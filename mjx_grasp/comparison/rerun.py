@@ -377,7 +377,18 @@ def verdict(arm: str, summary: dict, tests: list[dict]) -> list[str]:
              if len(s["seeds"]) < seeds_asked(arm, m)]
     if short:
         out += ["", "Fewer seeds so far than the comparison asks for: " + ", ".join(short) + "."]
+    missing = methods_not_run(arm, summary)
+    if missing:
+        out += ["", "Asked for and not run yet in this arm: " + ", ".join(
+            f"{m} ({seeds_asked(arm, m)} seeds)" for m in missing) + "."]
     return out
+
+
+def methods_not_run(arm: str, summary: dict) -> list[str]:
+    """The PPO family runs in both the default and the paper arm; which of it has no record."""
+    if arm not in ("default", "paper"):
+        return []
+    return [m for m in ARM_METHODS if m not in summary]
 
 
 def seeds_asked(arm: str, method: str) -> int:
