@@ -179,6 +179,22 @@ def test_methods_of_the_ppo_family_without_records_are_named_in_the_two_method_a
     assert rerun.methods_not_run("frontier", {}) == []
 
 
+def test_spearman_is_a_rank_correlation_and_refuses_a_constant_side():
+    assert inference.spearman([1, 2, 3, 4], [10, 20, 30, 400])["rho"] == pytest.approx(1.0)
+    assert inference.spearman([1, 2, 3, 4], [4, 3, 2, 1])["rho"] == pytest.approx(-1.0)
+    assert inference.spearman([1, 1, 1], [1, 2, 3]) is None
+
+
+def test_late_violation_correlates_need_ten_seeds_and_follow_the_time_to_95():
+    runs = [dict(violations_last20=0.01 * i, time_to_95=1e6 + 1e5 * i, boundary_success=0.99)
+            for i in range(10)]
+    rho = rerun.late_violation_correlates(runs)
+    assert rho["time_to_95"]["rho"] == pytest.approx(1.0)
+    assert rho["boundary_success"] is None  # constant
+    assert rerun.late_violation_correlates(runs[:9]) == {"time_to_95": None,
+                                                          "boundary_success": None}
+
+
 def test_mean_ci_is_a_t_interval():
     ci = inference.mean_ci([0.0, 1.0])
     assert ci["mean"] == 0.5 and ci["n"] == 2

@@ -122,3 +122,16 @@ def tost(a, b, margin: float) -> float | None:
     p_lower = 1 - stats.t.cdf((diff + margin) / se, df)
     p_upper = stats.t.cdf((diff - margin) / se, df)
     return float(max(p_lower, p_upper))
+
+
+
+def spearman(a, b) -> dict | None:
+    """Spearman's rank correlation with its two-sided p-value; None where either side is
+    constant."""
+    from scipy import stats
+
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if np.ptp(a) == 0 or np.ptp(b) == 0:
+        return None
+    res = stats.spearmanr(a, b)
+    return {"rho": float(res.statistic), "p": float(res.pvalue), "n": int(a.size)}

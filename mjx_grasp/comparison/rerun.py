@@ -337,6 +337,32 @@ def seed_targets_markdown(summary: dict) -> list[str]:
     return lines + [""]
 
 
+# Not the late training success: late episodes that do not succeed mostly collide, so the
+# two rates are near complements and their correlation says nothing.
+LATE_CORRELATES = {"time_to_95": "time to 95 % (env steps)",
+                   "boundary_success": "success, boundary set"}
+
+
+def late_violation_correlates(runs: list[dict]) -> dict:
+    """Across one method's seeds: Spearman's rank correlation of the late training violations
+    with what else a seed did, so that a report can say what the violations follow."""
+    out = {}
+    for key in LATE_CORRELATES:
+        pairs = [(r["violations_last20"], r[key]) for r in runs
+                 if r.get("violations_last20") is not None and r.get(key) is not None]
+        out[key] = inference.spearman(*zip(*pairs)) if len(pairs) >= 10 else None
+    return out
+
+
+def late_correlates_markdown(label_: str, n: int, rho: dict) -> str:
+    parts = [f"{LATE_CORRELATES[k]} {v['rho']:+.2f} (p = {v['p']:.2g})"
+             for k, v in rho.items() if v is not None]
+    return (f"The late training violations against what else a seed did, over {label_}'s {n} "
+            f"seeds (Spearman's rank correlation): " + "; ".join(parts) + ". A positive "
+            "correlation with the time to 95 % means the seeds that converge later are the ones "
+            "that still collide late.")
+
+
 def seed_text(seeds: list[int]) -> str:
     """Sorted seeds as compare.py's --seeds reads them, runs of three or more as ranges."""
     parts, run = [], []
@@ -543,8 +569,13 @@ def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
                         if (eq := equivalence(summary, b=b)) is not None and eq["metrics"]]
         for eq in equivalences:
             lines += [equivalence_markdown(eq), ""]
+        rho = late_violation_correlates(summary[REFERENCE]["runs"]) if REFERENCE in summary else {}
+        if any(v is not None for v in rho.values()):
+            lines += [late_correlates_markdown(summary[REFERENCE]["label"],
+                                               len(summary[REFERENCE]["runs"]), rho), ""]
         out["arms"][arm] = {"summary": {m: {k: v for k, v in s.items()} for m, s in summary.items()},
-                            "tests": tests, "equivalence": equivalences}
+                            "tests": tests, "equivalence": equivalences,
+                            "late_violation_correlates": rho}
     points = frontier_points(by_arm)
     if any(len(p) > 1 for p in points.values()):
         path = fig_dir / "comparison_frontier.png"
