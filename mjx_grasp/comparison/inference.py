@@ -124,7 +124,6 @@ def tost(a, b, margin: float) -> float | None:
     return float(max(p_lower, p_upper))
 
 
-
 def spearman(a, b) -> dict | None:
     """Spearman's rank correlation with its two-sided p-value; None where either side is
     constant."""
