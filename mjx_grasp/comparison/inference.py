@@ -132,5 +132,5 @@ def spearman(a, b) -> dict | None:
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     if np.ptp(a) == 0 or np.ptp(b) == 0:
         return None
-    res = stats.spearmanr(a, b)
-    return {"rho": float(res.statistic), "p": float(res.pvalue), "n": int(a.size)}
+    rho, p = stats.spearmanr(a, b)
+    return {"rho": float(rho), "p": float(p), "n": int(a.size)}
