@@ -338,7 +338,8 @@ def seed_targets_markdown(summary: dict) -> list[str]:
 
 
 # Not the late training success: late episodes that do not succeed mostly collide, so the
-# two rates are near complements and their correlation says nothing.
+# two rates are near complements and their correlation says nothing. Seeds that never reached
+# 95 % rank at the budget, tied.
 LATE_CORRELATES = {"time_to_95": "time to 95 % (env steps)",
                    "boundary_success": "success, boundary set"}
 
@@ -354,9 +355,10 @@ def late_violation_correlates(runs: list[dict]) -> dict:
     return out
 
 
-def late_correlates_markdown(label_: str, n: int, rho: dict) -> str:
-    parts = [f"{LATE_CORRELATES[k]} {v['rho']:+.2f} (p = {v['p']:.2g})"
-             for k, v in rho.items() if v is not None]
+def late_correlates_markdown(label_: str, rho: dict) -> str:
+    tested = {k: v for k, v in rho.items() if v is not None}
+    parts = [f"{LATE_CORRELATES[k]} {v['rho']:+.2f} (p = {v['p']:.2g})" for k, v in tested.items()]
+    n = max(v["n"] for v in tested.values())
     return (f"The late training violations against what else a seed did, over {label_}'s {n} "
             f"seeds (Spearman's rank correlation): " + "; ".join(parts) + ". A positive "
             "correlation with the time to 95 % means the seeds that converge later are the ones "
@@ -571,8 +573,7 @@ def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
             lines += [equivalence_markdown(eq), ""]
         rho = late_violation_correlates(summary[REFERENCE]["runs"]) if REFERENCE in summary else {}
         if any(v is not None for v in rho.values()):
-            lines += [late_correlates_markdown(summary[REFERENCE]["label"],
-                                               len(summary[REFERENCE]["runs"]), rho), ""]
+            lines += [late_correlates_markdown(summary[REFERENCE]["label"], rho), ""]
         out["arms"][arm] = {"summary": {m: {k: v for k, v in s.items()} for m, s in summary.items()},
                             "tests": tests, "equivalence": equivalences,
                             "late_violation_correlates": rho}
