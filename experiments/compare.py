@@ -95,7 +95,7 @@ def train_one(arm: str, method: str, seed: int, args) -> str:
         return "recorded"
     out = args.runs / arm / method / f"s{seed}"
     if not (out / "summary.json").is_file():
-        cmd = [sys.executable, str(ROOT / "experiments" / "train.py"), "--seed", str(seed),
+        cmd = [sys.executable, str(ROOT / rerun.method_script(method)), "--seed", str(seed),
                "--out", str(out), "--no-progress", *rerun.method_flags(arm, method)]
         if run_files.existing_run(out):  # killed before: continue from its newest intact checkpoint
             cmd.append("--resume")

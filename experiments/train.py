@@ -410,19 +410,6 @@ def env_config_of(meta: dict) -> EnvConfig:
     return run_files.env_config_from_dict(meta["env_config"])
 
 
-def training_violations(rows: list[dict], last_fraction: float = 0.2) -> dict:
-    """Constraint violations of the training episodes (stochastic policy): the rate over the
-    last `last_fraction` of the env steps, and the colliding episodes in all."""
-    total = rows[-1]["env_steps"] if rows else 0
-    late = [r for r in rows if r["env_steps"] > (1 - last_fraction) * total and r.get("episodes")]
-    all_eps = [r for r in rows if r.get("episodes")]
-    count = lambda rs: sum(r["episodes"] * r["constraint_violation_rate"] for r in rs)
-    episodes = lambda rs: sum(r["episodes"] for r in rs)
-    return {"last_fraction": last_fraction,
-            "rate_last": count(late) / episodes(late) if late else None,
-            "colliding_episodes": count(all_eps), "episodes": episodes(all_eps)}
-
-
 def select_policy(out: Path, rows: list[dict], params, normalizer, rule: str, last_env_steps: int):
     """The params of the policy a run keeps (evaluation.select_policy under rule 'best') and
     what was chosen."""
@@ -467,7 +454,7 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: boo
         env_config=env_config_of(meta), boundary_episodes=args.boundary_episodes)
     extra = {"action_projection": args.action_projection, "policy_selection": selection,
              "time_to_target": evaluation.time_to_target(rows),
-             "training_violations": training_violations(rows),
+             "training_violations": evaluation.training_violations(rows),
              "provenance": provenance}
     if projection_train is not None:  # per scene step, training and evaluation
         extra.update(projection_train=projection_train, projection_eval=eval_env.summary())

@@ -4,9 +4,12 @@
     python experiments/train_offpolicy.py --algorithm sac --backend mjx --num-envs 128   # GPU
     python experiments/train_offpolicy.py --algorithm ddpg --out runs/x --resume
 
-They learn from the reward alone (which holds R_danger); the cost is only recorded. Writes to
---out the same files as experiments/train.py: metrics.jsonl, tb/, ckpt/, policy.npz,
-curves.png, evaluation.json and summary.json.
+They learn from the reward alone (which holds R_danger); the cost is only recorded. They train
+on a preset's task and training resets (`--preset paper`: the paper's literal reward), as
+train.py's PPO family does, evaluate the deterministic actor on 256 held-out resets every
+320,000 env steps (time-to-95 %), and keep the last iterate. Writes to --out the same files as
+experiments/train.py: metrics.jsonl, tb/, ckpt/, policy.npz, curves.png, evaluation.json and
+summary.json.
 """
 
 from __future__ import annotations
@@ -16,18 +19,19 @@ import dataclasses
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
 
-from mjx_grasp import assembly, export, plots, run_files  # noqa: E402
+from mjx_grasp import assembly, evaluation, export, plots, run_files  # noqa: E402
 from mjx_grasp import networks as nets_lib  # noqa: E402
 from mjx_grasp.backends import make_env  # noqa: E402
 from mjx_grasp.config import BACKENDS, IMPLS, EnvConfig  # noqa: E402
 from mjx_grasp.offpolicy import ALGORITHMS, OffPolicyConfig, export_params, make_offpolicy  # noqa: E402
-from mjx_grasp.train import preset_env  # noqa: E402
+from mjx_grasp.train import TASK_PRESETS, preset_env  # noqa: E402
 
 LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "constraint_violation_rate",
             "collision_table_rate", "collision_obstacle_rate", "collision_self_rate",
@@ -41,6 +45,8 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--algorithm", choices=ALGORITHMS, default="td3")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--preset", choices=tuple(TASK_PRESETS), default="default",
+                   help="the task and training resets: 'paper' is the paper's literal reward")
     p.add_argument("--total-steps", type=run_files.positive(int), default=2_000_000, help="env steps to train for")
     p.add_argument("--num-envs", type=run_files.positive(int), default=None,
                    help="parallel scenes (default 16; mjx on a GPU: 128)")
@@ -65,6 +71,13 @@ def parse_args(argv=None):
                    help="iterations between checkpoints (the replay buffer is saved too)")
     p.add_argument("--eval-episodes", type=run_files.positive(int), default=None,
                    help="(default 1000; 16 for MJX on a CPU)")
+    p.add_argument("--boundary-episodes", type=run_files.non_negative(int), default=1000,
+                   help="final evaluation on the boundary set (native backend; 0: none)")
+    p.add_argument("--eval-every", type=run_files.non_negative(int), default=None,
+                   help="env steps between evaluations during training (default 320,000 on the "
+                        "native backend or a GPU, 0 (none) for MJX on a CPU)")
+    p.add_argument("--eval-during", type=run_files.positive(int), default=256,
+                   help="held-out episodes per evaluation during training")
     p.add_argument("--no-progress", action="store_true", help="plain log lines instead of a progress bar")
     p.add_argument("--print-every", type=run_files.positive(int), default=10,
                    help="iterations between log lines with --no-progress")
@@ -93,6 +106,15 @@ def make_config(args, gpu: bool) -> OffPolicyConfig:
         reward_scale=args.reward_scale, seed=args.seed)
 
 
+class NoNormalizer(NamedTuple):
+    """What run_files.periodic_evaluator reads of a state: off-policy actors see the raw
+    observations (already in [0, 1])."""
+
+    params: dict
+    env_steps: jax.Array
+    normalizer: None = None
+
+
 def main(argv=None) -> dict:
     args, gpu = parse_args(argv)
     mode = assembly.choose_mode(args.backend, shardable=False)
@@ -105,12 +127,13 @@ def main(argv=None) -> dict:
               f"{cfg.total_env_steps:,} env steps, backend={args.backend})", flush=True)
 
     impl = args.impl if mode != "native" else EnvConfig.impl  # plain MuJoCo has no MJX impl
-    env = make_env(args.backend, preset_env("default", num_envs=cfg.num_envs, impl=impl),
-                   seed=cfg.seed)
+    env_config = preset_env(args.preset, num_envs=cfg.num_envs, impl=impl)
+    env = make_env(args.backend, env_config, seed=cfg.seed)
     algo = make_offpolicy(env, cfg)
     meta = {"train_config": dataclasses.asdict(cfg), "env_config": dataclasses.asdict(env.config),
             "backend": args.backend, "command": " ".join(sys.argv),
             "device": jax.devices()[0].device_kind}
+    started = run_files.provenance()
 
     t_start = time.perf_counter()
     run = assembly.assemble(mode, algo, env, seeds=[cfg.seed], run_dirs=[out], metas=[meta],
@@ -120,13 +143,22 @@ def main(argv=None) -> dict:
     from tensorboardX import SummaryWriter
 
     writer = SummaryWriter(str(out / "tb"))
+    mjx_on_cpu = args.backend == "mjx" and not gpu
+    eval_every = args.eval_every if args.eval_every is not None else (0 if mjx_on_cpu else 320_000)
+    evaluate = None
+    if eval_every:
+        evaluate_policy = run_files.periodic_evaluator(
+            args.backend, lambda params, _normalizer, obs: algo.policy(params, obs),
+            args.eval_during, cfg.seed, env_config)
+        evaluate = lambda s: evaluate_policy(NoNormalizer(s.params, s.env_steps))
     state, compile_s, steady_steps_per_s = run_files.training_loop(
         run.iterate, run.state, num_iterations=cfg.num_iterations,
         batch_steps=cfg.batch_transitions, t_start=t_start, metrics_path=metrics_path,
         writer=writer, log_keys=LOG_KEYS,
         line_tail=lambda m: f"Q {m['q_mean']:6.2f} | Lq {m['critic_loss']:.3f}", save=run.save,
         checkpoint_every=args.checkpoint_every, progress=not args.no_progress,
-        print_every=args.print_every)
+        print_every=args.print_every, evaluate=evaluate,
+        eval_every=max(1, round(eval_every / cfg.batch_transitions)) if eval_every else 0)
     writer.close()
     train_s = time.perf_counter() - t_start
 
@@ -137,14 +169,18 @@ def main(argv=None) -> dict:
     plots.training_curves(rows, out / "curves.png", None,
                           title=f"{cfg.algorithm}, {cfg.num_envs} envs, seed {cfg.seed}")
 
-    n_eval = args.eval_episodes or (1000 if gpu or args.backend == "native" else 16)
-    params = state.params
+    n_eval = args.eval_episodes or (16 if mjx_on_cpu else 1000)
     summary, _ = run_files.evaluate_run(out, args.backend, n_eval, cfg.seed, args.impl,
-                                        algo.policy, policy_params=params)
+                                        algo.policy, policy_params=state.params,
+                                        env_config=env_config,
+                                        boundary_episodes=args.boundary_episodes)
     report = run_files.write_summary(
         out, summary, train_s=train_s, first_iteration_s=compile_s,
         steady_steps_per_s=steady_steps_per_s, env_steps=state.env_steps, num_envs=cfg.num_envs,
-        backend=args.backend, impl=args.impl, algorithm=cfg.algorithm, command=meta["command"])
+        backend=args.backend, impl=args.impl, algorithm=cfg.algorithm, command=meta["command"],
+        policy_selection={"rule": "last", "env_steps": int(state.env_steps), "last_iterate": True},
+        time_to_target=evaluation.time_to_target(rows),
+        training_violations=evaluation.training_violations(rows), provenance=started)
     return report
 
 

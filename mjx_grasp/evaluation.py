@@ -224,6 +224,19 @@ def time_to_target(rows: list[dict], success: float = TARGET_SUCCESS,
     return out
 
 
+def training_violations(rows: list[dict], last_fraction: float = 0.2) -> dict:
+    """Constraint violations of the training episodes (stochastic policy): the rate over the
+    last `last_fraction` of the env steps, and the colliding episodes in all."""
+    total = rows[-1]["env_steps"] if rows else 0
+    late = [r for r in rows if r["env_steps"] > (1 - last_fraction) * total and r.get("episodes")]
+    all_eps = [r for r in rows if r.get("episodes")]
+    count = lambda rs: sum(r["episodes"] * r["constraint_violation_rate"] for r in rs)
+    episodes = lambda rs: sum(r["episodes"] for r in rs)
+    return {"last_fraction": last_fraction,
+            "rate_last": count(late) / episodes(late) if late else None,
+            "colliding_episodes": count(all_eps), "episodes": episodes(all_eps)}
+
+
 # A kept evaluation grasps at least this share of the best success any evaluation of the run
 # reached: an early policy that stays clear of everything is safe, but not the best one.
 MIN_SHARE_OF_BEST_SUCCESS = 0.5

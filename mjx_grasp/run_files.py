@@ -515,6 +515,16 @@ def positive(kind):
     return parse
 
 
+def non_negative(kind):
+    """argparse type: a number of `kind` (int, float) that must be >= 0."""
+    def parse(text):
+        v = kind(text)
+        if v < 0:
+            raise argparse.ArgumentTypeError(f"must be non-negative, got {text}")
+        return v
+    return parse
+
+
 def hidden_sizes(text: str) -> tuple[int, ...]:
     """argparse type: comma-separated positive layer widths, e.g. "256,256"."""
     try:

@@ -172,11 +172,33 @@ def test_seed_counts_asked_are_thirty_only_for_the_default_arms_two_lagrangians(
     assert rerun.seeds_asked("default", "pid_lag") == rerun.seeds_asked("paper", "dwl_ppo") == 10
 
 
-def test_methods_of_the_ppo_family_without_records_are_named_in_the_two_method_arms():
+def test_methods_without_records_are_named_in_the_two_method_arms():
     summary = {"dwl_ppo": {}, "ppo_lag": {}, "pid_lag": {}, "ppo": {}}
     assert rerun.methods_not_run("paper", summary) == ["optlayer"]
-    assert rerun.methods_not_run("default", {**summary, "optlayer": {}}) == []
+    assert rerun.methods_not_run("default", {**summary, "optlayer": {}}) == ["td3", "ddpg", "sac"]
+    assert rerun.methods_not_run("default", {**summary, "optlayer": {}, "td3": {}, "ddpg": {},
+                                             "sac": {}}) == []
     assert rerun.methods_not_run("frontier", {}) == []
+
+
+def test_off_policy_learners_get_the_arms_task_and_budget_from_their_own_script():
+    assert rerun.method_script("sac") == "experiments/train_offpolicy.py"
+    assert rerun.method_script("dwl_ppo") == rerun.method_script("pid_lag_d10") == "experiments/train.py"
+    default = rerun.method_flags("default", "td3")
+    assert default[default.index("--total-steps") + 1] == "4000000"
+    assert "--preset" not in default and default[-2:] == ["--algorithm", "td3"]
+    paper = rerun.method_flags("paper", "ddpg")
+    assert paper[paper.index("--preset") + 1] == "paper"
+    assert paper[paper.index("--total-steps") + 1] == "2000000"
+    assert "--num-envs" not in paper  # the off-policy core keeps its own 16 scenes
+    for arm in ("frontier", "before_hold"):
+        with pytest.raises(ValueError):
+            rerun.method_flags(arm, "sac")
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import train_offpolicy  # noqa: PLC0415
+
+    args, _ = train_offpolicy.parse_args(["--no-progress", *paper])
+    assert (args.preset, args.total_steps, args.algorithm) == ("paper", 2_000_000, "ddpg")
 
 
 def test_spearman_is_a_rank_correlation_and_refuses_a_constant_side():

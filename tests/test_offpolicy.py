@@ -281,10 +281,13 @@ def test_cli_native_run_writes_the_train_py_outputs_and_resumes(tmp_path):
     flags = ["--algorithm", "td3", "--backend", "native", "--num-envs", "4", "--num-steps", "8",
              "--total-steps", "480", "--learning-starts", "64", "--buffer-size", "1000",
              "--batch-size", "32", "--eval-episodes", "4", "--checkpoint-every", "5",
+             "--eval-every", "256", "--eval-during", "4", "--boundary-episodes", "8",
              "--no-progress", "--compile-cache", "", "--out", str(tmp_path)]
     report = main(flags)
     rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert len(rows) == 15 and rows[-1]["env_steps"] == 480
+    # periodic evaluations every 8 iterations (256 env steps) and after the last
+    assert [r["env_steps"] for r in rows if "eval_success_rate" in r] == [256, 480]
     for row in rows:
         assert set(METRIC_KEYS) <= set(row)
         assert row["lambda"] == 0.0 and row["weight"] == 1.0
@@ -292,6 +295,18 @@ def test_cli_native_run_writes_the_train_py_outputs_and_resumes(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert set(SUMMARY_KEYS) <= set(summary)
     assert summary["algorithm"] == "td3" and summary["env_steps"] == 480
+    assert summary["time_to_target"]["evaluations"] == 2
+    assert summary["training_violations"]["episodes"] == sum(r["episodes"] for r in rows)
+    assert summary["boundary"]["episodes"] == 8
+    assert summary["policy_selection"] == {"rule": "last", "env_steps": 480, "last_iterate": True}
+    # the comparison records it as it records the PPO family's runs
+    from mjx_grasp.comparison import records
+    record = records.build_record(tmp_path, "td3", "default", 0)
+    assert record["config"]["train_config"]["algorithm"] == "td3"
+    assert "grad_steps_per_env_step" in record["config"]["train_config"]
+    assert record["evaluations"]["env_steps"] == [256, 480]
+    assert record["final"]["boundary_episodes"] == 8
+    assert record["config_hash"] == records.config_hash(records.resolved_config(record["config"]))
     evaluation = json.loads((tmp_path / "evaluation.json").read_text())
     assert evaluation["episodes"] == 4
     policy = NumpyPolicy.load(tmp_path / "policy.npz")
@@ -311,6 +326,7 @@ class Killed(Exception):
 TINY_NATIVE = ["--algorithm", "td3", "--backend", "native", "--num-envs", "4", "--num-steps", "8",
                "--total-steps", "256", "--learning-starts", "64", "--buffer-size", "1000",
                "--batch-size", "32", "--hidden", "16,16", "--eval-episodes", "4",
+               "--eval-every", "0", "--boundary-episodes", "0",
                "--checkpoint-every", "1", "--no-progress", "--compile-cache", ""]
 TIMING = {"wall_s", "steps_per_s"}
 

@@ -31,12 +31,17 @@ RECORD_VERSION = 1
 
 
 def resolved_config(meta: dict) -> dict:
-    """A run's ckpt/meta.json configuration, read through the current config classes (missing
-    fields take their defaults) and written back as plain JSON values."""
+    """A run's ckpt/meta.json configuration, read through the current config classes (the PPO
+    family's TrainConfig, or OffPolicyConfig for TD3, DDPG and SAC; missing fields take their
+    defaults) and written back as plain JSON values."""
     from mjx_grasp.comparison.stats import as_train_config
     from mjx_grasp.config import env_config_from_dict
+    from mjx_grasp.offpolicy import ALGORITHMS as OFF_POLICY, OffPolicyConfig
+    from mjx_grasp.train import TrainConfig
 
-    train = dataclasses.asdict(as_train_config(meta["train_config"]))
+    recorded = meta["train_config"]
+    config_class = OffPolicyConfig if recorded.get("algorithm") in OFF_POLICY else TrainConfig
+    train = dataclasses.asdict(as_train_config(recorded, config_class))
     env = dataclasses.asdict(env_config_from_dict(meta["env_config"]))
     return json.loads(json.dumps({"train_config": train, "env_config": env,
                                   "backend": meta.get("backend"),

@@ -1,6 +1,7 @@
 """The comparison rerun on the new default learner, drawn from committed records (records.py).
 
-Arms (each a set of train.py flags every method of the arm shares):
+Arms (each a set of train.py flags every method of the arm shares; the default and the paper
+arm also give TD3, DDPG and SAC, experiments/train_offpolicy.py, their task and budget):
 
     default    the default learner as `python experiments/train.py` runs it (2,048 scenes, 4 M
                env steps, its gated d_max 25 -> 2)
@@ -27,12 +28,15 @@ from pathlib import Path
 import numpy as np
 
 from mjx_grasp.comparison import inference, records
-from mjx_grasp.comparison.grid import COLORS, METHODS, PAPER_UPDATE
+from mjx_grasp.comparison.grid import COLORS, METHODS, PAPER_UPDATE, TRAIN
 from mjx_grasp.evaluation import SEED_TARGETS, seed_targets_met
 
+# Each arm: the train.py flags of the PPO family and, where the off-policy learners run in it
+# too, the train_offpolicy.py flags that give them the arm's task, training resets and budget.
 ARMS = {
     "default": dict(label="the default learner (2,048 scenes, 4 M env steps, the arm stopped "
-                          "while the gripper closes)", flags=[]),
+                          "while the gripper closes)", flags=[],
+                    offpolicy_flags=["--total-steps", "4000000"]),
     # The records of the arms below predate hold_at_grasp: their runs keep the arm servoing
     # while the gripper closes, as the default did then.
     "before_hold": dict(label="the default learner before the arm stopped at the grasp "
@@ -44,10 +48,12 @@ ARMS = {
                              flags=["--no-lambda-waits-for-gate", "--reset-margin", "0",
                                     "--task", "hold_at_grasp=false"]),
     "paper": dict(label="the paper's configuration (--preset paper, 64 scenes, 2 M env steps)",
-                  flags=["--preset", "paper", "--num-envs", "64", "--total-steps", "2000000"]),
+                  flags=["--preset", "paper", "--num-envs", "64", "--total-steps", "2000000"],
+                  offpolicy_flags=["--preset", "paper", "--total-steps", "2000000"]),
     "frontier": dict(label="the default learner with the final cost limit swept", flags=[]),
 }
 ARM_METHODS = ("dwl_ppo", "ppo_lag", "pid_lag", "ppo", "optlayer")
+OFFPOLICY_METHODS = ("td3", "ddpg", "sac")
 FRONTIER_BASES = ("dwl_ppo", "ppo_lag", "pid_lag")
 FRONTIER_LIMITS = (0.0, 2.0, 5.0, 10.0, 25.0, 50.0)
 DEFAULT_FINAL_LIMIT = 2.0  # TrainConfig of the default preset: d_max 25 -> 2
@@ -93,10 +99,22 @@ def method_flags(arm: str, method: str) -> list[str]:
         start = max(25.0, limit)
         return [*ARMS[arm]["flags"], *METHODS[base]["flags"], "--cost-limit", f"{start:g}",
                 "--cost-limit-final", f"{limit:g}"]
-    if method not in METHODS or METHODS[method].get("script", "").endswith("offpolicy.py"):
+    if method in OFFPOLICY_METHODS:
+        if "offpolicy_flags" not in ARMS[arm]:
+            raise ValueError(f"{method} runs in the arms "
+                             f"{', '.join(a for a in ARMS if 'offpolicy_flags' in ARMS[a])}, "
+                             f"not in {arm}")
+        return [*ARMS[arm]["offpolicy_flags"], *METHODS[method]["flags"]]
+    if method not in METHODS or "script" in METHODS[method]:
+        choices = [m for m in METHODS if "script" not in METHODS[m] or m in OFFPOLICY_METHODS]
         raise ValueError(f"unknown method {method!r} for arm {arm}; choose from "
-                         f"{', '.join(m for m in METHODS if 'script' not in METHODS[m])}")
+                         f"{', '.join(choices)}")
     return [*ARMS[arm]["flags"], *METHODS[method]["flags"]]
+
+
+def method_script(method: str) -> str:
+    """The training script of a method, relative to the repository root."""
+    return METHODS[method].get("script", TRAIN) if method in METHODS else TRAIN
 
 
 def label(method: str) -> str:
@@ -413,10 +431,11 @@ def verdict(arm: str, summary: dict, tests: list[dict]) -> list[str]:
 
 
 def methods_not_run(arm: str, summary: dict) -> list[str]:
-    """The PPO family runs in both the default and the paper arm; which of it has no record."""
-    if arm not in ("default", "paper"):
-        return []
-    return [m for m in ARM_METHODS if m not in summary]
+    """The methods an arm asks for that have no record in it: the PPO family in the default
+    and the paper arm, and TD3, DDPG and SAC in the default arm (on the paper's CMDP their
+    earlier records, results/old_learner_grid.md, stand)."""
+    asked = {"default": ARM_METHODS + OFFPOLICY_METHODS, "paper": ARM_METHODS}.get(arm, ())
+    return [m for m in asked if m not in summary]
 
 
 def seeds_asked(arm: str, method: str) -> int:

@@ -74,12 +74,13 @@ def recorded_cost_limit(train_config: dict | None) -> float:
     return DEFAULT_COST_LIMIT if limit is None else float(limit)
 
 
-def as_train_config(recorded: dict) -> TrainConfig:
-    """A PPO-family run's recorded train_config as a TrainConfig; keys older configs lack take
-    TrainConfig's defaults, keys it no longer has are dropped."""
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
-    return TrainConfig(**{k: tuple(v) if isinstance(v, list) else v
-                          for k, v in recorded.items() if k in known})
+def as_train_config(recorded: dict, config_class=TrainConfig):
+    """A run's recorded train_config as `config_class` (a PPO-family run's TrainConfig by
+    default); keys older configs lack take the class's defaults, keys it no longer has are
+    dropped."""
+    known = {f.name for f in dataclasses.fields(config_class)}
+    return config_class(**{k: tuple(v) if isinstance(v, list) else v
+                           for k, v in recorded.items() if k in known})
 
 
 def per_run_stats(rows: list[dict]) -> dict:
