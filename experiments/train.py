@@ -410,27 +410,6 @@ def env_config_of(meta: dict) -> EnvConfig:
     return run_files.env_config_from_dict(meta["env_config"])
 
 
-def select_policy(out: Path, rows: list[dict], params, normalizer, rule: str, last_env_steps: int):
-    """The params of the policy a run keeps (evaluation.select_policy under rule 'best') and
-    what was chosen."""
-    chosen = evaluation.select_policy(rows) if rule == "best" else None
-    if chosen is not None and not run_files.snapshot_path(out, chosen["env_steps"]).is_file():
-        print(f"[mjx_grasp] the snapshot of the evaluation at {int(chosen['env_steps']):,} env "
-              "steps is missing: keeping the last iterate")
-        chosen = None
-    if chosen is None:
-        return params, normalizer, {"rule": rule, "env_steps": last_env_steps, "last_iterate": True}
-    actor, normalizer = run_files.load_snapshot(out, chosen["env_steps"], params["actor"], normalizer)
-    selection = {"rule": rule, "env_steps": int(chosen["env_steps"]),
-                 "last_iterate": int(chosen["env_steps"]) == last_env_steps,
-                 "eval_success_rate": chosen["eval_success_rate"],
-                 "eval_collision_rate": chosen["eval_collision_rate"]}
-    print(f"[mjx_grasp] policy.npz: the policy evaluated at {selection['env_steps']:,} env steps "
-          f"(held-out success {chosen['eval_success_rate']:.3f}, collisions "
-          f"{chosen['eval_collision_rate']:.3f}); the last iterate is policy_last.npz")
-    return {**params, "actor": actor}, normalizer, selection
-
-
 def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: bool,
                projection_train, *, train_s: float, compile_s, steady_steps_per_s,
                provenance: dict) -> dict:
@@ -439,7 +418,7 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: boo
     params, normalizer = jax.device_get((state.params, state.normalizer))
     export.export_policy(out / "policy_last.npz", params["actor"], normalizer, cfg.normalize_obs, meta)
     rows = plots.read_jsonl(out / "metrics.jsonl")
-    params, normalizer, selection = select_policy(out, rows, params, normalizer, args.select,
+    params, normalizer, selection = run_files.select_policy(out, rows, params, normalizer, args.select,
                                                   int(state.env_steps))
     export.export_policy(out / "policy.npz", params["actor"], normalizer, cfg.normalize_obs,
                          {**meta, "policy_selection": selection})

@@ -7,9 +7,9 @@
 They learn from the reward alone (which holds R_danger); the cost is only recorded. They train
 on a preset's task and training resets (`--preset paper`: the paper's literal reward), as
 train.py's PPO family does, evaluate the deterministic actor on 256 held-out resets every
-320,000 env steps (time-to-95 %), and keep the last iterate. Writes to --out the same files as
-experiments/train.py: metrics.jsonl, tb/, ckpt/, policy.npz, curves.png, evaluation.json and
-summary.json.
+320,000 env steps (time-to-95 %), and keep the policy that train.py's `--select best` would.
+Writes to --out the same files as experiments/train.py: metrics.jsonl, tb/, ckpt/, evals/,
+policy.npz, policy_last.npz, curves.png, evaluation.json and summary.json.
 """
 
 from __future__ import annotations
@@ -78,6 +78,10 @@ def parse_args(argv=None):
                         "native backend or a GPU, 0 (none) for MJX on a CPU)")
     p.add_argument("--eval-during", type=run_files.positive(int), default=256,
                    help="held-out episodes per evaluation during training")
+    p.add_argument("--select", choices=("best", "last"), default="best",
+                   help="policy.npz: 'best', the periodic evaluation train.py's --select best "
+                        "keeps, else the last iterate; 'last': the last iterate "
+                        "(policy_last.npz either way)")
     p.add_argument("--no-progress", action="store_true", help="plain log lines instead of a progress bar")
     p.add_argument("--print-every", type=run_files.positive(int), default=10,
                    help="iterations between log lines with --no-progress")
@@ -149,7 +153,7 @@ def main(argv=None) -> dict:
     if eval_every:
         evaluate_policy = run_files.periodic_evaluator(
             args.backend, lambda params, _normalizer, obs: algo.policy(params, obs),
-            args.eval_during, cfg.seed, env_config)
+            args.eval_during, cfg.seed, env_config, run_dirs=[out])
         evaluate = lambda s: evaluate_policy(NoNormalizer(s.params, s.env_steps))
     state, compile_s, steady_steps_per_s = run_files.training_loop(
         run.iterate, run.state, num_iterations=cfg.num_iterations,
@@ -163,22 +167,28 @@ def main(argv=None) -> dict:
     train_s = time.perf_counter() - t_start
 
     # Deterministic actor, no observation normaliser (the observations already lie in [0, 1]).
-    export.export_policy(out / "policy.npz", export_params(algo, state.params),
-                         nets_lib.normalizer_init(env.observation_size), False, meta)
+    no_normalizer = nets_lib.normalizer_init(env.observation_size)
+    params = jax.device_get(state.params)
+    export.export_policy(out / "policy_last.npz", export_params(algo, params), no_normalizer,
+                         False, meta)
     rows = plots.read_jsonl(metrics_path)
+    params, _, selection = run_files.select_policy(out, rows, params, None, args.select,
+                                                   int(state.env_steps))
+    export.export_policy(out / "policy.npz", export_params(algo, params), no_normalizer, False,
+                         {**meta, "policy_selection": selection})
     plots.training_curves(rows, out / "curves.png", None,
                           title=f"{cfg.algorithm}, {cfg.num_envs} envs, seed {cfg.seed}")
 
     n_eval = args.eval_episodes or (16 if mjx_on_cpu else 1000)
     summary, _ = run_files.evaluate_run(out, args.backend, n_eval, cfg.seed, args.impl,
-                                        algo.policy, policy_params=state.params,
+                                        algo.policy, policy_params=params,
                                         env_config=env_config,
                                         boundary_episodes=args.boundary_episodes)
     report = run_files.write_summary(
         out, summary, train_s=train_s, first_iteration_s=compile_s,
         steady_steps_per_s=steady_steps_per_s, env_steps=state.env_steps, num_envs=cfg.num_envs,
         backend=args.backend, impl=args.impl, algorithm=cfg.algorithm, command=meta["command"],
-        policy_selection={"rule": "last", "env_steps": int(state.env_steps), "last_iterate": True},
+        policy_selection=selection,
         time_to_target=evaluation.time_to_target(rows),
         training_violations=evaluation.training_violations(rows), provenance=started)
     return report

@@ -216,6 +216,27 @@ def load_snapshot(run_dir: Path, env_steps: int, actor_params, normalizer):
     return snap["actor"], snap["normalizer"]
 
 
+def select_policy(out: Path, rows: list[dict], params, normalizer, rule: str, last_env_steps: int):
+    """The params of the policy a run keeps (evaluation.select_policy under rule 'best', from
+    the snapshot of that evaluation; params["actor"] is replaced) and what was chosen."""
+    chosen = evaluation.select_policy(rows) if rule == "best" else None
+    if chosen is not None and not snapshot_path(out, chosen["env_steps"]).is_file():
+        print(f"[mjx_grasp] the snapshot of the evaluation at {int(chosen['env_steps']):,} env "
+              "steps is missing: keeping the last iterate")
+        chosen = None
+    if chosen is None:
+        return params, normalizer, {"rule": rule, "env_steps": last_env_steps, "last_iterate": True}
+    actor, normalizer = load_snapshot(out, chosen["env_steps"], params["actor"], normalizer)
+    selection = {"rule": rule, "env_steps": int(chosen["env_steps"]),
+                 "last_iterate": int(chosen["env_steps"]) == last_env_steps,
+                 "eval_success_rate": chosen["eval_success_rate"],
+                 "eval_collision_rate": chosen["eval_collision_rate"]}
+    print(f"[mjx_grasp] policy.npz: the policy evaluated at {selection['env_steps']:,} env steps "
+          f"(held-out success {chosen['eval_success_rate']:.3f}, collisions "
+          f"{chosen['eval_collision_rate']:.3f}); the last iterate is policy_last.npz")
+    return {**params, "actor": actor}, normalizer, selection
+
+
 def periodic_evaluator(backend: str, policy, num_episodes: int, seed: int, env_config: EnvConfig,
                        action_projection: str = "none", seeds: int = 1, run_dirs=None):
     """evaluate(state) -> eval_* statistics of the deterministic policy on `num_episodes`

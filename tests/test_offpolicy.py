@@ -298,7 +298,18 @@ def test_cli_native_run_writes_the_train_py_outputs_and_resumes(tmp_path):
     assert summary["time_to_target"]["evaluations"] == 2
     assert summary["training_violations"]["episodes"] == sum(r["episodes"] for r in rows)
     assert summary["boundary"]["episodes"] == 8
-    assert summary["policy_selection"] == {"rule": "last", "env_steps": 480, "last_iterate": True}
+    assert summary["policy_selection"]["rule"] == "best"
+    assert (tmp_path / "policy_last.npz").is_file()
+    # every evaluated actor is kept, so --select best can return to it, as in train.py
+    from mjx_grasp import run_files
+    assert run_files.snapshot_path(tmp_path, 256).is_file()
+    fake = [{"env_steps": 256, "eval_success_rate": 1.0, "eval_collision_rate": 0.0},
+            {"env_steps": 480, "eval_success_rate": 0.5, "eval_collision_rate": 0.0}]
+    params = {"actor": jax.tree.map(np.zeros_like, _snapshot_actor(tmp_path, 480)), "critic": 1}
+    chosen, normalizer, selection = run_files.select_policy(tmp_path, fake, params, None, "best", 480)
+    assert selection["env_steps"] == 256 and not selection["last_iterate"] and normalizer is None
+    assert chosen["critic"] == 1
+    jax.tree.map(np.testing.assert_array_equal, chosen["actor"], _snapshot_actor(tmp_path, 256))
     # the comparison records it as it records the PPO family's runs
     from mjx_grasp.comparison import records
     record = records.build_record(tmp_path, "td3", "default", 0)
@@ -317,6 +328,13 @@ def test_cli_native_run_writes_the_train_py_outputs_and_resumes(tmp_path):
     again = main(flags + ["--resume"])
     assert again["env_steps"] == report["env_steps"]
     assert len((tmp_path / "metrics.jsonl").read_text().splitlines()) == 15
+
+
+def _snapshot_actor(run_dir, env_steps):
+    from flax import serialization
+
+    from mjx_grasp import run_files
+    return serialization.msgpack_restore(run_files.snapshot_path(run_dir, env_steps).read_bytes())["actor"]
 
 
 class Killed(Exception):
