@@ -363,3 +363,15 @@ def test_seed_targets_are_judged_per_seed_and_counted_in_the_report():
                                                        "late_violations": 2, "all_three": 1}}}}
     row = [line for line in rerun.seed_targets_markdown(summary) if line.startswith("| DWL-PPO")]
     assert row == ["| DWL-PPO | 2 | 2 | 1 | 2 | 1 |"]
+
+
+def test_the_paper_arm_names_the_earlier_grids_off_policy_figures(tmp_path):
+    grid = {"methods": {m: {"seeds": list(range(10)),
+                            "aggregate": {"eval_success_rate": {"mean": 0.0},
+                                          "eval_collision_rate": {"mean": c}}}
+                        for m, c in (("td3", 0.992), ("sac", 1.0))}}
+    (tmp_path / "reproduce.json").write_text(json.dumps(grid))
+    text = " ".join(rerun.earlier_offpolicy_markdown(tmp_path / "reproduce.json"))
+    assert "TD3 10 seeds, 0.0 % success and 99.2 % collisions; SAC 10 seeds" in text
+    assert "DDPG" not in text.split(":")[-1]
+    assert rerun.earlier_offpolicy_markdown(tmp_path / "missing.json") == []

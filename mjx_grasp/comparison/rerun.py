@@ -555,6 +555,29 @@ def plot_frontier(points: dict, path: Path) -> None:
     _save(fig, axes[2], path)
 
 
+def earlier_offpolicy_markdown(grid_json: Path) -> list[str]:
+    """TD3, DDPG and SAC on the paper's task: the earlier grid's figures (its reproduce.json),
+    which this arm reuses, the task being the same (the literal reward, the reset ranges as
+    they are, the arm servoing while the gripper closes)."""
+    if not Path(grid_json).is_file():
+        return []
+    methods = json.loads(Path(grid_json).read_text())["methods"]
+    parts = []
+    for m in OFFPOLICY_METHODS:
+        if m not in methods:
+            continue
+        agg = methods[m]["aggregate"]
+        parts.append(f"{METHODS[m]['label']} {len(methods[m]['seeds'])} seeds, "
+                     f"{agg['eval_success_rate']['mean'] * 100:.1f} % success and "
+                     f"{agg['eval_collision_rate']['mean'] * 100:.1f} % collisions")
+    if not parts:
+        return []
+    return ["", "TD3, DDPG and SAC are not rerun in this arm: on its task (the paper's literal "
+                "reward, the reset ranges as they are) their records are the earlier grid's "
+                "(2 M env steps, 16 scenes, 1,000 held-out resets; no boundary set or periodic "
+                "evaluations): " + "; ".join(parts) + "."]
+
+
 def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
                  commands: dict[str, str]) -> dict:
     """docs/results.md, docs/results/comparison.json and the figures, from the records of every
@@ -580,6 +603,8 @@ def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
         summary = summarize(ordered)
         tests = compare(summary)
         lines += arm_markdown(arm, summary, tests, commands.get(arm, ""))
+        if arm == "paper":
+            lines += earlier_offpolicy_markdown(report.parent / "results" / "reproduce.json")
         coll = fig_dir / f"comparison_{arm}_training_collisions.png"
         reached = fig_dir / f"comparison_{arm}_time_to_95.png"
         plot_training_collisions(summary, ordered, coll, f"collisions paid while learning ({arm} arm)")
