@@ -57,6 +57,8 @@ def parse_args(argv=None):
     p.add_argument("--impl", choices=IMPLS, default="jax", help="MJX implementation")
     p.add_argument("--out", default=None, help="output directory (default runs/brax_ppo_s<seed>)")
     p.add_argument("--eval-episodes", type=pos(int), default=1000, help="held-out resets of the final evaluation")
+    p.add_argument("--boundary-episodes", type=run_files.non_negative(int), default=1000,
+                   help="final evaluation on the boundary set (0: none)")
     p.add_argument("--no-progress", action="store_true", help="accepted like train.py's; brax logs per evaluation")
     p.add_argument("--compile-cache", default=str(Path.home() / ".cache" / "mjx_grasp" / "jax"),
                    help="JAX persistent compilation cache directory ('' turns it off)")

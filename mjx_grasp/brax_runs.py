@@ -1,6 +1,7 @@
 """What brax's own trainers (experiments/train_brax_sac.py, train_brax_ppo.py) share: they
 train on mjx_grasp.brax_env unchanged, log brax's evaluations in train.py's metrics keys, and
-end with this repository's held-out evaluation and summary.json.
+end with this repository's held-out evaluation (plain MuJoCo, the boundary set included) and
+summary.json. experiments/evaluate_brax.py evaluates a finished brax PPO run again.
 
 brax reports progress through its evaluator only (num_eval_envs fresh episodes, deterministic
 policy, every 1/num_evals of training), so metrics.jsonl holds one row per evaluation, and the
@@ -56,14 +57,16 @@ def start(args, algorithm: str):
     run_files.enable_compile_cache(args.compile_cache)
     brax_env.install_brax_compat()
     env = GraspEnv(preset_env("default", num_envs=args.num_envs, impl=args.impl))
-    return env, BraxRun(args.out or f"runs/{algorithm}_s{args.seed}", algorithm, args.num_eval_envs)
+    return env, BraxRun(args.out or f"runs/{algorithm}_s{args.seed}", algorithm, args.num_eval_envs,
+                        env.config)
 
 
 class BraxRun:
     """The run folder of one brax training: progress_fn for brax, then finish()."""
 
-    def __init__(self, out: Path, algorithm: str, num_eval_envs: int):
+    def __init__(self, out: Path, algorithm: str, num_eval_envs: int, env_config):
         self.out, self.algorithm, self.num_eval_envs = Path(out), algorithm, num_eval_envs
+        self.env_config = env_config  # the task it trains on, which the final evaluation keeps
         self.out.mkdir(parents=True, exist_ok=True)
         self.metrics_path = self.out / "metrics.jsonl"
         self.metrics_path.unlink(missing_ok=True)
@@ -84,18 +87,17 @@ class BraxRun:
 
     def finish(self, make_policy, params, args, *, title: str, brax_config: dict) -> dict:
         """Saves brax's params, draws the curves, evaluates brax's deterministic policy on
-        args.eval_episodes held-out resets and writes summary.json."""
+        args.eval_episodes held-out resets and the boundary set in plain MuJoCo, as every other
+        method's final figures are, and writes summary.json."""
         train_s = time.perf_counter() - self.t_start
-        policy = make_policy(params, deterministic=True)
-        key = jax.random.PRNGKey(0)
-        act_fn = jax.jit(lambda obs: policy(obs, key)[0])
         flat = {jax.tree_util.keystr(path): np.asarray(leaf)
                 for path, leaf in jax.tree_util.tree_leaves_with_path(params)}
         np.savez(self.out / f"{self.algorithm}_params.npz", **flat)
         rows = plots.read_jsonl(self.metrics_path)
         plots.training_curves(rows, self.out / "curves.png", None, title=title)
-        summary, _ = run_files.evaluate_run(self.out, "mjx", args.eval_episodes, args.seed, args.impl,
-                                            act_fn)
+        summary = evaluate_native(self.out, deterministic_policy(make_policy, params),
+                                  self.env_config, args.eval_episodes, args.seed,
+                                  args.boundary_episodes)
         times = self.times
         steady = [(s1 - s0) / (t1 - t0) for (t0, s0), (t1, s1) in zip(times[1:], times[2:]) if t1 > t0]
         return run_files.write_summary(
@@ -104,4 +106,43 @@ class BraxRun:
             steady_steps_per_s=float(np.median(steady)) if steady else None,
             env_steps=times[-1][1] if times else args.total_steps, num_envs=args.num_envs,
             backend="mjx", impl=args.impl, algorithm=self.algorithm, command=self.command,
-            brax_config=brax_config)
+            brax_config=brax_config, seed=args.seed, evaluation_backend="native")
+
+
+def deterministic_policy(make_policy, params):
+    """obs -> action of brax's deterministic policy, on NumPy batches."""
+    policy = make_policy(params, deterministic=True)
+    key = jax.random.PRNGKey(0)
+    act = jax.jit(lambda obs: policy(obs, key)[0])
+    return lambda obs: np.asarray(act(obs))
+
+
+def evaluate_native(out: Path, policy, env_config, num_episodes: int, seed: int,
+                    boundary_episodes: int = 1000) -> dict:
+    """run_files.evaluate_run on plain MuJoCo with a brax policy: the held-out resets and the
+    boundary set of env_config's task (evaluation.json is written)."""
+    summary, _ = run_files.evaluate_run(out, "native", num_episodes, seed, "jax", None,
+                                        env_config=env_config, native_policy=policy,
+                                        boundary_episodes=boundary_episodes)
+    return summary
+
+
+def load_ppo_policy(params_npz: Path, brax_config: dict, observation_size: int, action_size: int):
+    """brax's PPO make_policy and params from a run's brax_ppo_params.npz (written by finish) and
+    its summary.json's brax_config: the networks are rebuilt as train_brax_ppo.py builds them and
+    the saved leaves put back in their places."""
+    from brax.training.acme import running_statistics, specs
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    networks = ppo_networks.make_ppo_networks(
+        observation_size, action_size, preprocess_observations_fn=running_statistics.normalize,
+        policy_hidden_layer_sizes=tuple(brax_config["policy_hidden"]),
+        value_hidden_layer_sizes=tuple(brax_config["value_hidden"]))
+    key = jax.random.PRNGKey(0)
+    template = (running_statistics.init_state(specs.Array((observation_size,), np.float32)),
+                networks.policy_network.init(key), networks.value_network.init(key))
+    saved = np.load(params_npz)
+    params = jax.tree_util.tree_map_with_path(
+        lambda path, leaf: np.asarray(saved[jax.tree_util.keystr(path)], dtype=np.asarray(leaf).dtype),
+        template)
+    return ppo_networks.make_inference_fn(networks), params

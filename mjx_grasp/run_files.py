@@ -140,12 +140,13 @@ def save_seeds(ckpt_dirs: list[Path], step: int, stacked, metas: list[dict]) -> 
 
 
 def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: str, mjx_policy,
-                 action_projection: str = "none", policy_params=None,
-                 env_config: EnvConfig | None = None, boundary_episodes: int = 1000):
-    """Evaluates a finished run: the exported policy.npz with NumPy on plain MuJoCo (backend
-    "native"), or `mjx_policy(obs) -> action` in MJX (`mjx_policy(policy_params, obs)` if
-    policy_params is given, see evaluation.evaluate_mjx), on the env backends.make_env builds
-    (with `action_projection`) for env_config's task. On the native backend the boundary set
+                 *, env_config: EnvConfig, action_projection: str = "none", policy_params=None,
+                 boundary_episodes: int = 1000, native_policy=None):
+    """Evaluates a finished run on env_config's task, the one it trained on: the exported
+    policy.npz with NumPy on plain MuJoCo (backend "native"; `native_policy(obs) -> action`
+    instead where given), or `mjx_policy(obs) -> action` in MJX (`mjx_policy(policy_params,
+    obs)` if policy_params is given, see evaluation.evaluate_mjx), on the env backends.make_env
+    builds (with `action_projection`). On the native backend the boundary set
     (evaluation.boundary_uniforms, boundary_episodes rounded to a multiple of 8; 0 for none)
     is added as summary["boundary"].
     Returns (summary, eval env)."""
@@ -153,12 +154,12 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
 
     import jax
 
-    base = env_config or EnvConfig()
+    base = env_config
     cfg = evaluation_config(base, num_episodes)
     if backend == "native":
         from mjx_grasp.numpy_policy import NumpyPolicy
 
-        policy = NumpyPolicy.load(out / "policy.npz")
+        policy = native_policy or NumpyPolicy.load(out / "policy.npz")
         env = make_env(backend, cfg, EVAL_SEED_OFFSET + seed, action_projection)
         result = evaluation.evaluate_native(env, policy, seed=EVAL_SEED_OFFSET + seed)
         env.close()

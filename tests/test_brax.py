@@ -110,7 +110,8 @@ def test_brax_sac_script_trains_and_evaluates(tmp_path):
     report = train_brax_sac.main([
         "--out", str(out), "--total-steps", "48", "--num-envs", "2", "--min-replay-size", "8",
         "--grad-updates-per-step", "1", "--batch-size", "4", "--hidden", "8", "--num-evals", "2",
-        "--num-eval-envs", "2", "--eval-episodes", "2", "--compile-cache", ""])
+        "--num-eval-envs", "2", "--eval-episodes", "2", "--boundary-episodes", "0",
+        "--compile-cache", ""])
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [0, 1] and rows[-1]["env_steps"] >= 48
     for key in ("episode_return", "episode_cost", "success_rate", "episodes", "lambda", "weight"):
@@ -137,7 +138,7 @@ def test_brax_ppo_script_trains_with_playgrounds_config_shape_and_evaluates(tmp_
         "--out", str(out), "--total-steps", "64", "--num-envs", "2", "--unroll-length", "2",
         "--batch-size", "2", "--num-minibatches", "2", "--num-updates-per-batch", "1",
         "--policy-hidden", "8", "--value-hidden", "8", "--num-evals", "2", "--num-eval-envs", "2",
-        "--eval-episodes", "2", "--compile-cache", ""])
+        "--eval-episodes", "2", "--boundary-episodes", "8", "--compile-cache", ""])
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert len(rows) == 2 and rows[-1]["env_steps"] >= 64
     assert 0.0 <= rows[-1]["success_rate"] <= 1.0 and rows[-1]["episode_cost"] >= 0.0
@@ -146,6 +147,29 @@ def test_brax_ppo_script_trains_with_playgrounds_config_shape_and_evaluates(tmp_
     assert config["num_minibatches"] == 2 and config["value_hidden"] == [8]
     params = np.load(out / "brax_ppo_params.npz")
     assert params.files and all(np.all(np.isfinite(params[k])) for k in params.files)
+    # the final evaluation is plain MuJoCo's on the task it trained on, the boundary set included
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["evaluation_backend"] == "native" and summary["boundary"]["episodes"] == 8
+    # evaluated again from the saved params alone, it gives the same figures
+    import evaluate_brax
+    again = evaluate_brax.main([str(out), "--out", str(tmp_path / "again"), "--episodes", "2",
+                                "--boundary-episodes", "8"])
+    for key in ("success_rate", "collision_rate", "mean_return", "min_distance_mean"):
+        assert again[key] == pytest.approx(summary[key]), key
+    assert again["boundary"]["mean_return"] == pytest.approx(summary["boundary"]["mean_return"])
+    assert again["seed"] == 0 and "success_rate" in again["replaced_final_evaluation"]
+
+
+def test_evaluate_brax_refuses_a_folder_that_is_not_a_brax_ppo_run(tmp_path, capsys):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
+    import evaluate_brax
+
+    with pytest.raises(SystemExit):
+        evaluate_brax.main([str(tmp_path)])
+    assert "must be a finished train_brax_ppo.py directory" in capsys.readouterr().err
 
 
 def test_brax_ppo_refuses_a_batch_that_is_not_whole_unrolls_of_every_scene(capsys):
