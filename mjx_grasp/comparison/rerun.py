@@ -646,4 +646,6 @@ def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
 
 
 def _order(method: str) -> int:
-    return ARM_METHODS.index(method) if method in ARM_METHODS else len(ARM_METHODS)
+    """The PPO family first, then TD3, DDPG and SAC, then sweep points."""
+    known = ARM_METHODS + OFFPOLICY_METHODS
+    return known.index(method) if method in known else len(known)
