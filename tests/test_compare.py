@@ -155,11 +155,11 @@ def test_report_gives_each_rate_difference_with_its_interval():
     summary = {"dwl_ppo": {"label": "DWL-PPO", "runs": [
                    dict(success=s, collisions=0.0, boundary_success=s, boundary_collisions=0.0,
                         time_to_95=1e6, reached=True, colliding_until_95=10.0, violations_last20=0.01)
-                   for s in (0.99, 0.98, 0.97)]},
+                   for s in (0.99, 0.98, 0.97, 0.99, 0.97)]},
                "ppo": {"label": "PPO", "runs": [
                    dict(success=s, collisions=0.01, boundary_success=s, boundary_collisions=0.01,
                         time_to_95=2e6, reached=True, colliding_until_95=30.0, violations_last20=0.05)
-                   for s in (0.89, 0.88, 0.87)]}}
+                   for s in (0.89, 0.88, 0.87, 0.89, 0.87)]}}
     tests = {t["metric"]: t for t in rerun.compare(summary)}
     assert tests["success"]["difference"]["difference"] == pytest.approx(0.10)
     assert tests["time_to_95"]["difference"] is None
@@ -258,7 +258,7 @@ def test_frontier_joins_the_default_arms_limit_and_reports_the_boundary_set(tmp_
     assert [p["cost_limit_final"] for p in out["frontier"]["dwl_ppo"]] == [0.0, rerun.DEFAULT_FINAL_LIMIT]
     text = (tmp_path / "cmp.md").read_text()
     # final d_max 0 (two seeds): held-out 90 %, boundary set 80 % success and 2 % collisions, 2 % late violations
-    assert "| DWL-PPO | 0 | 2 | 90.0 +- 0.0 % | 1.0 +- 0.0 % | 80.0 +- 0.0 % | 2.0 +- 0.0 % | 2.0 +- 0.0 % |" in text
+    assert "| DWL-PPO | 0 | 2 | 90.0 % | 1.0 % | 80.0 % | 2.0 % | 2.0 % |" in text  # no interval at 2 seeds
     assert (tmp_path / "fig" / "comparison_frontier.png").stat().st_size > 0
 
 
@@ -316,7 +316,7 @@ def test_adopted_runs_become_records_and_the_report_reads_only_those(tmp_path):
                 f.unlink()
     compare.main(["--report-only", *files])
     text = (tmp_path / "cmp.md").read_text()
-    assert "| DWL-PPO | 2 | 98.0 +- 0.0 % |" in text
+    assert "| DWL-PPO | 2 | 98.0 % |" in text  # two seeds: described, without an interval
     assert "--seeds 5,6" in text
 
 
@@ -375,3 +375,20 @@ def test_the_paper_arm_names_the_earlier_grids_off_policy_figures(tmp_path):
     assert "TD3 10 seeds, 0.0 % success and 99.2 % collisions; SAC 10 seeds" in text
     assert "DDPG" not in text.split(":")[-1]
     assert rerun.earlier_offpolicy_markdown(tmp_path / "missing.json") == []
+
+
+def test_a_method_with_fewer_than_five_seeds_is_described_and_left_out_of_the_tests():
+    def runs(n, success):
+        return [dict(success=success + 0.001 * k, collisions=0.0, boundary_success=success,
+                     boundary_collisions=0.0, time_to_95=1e6, reached=True, colliding_until_95=10.0,
+                     violations_last20=0.01) for k in range(n)]
+
+    summary = {"dwl_ppo": {"label": "DWL-PPO", "seeds": list(range(5)), "runs": runs(5, 0.98)},
+               "ppo": {"label": "PPO", "seeds": list(range(5)), "runs": runs(5, 0.98)},
+               "td3": {"label": "TD3", "seeds": [0, 1], "runs": runs(2, 0.0)}}
+    for s in summary.values():
+        s["stats"] = {}
+    tests = rerun.compare(summary)
+    assert {t["method"] for t in tests} == {"ppo"} and len(tests) == len(rerun.METRICS)
+    assert "Described, without intervals or tests, until they have 5 seeds: td3 (2)." in \
+        rerun.verdict("default", summary, tests)

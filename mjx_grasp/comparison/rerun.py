@@ -67,6 +67,9 @@ METRICS = {  # key: (label, kind) -- kind "rate" is tested with Welch, "time" wi
     "colliding_until_95": ("colliding training episodes until 95 %", "rate"),
     "violations_last20": ("training violation rate, last 20 %", "rate"),
 }
+# Below this many seeds a method is described (means) and neither given intervals nor tested,
+# so that a method still being run does not widen the Holm family of the others.
+MIN_TESTED_SEEDS = 5
 TOST_MARGIN = 0.03
 M_SCHEDULE_METHOD = "dwl_ppo_m0.05_mf0.95"
 EQUIVALENCE_AGAINST = ("ppo_lag", M_SCHEDULE_METHOD)  # how close is "no difference"?
@@ -158,6 +161,8 @@ def summarize(by_method: dict[str, list[dict]]) -> dict:
         pooled, apart = records.poolable(recs)
         runs = [run_metrics(r) for r in pooled]
         stats = {k: inference.mean_ci([r[k] for r in runs]) for k in METRICS if k != "time_to_95"}
+        if len(runs) < MIN_TESTED_SEEDS:  # an interval over so few seeds says nothing
+            stats = {k: v if v is None else {**v, "ci": None} for k, v in stats.items()}
         times = [r["time_to_95"] for r in runs]
         reached = [r["reached"] for r in runs]
         stats["time_to_95"] = {"median_km": inference.km_median(times, reached),
@@ -176,13 +181,14 @@ def summarize(by_method: dict[str, list[dict]]) -> dict:
 
 
 def compare(summary: dict, reference: str = REFERENCE) -> list[dict]:
-    """The reference against each other method, every metric; Holm over the whole family."""
+    """The reference against each other method with at least MIN_TESTED_SEEDS seeds, every
+    metric; Holm over the whole family."""
     if reference not in summary:
         return []
     ref = summary[reference]["runs"]
     tests, pvals = [], {}
     for method, s in summary.items():
-        if method == reference:
+        if method == reference or len(s["runs"]) < MIN_TESTED_SEEDS:
             continue
         for key, (_, kind) in METRICS.items():
             if kind == "time":
@@ -423,6 +429,11 @@ def verdict(arm: str, summary: dict, tests: list[dict]) -> list[str]:
              if len(s["seeds"]) < seeds_asked(arm, m)]
     if short:
         out += ["", "Fewer seeds so far than the comparison asks for: " + ", ".join(short) + "."]
+    untested = [f"{m} ({len(s['seeds'])})" for m, s in summary.items()
+                if m != REFERENCE and len(s["seeds"]) < MIN_TESTED_SEEDS]
+    if untested:
+        out += ["", f"Described, without intervals or tests, until they have {MIN_TESTED_SEEDS} "
+                    "seeds: " + ", ".join(untested) + "."]
     missing = methods_not_run(arm, summary)
     if missing:
         out += ["", "Asked for and not run yet in this arm: " + ", ".join(
