@@ -154,8 +154,7 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
 
     import jax
 
-    base = env_config
-    cfg = evaluation_config(base, num_episodes)
+    cfg = evaluation_config(env_config, num_episodes)
     if backend == "native":
         from mjx_grasp.numpy_policy import NumpyPolicy
 
@@ -167,11 +166,11 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
         if boundary_episodes:
             uniforms = evaluation.boundary_uniforms(max(1, round(boundary_episodes / 8)),
                                                     seed=30_000 + seed)
-            benv = make_env(backend, evaluation_config(base, len(uniforms)),
+            benv = make_env(backend, evaluation_config(env_config, len(uniforms)),
                             30_000 + seed, action_projection)
             bres = evaluation.evaluate_native(benv, policy, seed=30_000 + seed, uniforms=uniforms)
             summary["boundary"] = {**evaluation.summarize(bres),
-                                   "corners": evaluation.corner_rates(bres, base.reset)}
+                                   "corners": evaluation.corner_rates(bres, env_config.reset)}
             benv.close()
     else:
         env = make_env(backend, dataclasses.replace(cfg, impl=impl),
@@ -527,24 +526,24 @@ def enable_compile_cache(directory: str) -> None:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
-def positive(kind):
-    """argparse type: a number of `kind` (int, float) that must be > 0."""
+def _number(kind, ok, what: str):
+    """argparse type: a number of `kind` (int, float) for which ok(value) holds."""
     def parse(text):
         v = kind(text)
-        if v <= 0:
-            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text}")
         return v
     return parse
+
+
+def positive(kind):
+    """argparse type: a number of `kind` (int, float) that must be > 0."""
+    return _number(kind, lambda v: v > 0, "positive")
 
 
 def non_negative(kind):
     """argparse type: a number of `kind` (int, float) that must be >= 0."""
-    def parse(text):
-        v = kind(text)
-        if v < 0:
-            raise argparse.ArgumentTypeError(f"must be non-negative, got {text}")
-        return v
-    return parse
+    return _number(kind, lambda v: v >= 0, "non-negative")
 
 
 def hidden_sizes(text: str) -> tuple[int, ...]:

@@ -30,13 +30,17 @@ import numpy as np
 from mjx_grasp.comparison import inference, records
 from mjx_grasp.comparison.grid import COLORS, METHODS, PAPER_UPDATE, TRAIN
 from mjx_grasp.evaluation import SEED_TARGETS, seed_targets_met
+from mjx_grasp.train import PRESETS
+
+DEFAULT_ARM_STEPS = str(PRESETS["default"]["total_env_steps"])  # what train.py runs by default
+PAPER_ARM_STEPS = "2000000"  # the paper's 100 updates of 20,000 env steps
 
 # Each arm: the train.py flags of the PPO family and, where the off-policy learners run in it
 # too, the train_offpolicy.py flags that give them the arm's task, training resets and budget.
 ARMS = {
     "default": dict(label="the default learner (2,048 scenes, 4 M env steps, the arm stopped "
                           "while the gripper closes)", flags=[],
-                    offpolicy_flags=["--total-steps", "4000000"]),
+                    offpolicy_flags=["--total-steps", DEFAULT_ARM_STEPS]),
     # The records of the arms below predate hold_at_grasp: their runs keep the arm servoing
     # while the gripper closes, as the default did then.
     "before_hold": dict(label="the default learner before the arm stopped at the grasp "
@@ -48,8 +52,8 @@ ARMS = {
                              flags=["--no-lambda-waits-for-gate", "--reset-margin", "0",
                                     "--task", "hold_at_grasp=false"]),
     "paper": dict(label="the paper's configuration (--preset paper, 64 scenes, 2 M env steps)",
-                  flags=["--preset", "paper", "--num-envs", "64", "--total-steps", "2000000"],
-                  offpolicy_flags=["--preset", "paper", "--total-steps", "2000000"]),
+                  flags=["--preset", "paper", "--num-envs", "64", "--total-steps", PAPER_ARM_STEPS],
+                  offpolicy_flags=["--preset", "paper", "--total-steps", PAPER_ARM_STEPS]),
     "frontier": dict(label="the default learner with the final cost limit swept", flags=[]),
 }
 ARM_METHODS = ("dwl_ppo", "ppo_lag", "pid_lag", "ppo", "optlayer")
