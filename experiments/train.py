@@ -373,7 +373,7 @@ def main(argv=None) -> dict:
                                                 seeds=len(seeds), run_dirs=outs if primary else None)
     paths = [o / "metrics.jsonl" for o in outs]
     try:
-        state, compile_s, steady_steps_per_s = run_files.training_loop(
+        state, compile_s, steady_steps_per_s, train_s = run_files.training_loop(
             run.iterate, run.state, num_iterations=cfg.num_iterations, batch_steps=cfg.batch_size,
             t_start=t_start, metrics_path=paths if len(seeds) > 1 else paths[0],
             writer=(writers if len(seeds) > 1 else writers[0]) if primary else None,
@@ -384,7 +384,6 @@ def main(argv=None) -> dict:
     except run_files.TrainingDiverged as e:
         print(f"train.py: {e}", file=sys.stderr)
         raise SystemExit(1)
-    train_s = time.perf_counter() - t_start
     # OptLayer's projection statistics over the training steps (kept by the host env's wrapper)
     projection_train = env.summary() if mode == "native" and args.action_projection != "none" \
         else None

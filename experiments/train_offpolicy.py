@@ -155,7 +155,7 @@ def main(argv=None) -> dict:
             args.backend, lambda params, _normalizer, obs: algo.policy(params, obs),
             args.eval_during, cfg.seed, env_config, run_dirs=[out])
         evaluate = lambda s: evaluate_policy(NoNormalizer(s.params, s.env_steps))
-    state, compile_s, steady_steps_per_s = run_files.training_loop(
+    state, compile_s, steady_steps_per_s, train_s = run_files.training_loop(
         run.iterate, run.state, num_iterations=cfg.num_iterations,
         batch_steps=cfg.batch_transitions, t_start=t_start, metrics_path=metrics_path,
         writer=writer, log_keys=LOG_KEYS,
@@ -164,7 +164,6 @@ def main(argv=None) -> dict:
         print_every=args.print_every, evaluate=evaluate,
         eval_every=max(1, round(eval_every / cfg.batch_transitions)) if eval_every else 0)
     writer.close()
-    train_s = time.perf_counter() - t_start
 
     # Deterministic actor, no observation normaliser (the observations already lie in [0, 1]).
     no_normalizer = nets_lib.normalizer_init(env.observation_size)

@@ -328,8 +328,10 @@ def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_st
 
     `evaluate(state)` (a dict, or a list of dicts per seed, of eval_* statistics) runs after
     every `eval_every` iterations and after the last; its time is kept apart (eval_s, and
-    eval_total_s so far). Returns (state, first iteration's time (compile included),
-    steady-state env steps/s of all seeds together, or None)."""
+    eval_total_s so far). A resumed run's wall_s continues from its last kept row, so
+    wall-clock and time-to-target sum the segments that were kept. Returns (state, first
+    iteration's time (compile included), steady-state env steps/s of all seeds together or
+    None, wall-clock seconds of the whole run so far)."""
     import contextlib
     import time
 
@@ -340,10 +342,11 @@ def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_st
     paths = list(metrics_path) if stacked else [metrics_path]
     writers = (list(writer) if stacked else [writer]) if primary else []
     start = int(np.ravel(jax.device_get(state.iteration))[0])
-    eval_total = 0.0
-    if start and primary:  # a resumed run keeps counting its evaluation time
+    eval_total, wall_before = 0.0, 0.0
+    if start and primary:  # a resumed run keeps counting its wall-clock and evaluation time
         for r in plots.read_jsonl(paths[0]) if paths[0].exists() else []:
             eval_total = r.get("eval_total_s", eval_total)
+            wall_before = r.get("wall_s", wall_before)
     bar = None
     if progress and primary:
         from tqdm import tqdm
@@ -388,7 +391,8 @@ def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_st
                            f"episodes{' per seed' if len(results) > 1 else ''}, {eval_s:.1f} s)")
                     (bar.write if bar is not None else print)(msg)
             for row in rows:
-                row.update(iteration=i, wall_s=time.perf_counter() - t_start, steps_per_s=batch_steps / dt)
+                row.update(iteration=i, wall_s=wall_before + time.perf_counter() - t_start,
+                           steps_per_s=batch_steps / dt)
             if primary:
                 for row, log, w in zip(rows, logs, writers):
                     log.write(json.dumps(_finite_or_none(row)) + "\n")
@@ -413,7 +417,8 @@ def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_st
                 save(i + 1, state)
     if bar is not None:
         bar.close()
-    return state, compile_s, (steady_steps / steady_time if steady_time else None)
+    return (state, compile_s, (steady_steps / steady_time if steady_time else None),
+            wall_before + time.perf_counter() - t_start)
 
 
 def write_summary(out: Path, summary: dict, *, train_s: float, first_iteration_s, steady_steps_per_s,

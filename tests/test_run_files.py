@@ -3,6 +3,7 @@ state: one metrics.jsonl and one ordinary checkpoint per seed, and a resume from
 every seed holds."""
 
 import json
+import time
 
 import jax
 import jax.numpy as jnp
@@ -40,19 +41,21 @@ def stacked(values):
                env_steps=jnp.zeros(n, jnp.int32))
 
 
-def train(tmp_path, state, iterations, metas, resume=False):
+def train(tmp_path, state, iterations, metas, resume=False, t_start=0.0, result=None):
     dirs = [tmp_path / f"s{k}" for k in range(len(metas))]
     ckpts, paths = [d / "ckpt" for d in dirs], [d / "metrics.jsonl" for d in dirs]
     for d in dirs:
         d.mkdir(exist_ok=True)
     state = run_files.resume_or_start_seeds(ckpts, paths, state, metas, resume, {"seed": None})
     writers = [Writer() for _ in dirs]
-    state, _, rate = run_files.training_loop(
+    state, _, rate, wall_s = run_files.training_loop(
         jax.jit(jax.vmap(toy_iteration)), state, num_iterations=iterations, batch_steps=4,
-        t_start=0.0, metrics_path=paths, writer=writers, log_keys=("episode_return",),
+        t_start=t_start, metrics_path=paths, writer=writers, log_keys=("episode_return",),
         line_tail=lambda m: "", save=lambda i, s: run_files.save_seeds(ckpts, i, s, metas),
         checkpoint_every=1, progress=False, print_every=100)
     rows = [[json.loads(l) for l in p.read_text().splitlines()] for p in paths]
+    if result is not None:
+        result["wall_s"] = wall_s
     return state, rows, writers, ckpts
 
 
@@ -84,3 +87,21 @@ def test_resume_refuses_when_only_some_seeds_have_checkpoints(tmp_path):
     train(tmp_path, stacked([1.0, 3.0]), 1, METAS)
     with pytest.raises(checkpoint.CheckpointError, match="no checkpoint in"):
         train(tmp_path, stacked([1.0, 3.0, 5.0]), 2, METAS + [{"seed": 2}], resume=True)
+
+
+def test_a_resumed_run_counts_the_wall_clock_of_the_rows_it_kept(tmp_path):
+    train(tmp_path, stacked([1.0, 3.0]), 3, METAS)
+    checkpoint.delete_after(tmp_path / "s0" / "ckpt", 2)
+    checkpoint.delete_after(tmp_path / "s1" / "ckpt", 2)
+    for k in range(2):  # as if the first two iterations had taken 100 s
+        path = tmp_path / f"s{k}" / "metrics.jsonl"
+        rows = [json.loads(l) for l in path.read_text().splitlines()]
+        path.write_text("".join(json.dumps({**r, "wall_s": 50.0 * (r["iteration"] + 1)}) + "\n"
+                                for r in rows))
+    result = {}
+    _, rows, _, _ = train(tmp_path, stacked([0.0, 0.0]), 4, METAS, resume=True,
+                          t_start=time.perf_counter(), result=result)
+    walls = [r["wall_s"] for r in rows[0]]
+    assert walls[:2] == [50.0, 100.0]
+    assert 100.0 < walls[2] < walls[3] < 100.0 + 60.0
+    assert walls[3] <= result["wall_s"] < 100.0 + 60.0
