@@ -8,6 +8,7 @@
 #   bash experiments/gpu_measure.sh all     # both (about 10 minutes on one H100)
 #   bash experiments/gpu_measure.sh brax    # brax's own PPO (Playground's manipulation config,
 #                                           # 20 M env steps) and SAC (2 M), reward-only references
+#   bash experiments/gpu_measure.sh brax sac    # one of them (ppo or sac)
 #   bash experiments/gpu_measure.sh seeds NAME 1-8 [train.py flags]   # K seeds of one
 #                                           # configuration vmapped in one MJX run (impl=jax);
 #                                           # each seed's summary.json to $OUT/NAME/s<seed>/, for
@@ -65,7 +66,7 @@ if [ "$what" = jax ] || [ "$what" = all ]; then
   run jax --impl jax
 fi
 if [ "$what" = brax ]; then
-  for algo in ppo sac; do
+  for algo in ${2:-ppo sac}; do
     dir=/tmp/mjx_grasp_gpu/brax_$algo
     rm -rf "$dir"
     t0=$(date +%s)
