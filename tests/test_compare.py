@@ -392,3 +392,18 @@ def test_a_method_with_fewer_than_five_seeds_is_described_and_left_out_of_the_te
     assert {t["method"] for t in tests} == {"ppo"} and len(tests) == len(rerun.METRICS)
     assert "Described, without intervals or tests, until they have 5 seeds: td3 (2)." in \
         rerun.verdict("default", summary, tests)
+
+
+def test_brax_references_are_tabled_from_their_gpu_summaries(tmp_path):
+    summary = {"env_steps": 20_152_320, "success_rate": 0.981, "collision_rate": 0.019,
+               "boundary": {"success_rate": 0.848, "collision_rate": 0.152},
+               "card": "NVIDIA H200", "wall_clock_s": 451.2}
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "gpu_h200_brax_ppo.json").write_text(json.dumps(summary))
+    lines = rerun.brax_reference_markdown(tmp_path / "results")
+    row = [l for l in lines if l.startswith("| brax's PPO")]
+    assert row == ["| brax's PPO (Playground's manipulation config) | 20.2 M | 98.1 % / 1.9 % "
+                   "| 84.8 % / 15.2 % | NVIDIA H200, 451 s "
+                   "| [gpu_h200_brax_ppo.json](results/gpu_h200_brax_ppo.json) |"]
+    assert not any(l.startswith("| brax's SAC") for l in lines)
+    assert rerun.brax_reference_markdown(tmp_path / "empty") == []

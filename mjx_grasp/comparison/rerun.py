@@ -593,6 +593,35 @@ def earlier_offpolicy_markdown(grid_json: Path) -> list[str]:
                 "evaluations): " + "; ".join(parts) + "."]
 
 
+BRAX_REFERENCES = (("brax_ppo", "brax's PPO (Playground's manipulation config)"),
+                   ("brax_sac", "brax's SAC"))
+
+
+def brax_reference_markdown(results_dir: Path) -> list[str]:
+    """brax's own learners on the default task, one seed each on a GPU: the summaries
+    `experiments/gpu_measure.sh brax` returned (docs/results/gpu_<card>_brax_<learner>.json),
+    final figures in plain MuJoCo. Reward-only references, so outside the tests."""
+    rows = []
+    for name, text in BRAX_REFERENCES:
+        for path in sorted(Path(results_dir).glob(f"gpu_*_{name}.json")):
+            s = json.loads(path.read_text())
+            b = s.get("boundary") or {}
+            link = os.path.relpath(path, Path(results_dir).parent)
+            bnd = (f"{b['success_rate'] * 100:.1f} % / {b['collision_rate'] * 100:.1f} %"
+                   if b else "-")
+            rows.append(f"| {text} | {s['env_steps'] / 1e6:.1f} M | {s['success_rate'] * 100:.1f} % "
+                        f"/ {s['collision_rate'] * 100:.1f} % | {bnd} | {s['card']}, "
+                        f"{s['wall_clock_s']:.0f} s | [{path.name}]({link}) |")
+    if not rows:
+        return []
+    return ["", "brax's own learners on this arm's task (reward only, the cost recorded; one seed "
+                "each, MJX on a GPU, `bash experiments/gpu_measure.sh brax`; final figures on the "
+                "same 1,000 held-out resets and boundary set, in plain MuJoCo). One seed is a "
+                "description, not a test:", "",
+            "| learner | env steps | success / collisions, held-out | success / collisions, "
+            "boundary set | card, training | summary |", "|---|---:|---:|---:|---|---|"] + rows
+
+
 def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
                  commands: dict[str, str]) -> dict:
     """docs/results.md, docs/results/comparison.json and the figures, from the records of every
@@ -620,6 +649,8 @@ def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
         lines += arm_markdown(arm, summary, tests, commands.get(arm, ""))
         if arm == "paper":
             lines += earlier_offpolicy_markdown(report.parent / "results" / "reproduce.json")
+        if arm == "default":
+            lines += brax_reference_markdown(report.parent / "results")
         coll = fig_dir / f"comparison_{arm}_training_collisions.png"
         reached = fig_dir / f"comparison_{arm}_time_to_95.png"
         plot_training_collisions(summary, ordered, coll, f"collisions paid while learning ({arm} arm)")
