@@ -41,7 +41,7 @@ def stacked(values):
                env_steps=jnp.zeros(n, jnp.int32))
 
 
-def train(tmp_path, state, iterations, metas, resume=False, t_start=0.0, result=None):
+def train(tmp_path, state, iterations, metas, resume=False, t_start=0.0):
     dirs = [tmp_path / f"s{k}" for k in range(len(metas))]
     ckpts, paths = [d / "ckpt" for d in dirs], [d / "metrics.jsonl" for d in dirs]
     for d in dirs:
@@ -54,16 +54,14 @@ def train(tmp_path, state, iterations, metas, resume=False, t_start=0.0, result=
         line_tail=lambda m: "", save=lambda i, s: run_files.save_seeds(ckpts, i, s, metas),
         checkpoint_every=1, progress=False, print_every=100)
     rows = [[json.loads(l) for l in p.read_text().splitlines()] for p in paths]
-    if result is not None:
-        result["wall_s"] = wall_s
-    return state, rows, writers, ckpts
+    return state, rows, writers, ckpts, wall_s
 
 
 METAS = [{"seed": 0}, {"seed": 1}]
 
 
 def test_each_seed_gets_its_own_rows_and_checkpoints(tmp_path):
-    state, rows, writers, ckpts = train(tmp_path, stacked([1.0, 3.0]), 3, METAS)
+    state, rows, writers, ckpts, _ = train(tmp_path, stacked([1.0, 3.0]), 3, METAS)
     assert [r["episode_return"] for r in rows[0]] == [2.0, 4.0, 8.0]
     assert [r["episode_return"] for r in rows[1]] == [6.0, 12.0, 24.0]
     assert [r["iteration"] for r in rows[1]] == [0, 1, 2]
@@ -76,7 +74,7 @@ def test_each_seed_gets_its_own_rows_and_checkpoints(tmp_path):
 def test_resume_goes_back_to_the_newest_step_all_seeds_hold(tmp_path):
     train(tmp_path, stacked([1.0, 3.0]), 3, METAS)
     checkpoint.delete_after(tmp_path / "s1" / "ckpt", 2)  # as if killed between the seeds' saves
-    state, rows, _, ckpts = train(tmp_path, stacked([0.0, 0.0]), 4, METAS, resume=True)
+    state, rows, _, ckpts, _ = train(tmp_path, stacked([0.0, 0.0]), 4, METAS, resume=True)
     assert [r["iteration"] for r in rows[0]] == [r["iteration"] for r in rows[1]] == [0, 1, 2, 3]
     assert [r["episode_return"] for r in rows[0]] == [2.0, 4.0, 8.0, 16.0]
     assert [float(x) for x in state.x] == [16.0, 48.0]
@@ -98,10 +96,9 @@ def test_a_resumed_run_counts_the_wall_clock_of_the_rows_it_kept(tmp_path):
         rows = [json.loads(l) for l in path.read_text().splitlines()]
         path.write_text("".join(json.dumps({**r, "wall_s": 50.0 * (r["iteration"] + 1)}) + "\n"
                                 for r in rows))
-    result = {}
-    _, rows, _, _ = train(tmp_path, stacked([0.0, 0.0]), 4, METAS, resume=True,
-                          t_start=time.perf_counter(), result=result)
+    _, rows, _, _, wall_s = train(tmp_path, stacked([0.0, 0.0]), 4, METAS, resume=True,
+                                  t_start=time.perf_counter())
     walls = [r["wall_s"] for r in rows[0]]
     assert walls[:2] == [50.0, 100.0]
     assert 100.0 < walls[2] < walls[3] < 100.0 + 60.0
-    assert walls[3] <= result["wall_s"] < 100.0 + 60.0
+    assert walls[3] <= wall_s < 100.0 + 60.0
