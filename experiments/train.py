@@ -84,8 +84,8 @@ def parse_args(argv=None):
     p.add_argument("--preset", choices=tuple(PRESETS), default="default",
                    help="'paper': Table 1's hyperparameters and the paper's literal reward")
     p.add_argument("--total-steps", type=int, default=None,
-                   help="env steps to train for (default 4 M; beyond 2,048 scenes x 16 steps, "
-                        "scaled with the batch to keep 123 updates)")
+                   help="env steps to train for (default 4.5 M; beyond 2,048 scenes x 16 steps, "
+                        "scaled with the batch to keep 138 updates)")
     p.add_argument("--num-steps", type=int, default=None, help="rollout length per env per iteration")
     p.add_argument("--update-epochs", type=int, default=None)
     p.add_argument("--minibatch-size", type=int, default=None, help="samples per SGD step")
@@ -353,7 +353,7 @@ def main(argv=None) -> dict:
     trainer = make_train(env, cfg)
     metas = [{"train_config": dataclasses.asdict(c), "env_config": dataclasses.asdict(env.config),
               "backend": args.backend, "action_projection": args.action_projection,
-              "command": " ".join(sys.argv), "device": jax.devices()[0].device_kind} for c in cfgs]
+              "command": run_files.command_line(sys.argv), "device": jax.devices()[0].device_kind} for c in cfgs]
     match = {"train_config": None, "action_projection": "none"}
     started = run_files.provenance()  # the code that trains, whatever HEAD is when it ends
 

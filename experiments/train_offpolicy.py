@@ -135,7 +135,7 @@ def main(argv=None) -> dict:
     env = make_env(args.backend, env_config, seed=cfg.seed)
     algo = make_offpolicy(env, cfg)
     meta = {"train_config": dataclasses.asdict(cfg), "env_config": dataclasses.asdict(env.config),
-            "backend": args.backend, "command": " ".join(sys.argv),
+            "backend": args.backend, "command": run_files.command_line(sys.argv),
             "device": jax.devices()[0].device_kind}
     started = run_files.provenance()
 

@@ -445,6 +445,20 @@ PROVENANCE_PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax",
                        "orbax-checkpoint", "numpy", "brax", "warp-lang")
 
 
+def command_line(argv: list[str]) -> str:
+    """A script's command line as a run records it: `python` and the arguments, with paths
+    inside the repository written relative to its root, so shipped files name no machine."""
+    root = Path(__file__).resolve().parent.parent
+
+    def portable(word: str) -> str:
+        path = Path(word)
+        if path.is_absolute() and path.resolve().is_relative_to(root):
+            return str(path.resolve().relative_to(root))
+        return word
+
+    return " ".join(["python", *(portable(w) for w in argv)])
+
+
 def provenance() -> dict:
     """What produced a result: the git commit (and whether the tree had changes), the package
     versions, Python, the host CPU and the JAX device."""

@@ -249,7 +249,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "default": dict(num_steps=16, update_epochs=4, minibatch_size=128, cost_window=20_000,
                     stagger_episodes=True, cost_limit=25.0, cost_limit_final=2.0,
                     cost_limit_gate=0.2, cost_limit_anneal=0.25, lambda_waits_for_gate=True,
-                    cost_advantage="standardize", total_env_steps=4_000_000),
+                    cost_advantage="standardize", total_env_steps=4_500_000),
     # Table 1 of the paper: 20,000 steps per update, minibatch 64, 40 update iterations.
     "paper": dict(num_steps=10, update_epochs=40, learning_rate=3e-4, entropy_coef=0.0,
                   clip=0.2, gamma=0.99, gae_lambda=0.95, cost_limit=25.0, lambda_init=0.001,
@@ -314,7 +314,7 @@ DEFAULT_TUNED_BATCH = 2048 * 16
 def scaled_to_batch(fields: dict) -> dict:
     """The default beyond its tuned batch: with s = batch / DEFAULT_TUNED_BATCH > 1, the budget
     and the env steps per multiplier step are s times the default's, so a run makes the same
-    123 updates with the same 1.6 multiplier steps per J_c estimate; up to 2,048 scenes nothing
+    138 updates with the same 1.6 multiplier steps per J_c estimate; up to 2,048 scenes nothing
     changes. Fields set explicitly (in `fields`) are kept."""
     num_envs = fields.get("num_envs", TrainConfig.num_envs)
     scale = max(1.0, num_envs * fields["num_steps"] / DEFAULT_TUNED_BATCH)

@@ -288,6 +288,20 @@ def test_previous_default_arm_restores_the_multiplier_stepping_from_the_start():
         assert "hold_at_grasp" not in (args.task_overrides or {})
 
 
+def test_the_default_and_frontier_arms_keep_the_budget_their_records_ran_at():
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import train as train_cli  # noqa: PLC0415
+
+    args, gpu = train_cli.parse_args(["--no-progress", "--backend", "native", "--num-envs", "2048"])
+    assert train_cli.run_configs(args, gpu, (0,))[0][0].total_env_steps == 4_500_000
+    for arm, method in (("default", "dwl_ppo"), ("frontier", "pid_lag_d10"), ("default", "sac")):
+        flags = rerun.method_flags(arm, method)
+        assert flags[flags.index("--total-steps") + 1] == "4000000"
+    args, gpu = train_cli.parse_args(["--no-progress", "--backend", "native", "--num-envs", "2048",
+                                      *rerun.method_flags("default", "dwl_ppo")])
+    assert train_cli.run_configs(args, gpu, (0,))[0][0].total_env_steps == 4_000_000
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--methods", "dwl_ppo,nope"], "unknown method 'nope'"),
     (["--seeds", "a-b"], "--seeds: expected numbers"),

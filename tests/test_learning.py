@@ -1,5 +1,5 @@
 """A fixed-seed learning regression test: the default learner on the native backend, 2,048
-scenes, 2 M env steps (half the default budget), seed 320. On the project's 2-core AMD EPYC
+scenes, 2 M env steps (under half the default budget), seed 320. On the project's 2-core AMD EPYC
 machine this run, before the default stopped the arm at the grasp, evaluated at 97.5 % success
 with 2.5 % collisions on 200 held-out resets; with it, it passes on a 2-core Intel Xeon
 (native runs repeat exactly for a seed on one machine; other CPUs may round differently, hence

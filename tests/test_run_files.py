@@ -102,3 +102,27 @@ def test_a_resumed_run_counts_the_wall_clock_of_the_rows_it_kept(tmp_path):
     assert walls[:2] == [50.0, 100.0]
     assert 100.0 < walls[2] < walls[3] < 100.0 + 60.0
     assert walls[3] <= wall_s < 100.0 + 60.0
+
+
+def test_a_recorded_command_names_repository_paths_relative_to_its_root(tmp_path):
+    from pathlib import Path
+
+    root = Path(run_files.__file__).resolve().parent.parent
+    argv = [str(root / "experiments" / "train.py"), "--seed", "3", "--out",
+            str(root / "runs" / "seeds" / "x" / "s3"), "--model", str(tmp_path / "scene.xml")]
+    assert run_files.command_line(argv) == (
+        f"python experiments/train.py --seed 3 --out runs/seeds/x/s3 --model {tmp_path}/scene.xml")
+
+
+def test_shipped_policies_record_no_machine_paths():
+    from pathlib import Path
+
+    import numpy as np
+
+    root = Path(run_files.__file__).resolve().parent.parent
+    policies = sorted((root / "policies").glob("*.npz"))
+    assert policies
+    for path in policies:
+        meta = json.loads(str(np.load(path)["config_json"]))
+        words = meta.get("command", "").split()
+        assert not [w for w in words if w.startswith("/")], (path.name, meta.get("command"))

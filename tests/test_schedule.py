@@ -29,16 +29,16 @@ def test_default_schedule_is_set_in_samples(small, large):
 
 def test_default_beyond_2048_scenes_keeps_the_updates_and_multiplier_steps_per_update():
     tuned = preset("default", num_envs=2048)
-    assert (tuned.total_env_steps, tuned.lambda_update_every) == (4_000_000, 20_000)
+    assert (tuned.total_env_steps, tuned.lambda_update_every) == (4_500_000, 20_000)
     for n in (64, 512):  # at or below the tuned batch nothing scales
         c = preset("default", num_envs=n)
-        assert (c.total_env_steps, c.lambda_update_every) == (4_000_000, 20_000)
+        assert (c.total_env_steps, c.lambda_update_every) == (4_500_000, 20_000)
     for n in (4096, 16384):
         c = preset("default", num_envs=n)
-        assert c.num_iterations == tuned.num_iterations == 123
+        assert c.num_iterations == tuned.num_iterations == 138
         assert c.lambda_steps_per_iteration == pytest.approx(tuned.lambda_steps_per_iteration)
     big = preset("default", num_envs=16384)
-    assert (big.total_env_steps, big.lambda_update_every) == (32_000_000, 160_000)
+    assert (big.total_env_steps, big.lambda_update_every) == (36_000_000, 160_000)
     # An explicit budget or cadence is kept; the cadence still follows the batch.
     short = preset("default", num_envs=16384, total_env_steps=8_000_000)
     assert (short.total_env_steps, short.lambda_update_every) == (8_000_000, 160_000)
@@ -216,7 +216,7 @@ def test_lambda_update_every_reaches_the_config_and_sets_the_steps_per_iteration
         args, gpu = parse_args(["--backend", "native", "--num-envs", "16384", *flags])
         return run_configs(args, gpu, (0,))[0][0]
 
-    assert cfg().lambda_update_every == 160_000 and cfg().total_env_steps == 32_000_000
+    assert cfg().lambda_update_every == 160_000 and cfg().total_env_steps == 36_000_000
     assert cfg("--num-envs", "2048").lambda_update_every == 20_000
     slow = cfg("--lambda-update-every", "262144")
     assert slow.lambda_update_every == 262_144 and slow.lambda_steps_per_iteration == 1.0

@@ -3,8 +3,8 @@
 Arms (each a set of train.py flags every method of the arm shares; the default and the paper
 arm also give TD3, DDPG and SAC, experiments/train_offpolicy.py, their task and budget):
 
-    default    the default learner as `python experiments/train.py` runs it (2,048 scenes, 4 M
-               env steps, its gated d_max 25 -> 2)
+    default    the default learner as `python experiments/train.py` ran it until its budget rose
+               to 4.5 M env steps: 2,048 scenes, 4 M env steps (pinned), its gated d_max 25 -> 2
     paper      the paper's configuration: --preset paper (Table 1, the literal reward) at 64
                scenes for 2 M env steps, the paper's 100 updates of 20,000 steps
     frontier   the default learner with the final cost limit swept (method <base>_d<limit>);
@@ -30,16 +30,15 @@ import numpy as np
 from mjx_grasp.comparison import inference, records
 from mjx_grasp.comparison.grid import COLORS, METHODS, PAPER_UPDATE, TRAIN
 from mjx_grasp.evaluation import SEED_TARGETS, seed_targets_met
-from mjx_grasp.train import PRESETS
 
-DEFAULT_ARM_STEPS = str(PRESETS["default"]["total_env_steps"])  # what train.py runs by default
+DEFAULT_ARM_STEPS = "4000000"  # the default's budget when the arm ran (now 4.5 M)
 PAPER_ARM_STEPS = "2000000"  # the paper's 100 updates of 20,000 env steps
 
 # Each arm: the train.py flags of the PPO family and, where the off-policy learners run in it
 # too, the train_offpolicy.py flags that give them the arm's task, training resets and budget.
 ARMS = {
     "default": dict(label="the default learner (2,048 scenes, 4 M env steps, the arm stopped "
-                          "while the gripper closes)", flags=[],
+                          "while the gripper closes)", flags=["--total-steps", DEFAULT_ARM_STEPS],
                     offpolicy_flags=["--total-steps", DEFAULT_ARM_STEPS]),
     # The records of the arms below predate hold_at_grasp: their runs keep the arm servoing
     # while the gripper closes, as the default did then.
@@ -54,7 +53,8 @@ ARMS = {
     "paper": dict(label="the paper's configuration (--preset paper, 64 scenes, 2 M env steps)",
                   flags=["--preset", "paper", "--num-envs", "64", "--total-steps", PAPER_ARM_STEPS],
                   offpolicy_flags=["--preset", "paper", "--total-steps", PAPER_ARM_STEPS]),
-    "frontier": dict(label="the default learner with the final cost limit swept", flags=[]),
+    "frontier": dict(label="the default learner (4 M env steps) with the final cost limit swept",
+                     flags=["--total-steps", DEFAULT_ARM_STEPS]),
 }
 ARM_METHODS = ("dwl_ppo", "ppo_lag", "pid_lag", "ppo", "optlayer")
 OFFPOLICY_METHODS = ("td3", "ddpg", "sac")
