@@ -14,8 +14,8 @@
 #                                           # each seed's summary.json to $OUT/NAME/s<seed>/, for
 #                                           # `experiments/seeds.py --skip-existing` to table
 #   bash experiments/gpu_measure.sh native16k   # the default at 16,384 scenes, native backend on
-#                                               # the machine's CPU cores, 32 M env steps (123
-#                                               # updates, as many as 4 M steps at 2,048); a call
+#                                               # the machine's CPU cores, 36 M env steps (138
+#                                               # updates, as many as 4.5 M at 2,048); a call
 #                                               # that stops early is continued by the next one
 #
 # Each run is `python experiments/train.py --num-envs 2048 --impl <impl>` at its defaults; its
