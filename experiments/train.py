@@ -353,7 +353,8 @@ def main(argv=None) -> dict:
     trainer = make_train(env, cfg)
     metas = [{"train_config": dataclasses.asdict(c), "env_config": dataclasses.asdict(env.config),
               "backend": args.backend, "action_projection": args.action_projection,
-              "command": run_files.command_line(sys.argv), "device": jax.devices()[0].device_kind} for c in cfgs]
+              "command": run_files.command_line(sys.argv),
+              "device": jax.devices()[0].device_kind} for c in cfgs]
     match = {"train_config": None, "action_projection": "none"}
     started = run_files.provenance()  # the code that trains, whatever HEAD is when it ends
 

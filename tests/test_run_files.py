@@ -4,9 +4,11 @@ every seed holds."""
 
 import json
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from flax import struct
 
@@ -105,8 +107,6 @@ def test_a_resumed_run_counts_the_wall_clock_of_the_rows_it_kept(tmp_path):
 
 
 def test_a_recorded_command_names_repository_paths_relative_to_its_root(tmp_path):
-    from pathlib import Path
-
     root = Path(run_files.__file__).resolve().parent.parent
     argv = [str(root / "experiments" / "train.py"), "--seed", "3", "--out",
             str(root / "runs" / "seeds" / "x" / "s3"), "--model", str(tmp_path / "scene.xml")]
@@ -115,10 +115,6 @@ def test_a_recorded_command_names_repository_paths_relative_to_its_root(tmp_path
 
 
 def test_shipped_policies_record_no_machine_paths():
-    from pathlib import Path
-
-    import numpy as np
-
     root = Path(run_files.__file__).resolve().parent.parent
     policies = sorted((root / "policies").glob("*.npz"))
     assert policies
