@@ -6,6 +6,8 @@
 #   bash experiments/gpu_measure.sh warp    # impl=warp twice: cold caches, then warm (moonshot)
 #   bash experiments/gpu_measure.sh jax     # impl=jax
 #   bash experiments/gpu_measure.sh all     # both (about 10 minutes on one H100)
+#   bash experiments/gpu_measure.sh jax --total-steps 4000000   # warp, jax and all pass any
+#                                           # further arguments to train.py
 #   bash experiments/gpu_measure.sh brax    # brax's own PPO (Playground's manipulation config,
 #                                           # 20 M env steps) and SAC (2 M), reward-only references
 #   bash experiments/gpu_measure.sh brax sac    # one of them (ppo or sac)
@@ -24,6 +26,7 @@
 # written by "cold" on the same machine; the cold run's times are reported apart.
 set -uo pipefail
 what=${1:-all}
+train_flags=("${@:2}")  # for warp, jax and all: passed on to train.py
 out=${OUT:-runs/gpu}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
@@ -59,11 +62,11 @@ PY
 }
 
 if [ "$what" = warp ] || [ "$what" = all ]; then
-  run warp_cold --impl warp
-  run warp_warm --impl warp
+  run warp_cold --impl warp "${train_flags[@]}"
+  run warp_warm --impl warp "${train_flags[@]}"
 fi
 if [ "$what" = jax ] || [ "$what" = all ]; then
-  run jax --impl jax
+  run jax --impl jax "${train_flags[@]}"
 fi
 if [ "$what" = brax ]; then
   for algo in ${2:-ppo sac}; do
