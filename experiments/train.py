@@ -177,11 +177,16 @@ def parse_args(argv=None):
                         "native backend or a GPU, 0 (none) for MJX on a CPU)")
     p.add_argument("--eval-during", type=int, default=256,
                    help="held-out episodes per evaluation during training")
+    p.add_argument("--eval-boundary-during", type=int, default=128,
+                   help="boundary-set episodes per evaluation during training (plain MuJoCo, "
+                        "joint signs of their own; 0: none), for --select best")
     p.add_argument("--select", choices=("best", "last"), default="best",
                    help="policy.npz: 'best', the periodic evaluation with the highest success "
                         "among those with <= 1 %% collisions and at least half the run's best "
-                        "success (held-out resets of their own, not the final evaluation's), "
-                        "else the last iterate; 'last': the last iterate")
+                        "success, ranked by held-out plus boundary success among those with "
+                        "<= 2 %% boundary collisions where there are any (resets of their own, "
+                        "not the final evaluation's), else the last iterate; 'last': the last "
+                        "iterate")
     p.add_argument("--no-progress", action="store_true", help="plain log lines instead of a progress bar")
     p.add_argument("--compile-cache", default=str(Path.home() / ".cache" / "mjx_grasp" / "jax"),
                    help="JAX persistent compilation cache directory ('' turns it off)")
@@ -195,7 +200,7 @@ def parse_args(argv=None):
         p.error(f"--out must hold {{seed}} with several --seeds, got {args.out!r}")
     for name, lowest in (("checkpoint_every", 1), ("eval_episodes", 1), ("eval_during", 1),
                          ("num_envs", 1), ("total_steps", 1), ("eval_every", 0),
-                         ("boundary_episodes", 0)):
+                         ("boundary_episodes", 0), ("eval_boundary_during", 0)):
         v = getattr(args, name)
         if v is not None and v < lowest:
             p.error(f"--{name.replace('_', '-')} must be at least {lowest}, got {v}")
@@ -371,7 +376,8 @@ def main(argv=None) -> dict:
         evaluate = run_files.periodic_evaluator(args.backend, trainer.policy, args.eval_during,
                                                 cfg.seed, env_config,
                                                 action_projection=args.action_projection,
-                                                seeds=len(seeds), run_dirs=outs if primary else None)
+                                                seeds=len(seeds), run_dirs=outs if primary else None,
+                                                boundary_episodes=args.eval_boundary_during)
     paths = [o / "metrics.jsonl" for o in outs]
     try:
         state, compile_s, steady_steps_per_s, train_s = run_files.training_loop(

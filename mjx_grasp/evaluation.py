@@ -242,12 +242,17 @@ def training_violations(rows: list[dict], last_fraction: float = 0.2) -> dict:
 MIN_SHARE_OF_BEST_SUCCESS = 0.5
 
 
-def select_policy(rows: list[dict], collisions: float = TARGET_COLLISIONS) -> dict | None:
-    """The periodic evaluation whose policy a run keeps: the highest held-out success among
-    evaluations with collision rate <= `collisions` and success >= MIN_SHARE_OF_BEST_SUCCESS of
-    the best success of any evaluation, the latest on ties; None where none qualifies (the run
-    then keeps its last iterate). The periodic resets (generator 20,000 + seed) are not the
-    final evaluation's, so the final figures stay unbiased by this choice."""
+def select_policy(rows: list[dict], collisions: float = TARGET_COLLISIONS,
+                  boundary_collisions: float = SEED_TARGETS["boundary_collisions"]) -> dict | None:
+    """The periodic evaluation whose policy a run keeps, the latest on ties; None where none
+    qualifies (the run then keeps its last iterate).
+
+    It qualifies with held-out collision rate <= `collisions` and success >=
+    MIN_SHARE_OF_BEST_SUCCESS of the best success of any evaluation. Where the evaluations
+    also carry the boundary validation set (eval_boundary_*), the ones with boundary collisions
+    <= `boundary_collisions` are preferred, ranked by held-out plus boundary success; otherwise
+    by held-out success alone. The periodic resets (generators 20,000 + seed and 40,000 + seed)
+    are not the final evaluation's (10,000 + seed, 30,000 + seed)."""
     evals = [r for r in rows if r.get("eval_success_rate") is not None
              and r.get("eval_collision_rate") is not None]
     if not evals:
@@ -257,6 +262,11 @@ def select_policy(rows: list[dict], collisions: float = TARGET_COLLISIONS) -> di
             and r["eval_success_rate"] >= floor and r["eval_success_rate"] > 0]
     if not safe:
         return None
+    safe_at_edges = [r for r in safe if r.get("eval_boundary_success_rate") is not None
+                     and r["eval_boundary_collision_rate"] <= boundary_collisions]
+    if safe_at_edges:
+        return max(reversed(safe_at_edges),
+                   key=lambda r: r["eval_success_rate"] + r["eval_boundary_success_rate"])
     return max(reversed(safe), key=lambda r: r["eval_success_rate"])
 
 

@@ -12,6 +12,9 @@ from mjx_grasp.backends import make_env
 from mjx_grasp.config import EnvConfig, env_config_from_dict, evaluation_config  # noqa: F401
 
 EVAL_SEED_OFFSET = 10_000  # a run's held-out evaluation resets from seed EVAL_SEED_OFFSET + its seed
+# The boundary set's joint signs during training (periodic_evaluator), apart from the final
+# boundary set's (30,000 + seed).
+BOUNDARY_VALIDATION_SEED_OFFSET = 40_000
 
 
 def with_host_env(state, host_env):
@@ -231,19 +234,29 @@ def select_policy(out: Path, rows: list[dict], params, normalizer, rule: str, la
                  "last_iterate": int(chosen["env_steps"]) == last_env_steps,
                  "eval_success_rate": chosen["eval_success_rate"],
                  "eval_collision_rate": chosen["eval_collision_rate"]}
+    at_edges = ""
+    if chosen.get("eval_boundary_success_rate") is not None:
+        selection.update({k: chosen[k] for k in ("eval_boundary_success_rate",
+                                                 "eval_boundary_collision_rate")})
+        at_edges = (f"; boundary success {chosen['eval_boundary_success_rate']:.3f}, collisions "
+                    f"{chosen['eval_boundary_collision_rate']:.3f}")
     print(f"[mjx_grasp] policy.npz: the policy evaluated at {selection['env_steps']:,} env steps "
           f"(held-out success {chosen['eval_success_rate']:.3f}, collisions "
-          f"{chosen['eval_collision_rate']:.3f}); the last iterate is policy_last.npz")
+          f"{chosen['eval_collision_rate']:.3f}{at_edges}); the last iterate is policy_last.npz")
     return {**params, "actor": actor}, normalizer, selection
 
 
 def periodic_evaluator(backend: str, policy, num_episodes: int, seed: int, env_config: EnvConfig,
-                       action_projection: str = "none", seeds: int = 1, run_dirs=None):
+                       action_projection: str = "none", seeds: int = 1, run_dirs=None,
+                       boundary_episodes: int = 0):
     """evaluate(state) -> eval_* statistics of the deterministic policy on `num_episodes`
     held-out resets (generator seed 20,000 + seed, the same resets every time), for
     training_loop. policy(params, normalizer, obs) -> action is the trainer's. With seeds > 1
     the state is stacked over seeds and a list (one dict per seed) comes back. With run_dirs
-    (one per seed) each evaluated policy is saved there (save_snapshot) for select_policy."""
+    (one per seed) each evaluated policy is saved there (save_snapshot) for select_policy.
+    With boundary_episodes (rounded to a multiple of 8), each evaluation also runs a boundary
+    set of its own (joint signs from BOUNDARY_VALIDATION_SEED_OFFSET + seed) in plain MuJoCo,
+    whatever the backend: eval_boundary_success_rate and eval_boundary_collision_rate."""
     import dataclasses
 
     import jax
@@ -251,9 +264,21 @@ def periodic_evaluator(backend: str, policy, num_episodes: int, seed: int, env_c
 
     cfg = evaluation_config(env_config, num_episodes)
     env = make_env(backend, cfg, 20_000 + seed, action_projection)
-    if backend == "native":
-        act = jax.jit(policy)
+    act = jax.jit(policy)
+    boundary_run = None
+    if boundary_episodes:
+        boundary_seed = BOUNDARY_VALIDATION_SEED_OFFSET + seed
+        uniforms = evaluation.boundary_uniforms(max(1, round(boundary_episodes / 8)), boundary_seed)
+        benv = make_env("native", evaluation_config(env_config, len(uniforms)), boundary_seed,
+                        action_projection)
 
+        def boundary_run(params, normalizer):
+            s = evaluation.summarize(evaluation.evaluate_native(
+                benv, lambda obs: np.asarray(act(params, normalizer, obs)), seed=boundary_seed,
+                uniforms=uniforms))
+            return {"eval_boundary_success_rate": s["success_rate"],
+                    "eval_boundary_collision_rate": s["collision_rate"]}
+    if backend == "native":
         def run(params, normalizer):
             return evaluation.evaluate_native(
                 env, lambda obs: np.asarray(act(params, normalizer, obs)), seed=20_000 + seed)
@@ -271,7 +296,8 @@ def periodic_evaluator(backend: str, policy, num_episodes: int, seed: int, env_c
                 "eval_mean_cost": s["mean_cost"], "eval_mean_return": s["mean_return"],
                 "eval_min_distance": s["min_distance_mean"],
                 "eval_orientation_at_min_distance": s["orientation_at_min_distance_mean"],
-                "eval_episodes": s["episodes"]}
+                "eval_episodes": s["episodes"],
+                **(boundary_run(params, normalizer) if boundary_run else {})}
 
     def evaluate(state):
         params, normalizer, env_steps = jax.device_get((state.params, state.normalizer,
@@ -388,7 +414,12 @@ def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_st
                     coll = np.mean([r["eval_collision_rate"] for r in results])
                     msg = (f"[eval] {int(rows[0]['env_steps']):,} env steps: success {succ:.3f}, "
                            f"collisions {coll:.3f} ({results[0]['eval_episodes']} held-out "
-                           f"episodes{' per seed' if len(results) > 1 else ''}, {eval_s:.1f} s)")
+                           f"episodes{' per seed' if len(results) > 1 else ''}")
+                    if results[0].get("eval_boundary_success_rate") is not None:
+                        bsucc = np.mean([r["eval_boundary_success_rate"] for r in results])
+                        bcoll = np.mean([r["eval_boundary_collision_rate"] for r in results])
+                        msg += f"; boundary set {bsucc:.3f}, {bcoll:.3f}"
+                    msg += f", {eval_s:.1f} s)"
                     (bar.write if bar is not None else print)(msg)
             for row in rows:
                 row.update(iteration=i, wall_s=wall_before + time.perf_counter() - t_start,

@@ -17,6 +17,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "experiments"))
 
+import reselect  # noqa: E402
 import train as train_cli  # noqa: E402
 
 from mjx_grasp import checkpoint, plots  # noqa: E402
@@ -27,8 +28,8 @@ from mjx_grasp.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
 
 TINY = ["--num-envs", "8", "--num-steps", "16", "--minibatch-size", "64", "--update-epochs", "2",
         "--total-steps", "512", "--checkpoint-every", "1", "--eval-every", "256",
-        "--eval-during", "4", "--eval-episodes", "8", "--boundary-episodes", "8",
-        "--hidden", "16,16", "--no-progress"]
+        "--eval-during", "4", "--eval-boundary-during", "8", "--eval-episodes", "8",
+        "--boundary-episodes", "8", "--hidden", "16,16", "--no-progress"]
 TIMING = {"wall_s", "steps_per_s", "eval_s", "eval_total_s"}
 
 
@@ -212,14 +213,41 @@ def test_policy_npz_is_the_snapshot_of_the_selected_evaluation(straight):
     chosen = summary["policy_selection"]
     evals = [r for r in plots.read_jsonl(straight / "metrics.jsonl") if r.get("eval_success_rate") is not None]
     assert [r["env_steps"] for r in evals] == [256, 512]
-    for r in evals:  # every evaluated policy was kept
+    for r in evals:  # every evaluated policy was kept, with its boundary-set figures
         assert run_files.snapshot_path(straight, r["env_steps"]).is_file()
+        assert 0.0 <= r["eval_boundary_success_rate"] <= 1.0
+        assert 0.0 <= r["eval_boundary_collision_rate"] <= 1.0
     assert chosen["rule"] == "best" and chosen["env_steps"] in (256, 512)
     kept = np.load(straight / "policy.npz")
     last = np.load(straight / "policy_last.npz")
     same = all(np.array_equal(kept[k], last[k]) for k in kept.files if k != "config_json")
     assert same == chosen["last_iterate"]
     assert json.loads(str(kept["config_json"]))["policy_selection"] == chosen
+
+
+def test_reselect_repeats_the_boundary_validation_of_training_from_the_snapshots(straight, tmp_path):
+    import shutil
+
+    run = tmp_path / straight.name
+    shutil.copytree(straight, run)
+    rows = plots.read_jsonl(run / "metrics.jsonl")
+    trained = {r["env_steps"]: r for r in rows if r.get("eval_boundary_success_rate") is not None}
+    keys = ("eval_boundary_success_rate", "eval_boundary_collision_rate")
+    (run / "metrics.jsonl").write_text("".join(
+        json.dumps({k: v for k, v in r.items() if k not in keys}) + "\n" for r in rows))
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    out = reselect.reselect(run, scratch, episodes=8)
+    assert [v["env_steps"] for v in out["validation"]] == sorted(trained)
+    for v in out["validation"]:  # the NumPy policy on the same resets as the trainer's
+        assert all(v[k] == trained[v["env_steps"]][k] for k in keys)
+    summary = json.loads((straight / "summary.json").read_text())
+    kept = out["rules"]["held_out_and_boundary"]
+    assert kept["env_steps"] == out["recorded"] == summary["policy_selection"]["env_steps"]
+    assert kept["boundary_success"] == summary["boundary"]["success_rate"]
+    held_out_rule = out["rules"]["held_out"]
+    assert held_out_rule["env_steps"] in trained
+    assert 0.0 <= held_out_rule["success"] <= 1.0
 
 
 def test_select_last_keeps_the_last_iterate(tmp_path):
@@ -258,6 +286,7 @@ BAD_FLAGS = [
     (["--lambda-lr", "-0.1"], "lambda_lr"),
     (["--impl", "warp"], "--impl warp"),
     (["--num-envs", "0"], "num-envs"),
+    (["--eval-boundary-during", "-8"], "eval-boundary-during"),
     (["--total-steps", "0"], "total-steps"),
     (["--task", "eta=abc"], "--task eta"),
     (["--task", "nothing=1"], "NAME=VALUE"),

@@ -161,6 +161,26 @@ def test_select_policy_takes_the_best_safe_evaluation_and_the_latest_on_ties():
     assert select_policy([row(1, 0.0, 0.0), row(2, 0.0, 0.0)]) is None
 
 
+
+def test_select_policy_prefers_evaluations_safe_at_the_edges_ranked_by_both_sets():
+    from mjx_grasp.evaluation import select_policy
+
+    def row(steps, s, c, bs, bc):
+        return {"env_steps": steps, "eval_success_rate": s, "eval_collision_rate": c,
+                "eval_boundary_success_rate": bs, "eval_boundary_collision_rate": bc}
+
+    # the last evaluation lost a corner of the boundary set; the one before it solved them all
+    forgot = [row(1, 0.90, 0.0, 0.50, 0.0), row(2, 1.0, 0.0, 1.0, 0.0), row(3, 1.0, 0.0, 0.875, 0.0)]
+    assert select_policy(forgot)["env_steps"] == 2
+    # more boundary success does not buy boundary collisions over the target, nor held-out ones
+    rows = [row(1, 0.97, 0.0, 0.80, 0.0), row(2, 0.99, 0.0, 1.0, 0.05), row(3, 0.99, 0.02, 1.0, 0.0)]
+    assert select_policy(rows)["env_steps"] == 1
+    # none safe at the edges: held-out success alone decides, as without the boundary set
+    rows = [row(1, 0.97, 0.0, 0.80, 0.05), row(2, 0.99, 0.0, 1.0, 0.05)]
+    assert select_policy(rows)["env_steps"] == 2
+    # ties go to the latest
+    assert select_policy([row(1, 1.0, 0.0, 1.0, 0.0), row(2, 1.0, 0.0, 1.0, 0.0)])["env_steps"] == 2
+
 def test_log_std_cap_tightens_on_the_cost_limit_schedule():
     timed = TrainConfig(log_std_final=-2.0, cost_limit_final=2.0, cost_limit_anneal=0.5)
     assert float(timed.log_std_cap_at(0.0)) == pytest.approx(-0.5)
