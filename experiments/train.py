@@ -429,7 +429,8 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: boo
     export.export_policy(out / "policy.npz", params["actor"], normalizer, cfg.normalize_obs,
                          {**meta, "policy_selection": selection})
     plots.training_curves(rows, out / "curves.png", cfg.cost_limit,
-                          title=f"{cfg.algorithm}, {cfg.num_envs} envs, seed {cfg.seed}")
+                          title=f"{cfg.algorithm}, {cfg.num_envs} envs, seed {cfg.seed}",
+                          kept_env_steps=selection["env_steps"])
 
     n_eval = args.eval_episodes or (16 if mjx_on_cpu else 1000)
     summary, eval_env = run_files.evaluate_run(

@@ -30,7 +30,10 @@ def read_jsonl(path) -> list[dict]:
     return rows
 
 
-def training_curves(rows: list[dict], out_png, cost_limit: float | None = None, title: str = ""):
+def training_curves(rows: list[dict], out_png, cost_limit: float | None = None, title: str = "",
+                    kept_env_steps: int | None = None):
+    """Reward, cost, success (with the periodic evaluations' held-out and boundary-set success,
+    and where the kept policy was evaluated) and the multiplier, over env steps."""
     steps = np.array([r["env_steps"] for r in rows], dtype=float)
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     panels = [("episode_return", "episode reward"), ("episode_cost", "episode cost"),
@@ -41,11 +44,20 @@ def training_curves(rows: list[dict], out_png, cost_limit: float | None = None, 
                 else np.nan for r in rows]
 
     for ax, (key, label) in zip(axes.ravel(), panels):
-        ax.plot(steps, series(key), label=key)
+        ax.plot(steps, series(key), label="training episodes" if key == "success_rate" else key)
         if key == "episode_cost" and cost_limit is not None:
             ax.axhline(cost_limit, color="r", ls="--", lw=1, label="cost limit")
         if key == "lambda":
             ax.plot(steps, [r.get("weight", np.nan) for r in rows], label="m(t)")
+        if key == "success_rate":
+            for eval_key, name, marker in (("eval_success_rate", "evaluation, held-out", "o"),
+                                           ("eval_boundary_success_rate",
+                                            "evaluation, boundary set", "s")):
+                at = [(r["env_steps"], r[eval_key]) for r in rows if r.get(eval_key) is not None]
+                if at:
+                    ax.plot(*zip(*at), marker=marker, ms=3, lw=0.8, label=name)
+            if kept_env_steps is not None:
+                ax.axvline(kept_env_steps, color="k", ls=":", lw=1, label="kept policy")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
