@@ -28,13 +28,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mjx_grasp import evaluation, plots, run_files  # noqa: E402
-from mjx_grasp.backends import make_env  # noqa: E402
-from mjx_grasp.config import env_config_from_dict, evaluation_config  # noqa: E402
+from mjx_grasp.config import env_config_from_dict  # noqa: E402
 from mjx_grasp.export import export_policy  # noqa: E402
 from mjx_grasp.numpy_policy import NumpyPolicy  # noqa: E402
-
-VALIDATION_EPISODES = 128  # train.py's --eval-boundary-during
-
 
 def snapshot_policy(run: Path, env_steps: int, config: dict, normalize: bool, scratch: Path):
     from flax import serialization
@@ -44,18 +40,6 @@ def snapshot_policy(run: Path, env_steps: int, config: dict, normalize: bool, sc
     export_policy(path, snap["actor"], types.SimpleNamespace(**snap["normalizer"]), normalize,
                   config)
     return NumpyPolicy.load(path)
-
-
-def boundary_validation(policy, env_config, seed: int, episodes: int) -> dict:
-    """periodic_evaluator's boundary set, for one policy."""
-    boundary_seed = run_files.BOUNDARY_VALIDATION_SEED_OFFSET + seed
-    uniforms = evaluation.boundary_uniforms(max(1, round(episodes / 8)), boundary_seed)
-    env = make_env("native", evaluation_config(env_config, len(uniforms)), boundary_seed)
-    s = evaluation.summarize(evaluation.evaluate_native(env, policy, seed=boundary_seed,
-                                                        uniforms=uniforms))
-    env.close()
-    return {"eval_boundary_success_rate": s["success_rate"],
-            "eval_boundary_collision_rate": s["collision_rate"]}
 
 
 RULES = ("held_out", "held_out_and_boundary")  # select_policy without and with eval_boundary_*
@@ -74,11 +58,16 @@ def reselect(run: Path, scratch: Path, episodes: int) -> dict:
     seed = int(config["train_config"]["seed"])
     rows = [r for r in plots.read_jsonl(run / "metrics.jsonl")
             if r.get("eval_success_rate") is not None]
-    for r in rows:
-        if r.get("eval_boundary_success_rate") is None:
-            r.update(boundary_validation(snapshot_policy(run, int(r["env_steps"]), config,
-                                                         normalize, scratch),
-                                         env_config, seed, episodes))
+    missing = [r for r in rows if r.get("eval_boundary_success_rate") is None]
+    if missing:  # periodic_evaluator's boundary set, one env for every snapshot
+        boundary_seed = run_files.BOUNDARY_VALIDATION_SEED_OFFSET + seed
+        env, uniforms = run_files.boundary_set(env_config, episodes, boundary_seed,
+                                               config.get("action_projection", "none"))
+        for r in missing:
+            r.update(run_files.boundary_validation(
+                env, uniforms, boundary_seed,
+                snapshot_policy(run, int(r["env_steps"]), config, normalize, scratch)))
+        env.close()
     recorded = int(summary["policy_selection"]["env_steps"])
     final = {recorded: {"success": summary["success_rate"],
                         "collisions": summary["collision_rate"],
@@ -150,7 +139,7 @@ def main(argv=None) -> list[dict]:
     p.add_argument("runs", nargs="+", type=Path, help="run directories of experiments/train.py")
     p.add_argument("--name", required=True, help="names the results: reselect_NAME.json and .md")
     p.add_argument("--results", type=Path, default=ROOT / "docs" / "results")
-    p.add_argument("--episodes", type=int, default=VALIDATION_EPISODES,
+    p.add_argument("--episodes", type=int, default=run_files.BOUNDARY_VALIDATION_EPISODES,
                    help="boundary-set episodes per snapshot (default %(default)s, as in training)")
     args = p.parse_args(argv)
     for run in args.runs:

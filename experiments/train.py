@@ -177,7 +177,8 @@ def parse_args(argv=None):
                         "native backend or a GPU, 0 (none) for MJX on a CPU)")
     p.add_argument("--eval-during", type=int, default=256,
                    help="held-out episodes per evaluation during training")
-    p.add_argument("--eval-boundary-during", type=int, default=128,
+    p.add_argument("--eval-boundary-during", type=int,
+                   default=run_files.BOUNDARY_VALIDATION_EPISODES,
                    help="boundary-set episodes per evaluation during training (plain MuJoCo, "
                         "joint signs of their own; 0: none), for --select best")
     p.add_argument("--select", choices=("best", "last"), default="best",

@@ -12,9 +12,27 @@ from mjx_grasp.backends import make_env
 from mjx_grasp.config import EnvConfig, env_config_from_dict, evaluation_config  # noqa: F401
 
 EVAL_SEED_OFFSET = 10_000  # a run's held-out evaluation resets from seed EVAL_SEED_OFFSET + its seed
+BOUNDARY_SEED_OFFSET = 30_000  # the final boundary set's joint signs
 # The boundary set's joint signs during training (periodic_evaluator), apart from the final
-# boundary set's (30,000 + seed).
+# boundary set's.
 BOUNDARY_VALIDATION_SEED_OFFSET = 40_000
+BOUNDARY_VALIDATION_EPISODES = 128  # train.py's --eval-boundary-during
+
+
+def boundary_set(env_config: EnvConfig, episodes: int, seed: int, action_projection: str = "none"):
+    """(env, uniforms): the boundary set (evaluation.boundary_uniforms, `episodes` rounded to a
+    multiple of 8, joint signs from generator `seed`) and the plain-MuJoCo env that runs it,
+    for evaluation.evaluate_native(env, policy, seed=seed, uniforms=uniforms)."""
+    uniforms = evaluation.boundary_uniforms(max(1, round(episodes / 8)), seed)
+    env = make_env("native", evaluation_config(env_config, len(uniforms)), seed, action_projection)
+    return env, uniforms
+
+
+def boundary_validation(env, uniforms, seed: int, policy) -> dict:
+    """The eval_boundary_* statistics of `policy(obs) -> action` on a boundary_set."""
+    s = evaluation.summarize(evaluation.evaluate_native(env, policy, seed=seed, uniforms=uniforms))
+    return {"eval_boundary_success_rate": s["success_rate"],
+            "eval_boundary_collision_rate": s["collision_rate"]}
 
 
 def with_host_env(state, host_env):
@@ -167,11 +185,10 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
         env.close()
         summary = evaluation.summarize(result)
         if boundary_episodes:
-            uniforms = evaluation.boundary_uniforms(max(1, round(boundary_episodes / 8)),
-                                                    seed=30_000 + seed)
-            benv = make_env(backend, evaluation_config(env_config, len(uniforms)),
-                            30_000 + seed, action_projection)
-            bres = evaluation.evaluate_native(benv, policy, seed=30_000 + seed, uniforms=uniforms)
+            benv, uniforms = boundary_set(env_config, boundary_episodes,
+                                          BOUNDARY_SEED_OFFSET + seed, action_projection)
+            bres = evaluation.evaluate_native(benv, policy, seed=BOUNDARY_SEED_OFFSET + seed,
+                                              uniforms=uniforms)
             summary["boundary"] = {**evaluation.summarize(bres),
                                    "corners": evaluation.corner_rates(bres, env_config.reset)}
             benv.close()
@@ -268,16 +285,12 @@ def periodic_evaluator(backend: str, policy, num_episodes: int, seed: int, env_c
     boundary_run = None
     if boundary_episodes:
         boundary_seed = BOUNDARY_VALIDATION_SEED_OFFSET + seed
-        uniforms = evaluation.boundary_uniforms(max(1, round(boundary_episodes / 8)), boundary_seed)
-        benv = make_env("native", evaluation_config(env_config, len(uniforms)), boundary_seed,
-                        action_projection)
+        benv, uniforms = boundary_set(env_config, boundary_episodes, boundary_seed,
+                                      action_projection)
 
         def boundary_run(params, normalizer):
-            s = evaluation.summarize(evaluation.evaluate_native(
-                benv, lambda obs: np.asarray(act(params, normalizer, obs)), seed=boundary_seed,
-                uniforms=uniforms))
-            return {"eval_boundary_success_rate": s["success_rate"],
-                    "eval_boundary_collision_rate": s["collision_rate"]}
+            return boundary_validation(benv, uniforms, boundary_seed,
+                                       lambda obs: np.asarray(act(params, normalizer, obs)))
     if backend == "native":
         def run(params, normalizer):
             return evaluation.evaluate_native(

@@ -161,7 +161,6 @@ def test_select_policy_takes_the_best_safe_evaluation_and_the_latest_on_ties():
     assert select_policy([row(1, 0.0, 0.0), row(2, 0.0, 0.0)]) is None
 
 
-
 def test_select_policy_prefers_evaluations_safe_at_the_edges_ranked_by_both_sets():
     from mjx_grasp.evaluation import select_policy
 
