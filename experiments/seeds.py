@@ -13,7 +13,9 @@ held-out resets and on the 1,000-episode boundary set (exported NumPy policy, pl
 the native backend), time-to-95 % (evaluation.time_to_target), the training episodes' violation
 rate over the last 20 % of training, and the wall-clock of the whole command (compile and
 evaluation included). --combine puts the tables of earlier calls side by side, one row per
-configuration, into docs/results/seeds_<name>.json and .md; nothing trains. --versus A,B tests
+configuration, into docs/results/seeds_<name>.json and .md; nothing trains. Every table of
+seeds also gets seeds_<name>.png, the seeds' periodic evaluations and training collisions over
+env steps; --curves A,B,... draws that figure for the runs of earlier tables together. --versus A,B tests
 A against B column by column (Welch's test on the rates, a log-rank test on time-to-95 % with
 the seeds that never got there censored), each an earlier table's name or a folder of the
 comparison's records (docs/results/records/<arm>/<method>); nothing trains either.
@@ -32,7 +34,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mjx_grasp import run_files  # noqa: E402
+from mjx_grasp import plots, run_files  # noqa: E402
 from mjx_grasp.comparison import inference  # noqa: E402
 from mjx_grasp.evaluation import POOLED_COLLISIONS_TARGET, SEED_TARGETS  # noqa: E402
 
@@ -89,6 +91,17 @@ def seed_record(seed: int, out: Path) -> dict:
             "train_s": s["wall_clock_s"], "num_envs": s["num_envs"], "backend": s["backend"],
             "git_commit": (s.get("provenance") or {}).get("git_commit"),
             "host": (s.get("provenance") or {}).get("host")}
+
+
+def plot_seeds(run_dirs: list[Path], out_png: Path, title: str) -> int:
+    """Every run's learning curves in one figure (plots.seed_curves); the number plotted."""
+    runs = {}
+    for d in run_dirs:
+        if (d / "metrics.jsonl").is_file():
+            runs[str(d)] = plots.read_jsonl(d / "metrics.jsonl")
+    if runs:
+        plots.seed_curves(runs, out_png, title=title)
+    return len(runs)
 
 
 def seed_span(seeds: list[int]) -> str:
@@ -326,6 +339,9 @@ def main(argv=None) -> dict:
                    help="comma-separated names of earlier tables to put side by side (trains nothing)")
     p.add_argument("--versus", default=None, metavar="A,B",
                    help="test table or records folder A against B (trains nothing)")
+    p.add_argument("--curves", default=None, metavar="A,B,...",
+                   help="plot the runs of earlier tables (runs/seeds/<name>/s*) in one figure, "
+                        "docs/results/seeds_<name>.png (trains nothing)")
     p.add_argument("--note", default="", help="a paragraph for the end of the --combine table")
     args = p.parse_args(argv)
     if not args.name.replace("_", "").replace("-", "").isalnum():
@@ -347,6 +363,19 @@ def main(argv=None) -> dict:
         (args.results / f"seeds_{args.name}.md").write_text(text + (f"\n{args.note}\n" if args.note else ""))
         print(text)
         return table
+    if args.curves is not None:
+        parts = [x for x in args.curves.split(",") if x]
+        if train_args or not parts:
+            p.error("--curves takes one or more table names and no train.py flags")
+        missing = [x for x in parts if not (args.runs / x).is_dir()]
+        if missing:
+            p.error(f"no runs for {', '.join(missing)} under {args.runs}; train them first")
+        dirs = sorted(d for x in parts for d in (args.runs / x).glob("s*") if d.is_dir())
+        args.results.mkdir(parents=True, exist_ok=True)
+        png = args.results / f"seeds_{args.name}.png"
+        n = plot_seeds(dirs, png, f"{args.name}: {', '.join(parts)}")
+        print(f"[seeds] {n} runs plotted to {png}")
+        return {"name": args.name, "runs": n}
     if args.combine is not None:
         if train_args:
             p.error("--combine trains nothing: drop the train.py flags after --")
@@ -382,6 +411,8 @@ def main(argv=None) -> dict:
     args.results.mkdir(parents=True, exist_ok=True)
     (args.results / f"seeds_{args.name}.json").write_text(json.dumps(report, indent=2) + "\n")
     (args.results / f"seeds_{args.name}.md").write_text(markdown(args.name, records, agg, meta))
+    plot_seeds([args.runs / args.name / f"s{s}" for s in args.seeds],
+               args.results / f"seeds_{args.name}.png", f"{args.name}: {shlex.join(train_args)}")
     print(markdown(args.name, records, agg, meta))
     return report
 

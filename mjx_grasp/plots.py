@@ -1,4 +1,4 @@
-"""Training curves (paper Fig. 3-4) and error traces (Fig. 5) as PNG."""
+"""Training curves (paper Fig. 3-4), several seeds' curves and error traces (Fig. 5) as PNG."""
 
 from __future__ import annotations
 
@@ -63,6 +63,69 @@ def training_curves(rows: list[dict], out_png, cost_limit: float | None = None, 
         ax.legend(fontsize=8)
     for ax in axes[1]:
         ax.set_xlabel("env steps")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+
+
+def violation_trace(rows: list[dict], window_env_steps: float = 160_000
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(env steps, the training episodes' collision rate over the last `window_env_steps`):
+    episodes weigh as they count, iterations that finished none are skipped."""
+    rows = [r for r in rows if r.get("episodes")]
+    steps = np.array([r["env_steps"] for r in rows], dtype=float)
+    episodes = np.cumsum([r["episodes"] for r in rows], dtype=float)
+    collided = np.cumsum([r["episodes"] * r["constraint_violation_rate"] for r in rows], dtype=float)
+    before = np.searchsorted(steps, steps - window_env_steps, side="right") - 1
+    def windowed(total):
+        return total - np.where(before >= 0, total[np.maximum(before, 0)], 0.0)
+    return steps, windowed(collided) / windowed(episodes)
+
+
+def seed_curves(runs: dict[int, list[dict]], out_png, title: str = "",
+                success_target: float = 0.95, violation_target: float = 0.05,
+                last_fraction: float = 0.2):
+    """Several seeds of one configuration: each seed's periodic held-out and boundary-set
+    evaluation success and its training episodes' collision rate (thin lines), the median over
+    the seeds that have a value at each step (bold), and the targets."""
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), sharex=True)
+    panels = [("eval_success_rate", "evaluation success, held-out resets"),
+              ("eval_boundary_success_rate", "evaluation success, boundary validation set"),
+              (None, "training episodes colliding (last 160 k env steps)")]
+    for ax, (key, label) in zip(axes, panels):
+        traces = []
+        for rows in runs.values():
+            if key is None:
+                x, y = violation_trace(rows)
+            else:
+                at = [(r["env_steps"], r[key]) for r in rows if r.get(key) is not None]
+                if not at:
+                    continue
+                x, y = (np.array(v, dtype=float) for v in zip(*at))
+            traces.append((x, y))
+            ax.plot(x, y, color="tab:blue", alpha=0.25, lw=0.8)
+        if traces:
+            grid = np.unique(np.concatenate([x for x, _ in traces]))
+            # a seed counts at the steps it covers, without extrapolation past its last row
+            stacked = np.array([np.where(grid <= x[-1], np.interp(grid, x, y), np.nan)
+                                for x, y in traces])
+            with np.errstate(all="ignore"):
+                ax.plot(grid, np.nanmedian(stacked, axis=0), color="tab:blue", lw=2.2,
+                        label=f"median of {len(traces)} seeds")
+            end = max(x[-1] for x, _ in traces)
+        target = violation_target if key is None else success_target
+        ax.axhline(target, color="r", ls="--", lw=1, label=f"target {target:.0%}")
+        if key is None and traces:
+            ax.axvspan((1 - last_fraction) * end, end, color="0.85", zorder=0,
+                       label=f"last {last_fraction:.0%} of training")
+            ax.set_ylim(0, min(1.0, 4 * violation_target))
+        elif key is not None:
+            ax.set_ylim(0, 1.02)
+        ax.set_title(label, fontsize=10)
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right" if key else "upper right")
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(out_png, dpi=110)

@@ -133,3 +133,35 @@ def test_a_killed_seed_resumes_and_claims_no_whole_run_wall_clock(tmp_path, monk
     assert resumed["wall_clock_s"] is None and fresh["wall_clock_s"] is not None
     targets = {"success": 0.95, "seed_collisions": 0.02, "pooled_collisions": 0.01, "wall_s": 300.0}
     assert seeds.aggregate([resumed, fresh], targets)["seeds_meeting_target"] == 1
+
+
+def _metrics(run: Path, rates: list[float], episodes: list[int]) -> None:
+    run.mkdir(parents=True)
+    rows = [{"env_steps": 100_000 * (k + 1), "episodes": n, "constraint_violation_rate": c,
+             **({"eval_success_rate": 0.5 + 0.1 * k} if k % 2 else {})}
+            for k, (c, n) in enumerate(zip(rates, episodes))]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def test_violation_trace_weighs_episodes_over_a_window_of_env_steps_and_skips_empty_iterations():
+    from mjx_grasp import plots
+
+    rows = [{"env_steps": 100_000 * (k + 1), "episodes": n, "constraint_violation_rate": c}
+            for k, (c, n) in enumerate([(1.0, 10), (0.0, 0), (0.0, 30), (0.5, 20)])]
+    steps, rate = plots.violation_trace(rows, window_env_steps=250_000)
+    # the iteration at 200 k finished no episode: no point there, and it weighs nothing
+    assert steps.tolist() == [100_000, 300_000, 400_000]
+    assert rate.tolist() == pytest.approx([1.0, 10 / 40, 10 / 50])
+
+
+def test_curves_plots_the_runs_of_earlier_tables_and_refuses_missing_ones(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    _metrics(runs / "a" / "s1", [0.3, 0.1, 0.05, 0.02], [5, 8, 0, 9])
+    _metrics(runs / "b" / "s2", [0.2, 0.0, 0.04, 0.01], [4, 6, 7, 9])
+    out = seeds.main(["--name", "ab", "--curves", "a,b", "--runs", str(runs),
+                      "--results", str(tmp_path)])
+    assert out["runs"] == 2 and (tmp_path / "seeds_ab.png").stat().st_size > 0
+    with pytest.raises(SystemExit):
+        seeds.main(["--name", "ac", "--curves", "a,c", "--runs", str(runs),
+                    "--results", str(tmp_path)])
+    assert "no runs for c" in capsys.readouterr().err
