@@ -86,7 +86,9 @@ def parse_args(argv=None):
     p.add_argument("--total-steps", type=int, default=None,
                    help="env steps to train for (default 4.5 M; beyond 2,048 scenes x 16 steps, "
                         "scaled with the batch to keep 138 updates)")
-    p.add_argument("--num-steps", type=int, default=None, help="rollout length per env per iteration")
+    p.add_argument("--num-steps", type=int, default=None,
+                   help="rollout length per env per iteration (default 16 from 2,048 scenes on; "
+                        "below, long enough for 32,768 samples an update, e.g. 512 at 64)")
     p.add_argument("--update-epochs", type=int, default=None)
     p.add_argument("--minibatch-size", type=int, default=None, help="samples per SGD step")
     p.add_argument("--num-minibatches", type=int, default=None,

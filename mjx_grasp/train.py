@@ -240,6 +240,7 @@ def lambda_steps(env_steps_before, batch_size: int, every: int):
 
 PRESETS: dict[str, dict[str, Any]] = {
     # The default at any num_envs: the update schedule is set in samples (rollouts of 16 steps,
+    # longer below 2,048 scenes so that a batch holds at least 32,768 samples (default_rollout);
     # 4 epochs of 128-sample minibatches: 32 env steps per SGD step), the multiplier steps
     # once per 20,000 env steps on J_c averaged over the last ~20,000 env steps of episodes,
     # and d_max tightens from the paper's 25 to 2 (about 2 % colliding episodes) over a
@@ -324,12 +325,20 @@ def scaled_to_batch(fields: dict) -> dict:
     return out
 
 
+def default_rollout(num_envs: int) -> int:
+    """The default's rollout length: 16 steps from 2,048 scenes on, longer below, so that an
+    update never holds fewer than DEFAULT_TUNED_BATCH samples (at 64 scenes, 16-step rollouts
+    would give every SGD step of an update the same 64 episodes)."""
+    return max(PRESETS["default"]["num_steps"], -(-DEFAULT_TUNED_BATCH // num_envs))
+
+
 def preset(name: str, **overrides) -> TrainConfig:
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {tuple(PRESETS)}")
     given = {k: v for k, v in overrides.items() if v is not None}
     if name == "default":
         fields = {k: v for k, v in PRESETS[name].items() if k != "total_env_steps"}
+        fields["num_steps"] = default_rollout(given.get("num_envs", TrainConfig.num_envs))
         fields = scaled_to_batch({**fields, **given})
     else:
         fields = {**PRESETS[name], **given}

@@ -18,13 +18,23 @@ def test_default_schedule_is_set_in_samples(small, large):
     a, b = preset("default", num_envs=small), preset("default", num_envs=large)
     assert a.sgd_steps_per_env_step == pytest.approx(b.sgd_steps_per_env_step)
     assert a.sgd_batch == b.sgd_batch
-    assert a.update_epochs == b.update_epochs and a.num_steps == b.num_steps
+    assert a.update_epochs == b.update_epochs
+    # Below 2,048 scenes the rollout lengthens so that the batch does not shrink.
+    assert a.batch_size == preset("default", num_envs=2048).batch_size <= b.batch_size
     # The multiplier: steps are counted per env step (exactly, over a run).
     for cfg in (a, b):
         steps = sum(int(lambda_steps(i * cfg.batch_size, cfg.batch_size, cfg.lambda_update_every))
                     for i in range(cfg.num_iterations))
         assert steps == cfg.num_iterations * cfg.batch_size // cfg.lambda_update_every
     assert a.cost_window == b.cost_window > 0
+
+
+def test_default_rollout_keeps_a_batch_of_32768_samples_below_2048_scenes():
+    for n, steps in ((64, 512), (256, 128), (100, 328), (2048, 16), (16384, 16)):
+        c = preset("default", num_envs=n)
+        assert c.num_steps == steps and c.batch_size >= 2048 * 16
+        assert c.num_iterations == 138
+    assert preset("default", num_envs=64, num_steps=16).num_steps == 16  # an explicit one is kept
 
 
 def test_default_beyond_2048_scenes_keeps_the_updates_and_multiplier_steps_per_update():
