@@ -95,10 +95,8 @@ def seed_record(seed: int, out: Path) -> dict:
 
 def plot_seeds(run_dirs: list[Path], out_png: Path, title: str) -> int:
     """Every run's learning curves in one figure (plots.seed_curves); the number plotted."""
-    runs = {}
-    for d in run_dirs:
-        if (d / "metrics.jsonl").is_file():
-            runs[str(d)] = plots.read_jsonl(d / "metrics.jsonl")
+    runs = [plots.read_jsonl(d / "metrics.jsonl") for d in run_dirs
+            if (d / "metrics.jsonl").is_file()]
     if runs:
         plots.seed_curves(runs, out_png, title=title)
     return len(runs)

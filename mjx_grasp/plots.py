@@ -83,19 +83,20 @@ def violation_trace(rows: list[dict], window_env_steps: float = 160_000
     return steps, windowed(collided) / windowed(episodes)
 
 
-def seed_curves(runs: dict[int, list[dict]], out_png, title: str = "",
+def seed_curves(runs: list[list[dict]], out_png, title: str = "",
                 success_target: float = 0.95, violation_target: float = 0.05,
                 last_fraction: float = 0.2):
-    """Several seeds of one configuration: each seed's periodic held-out and boundary-set
-    evaluation success and its training episodes' collision rate (thin lines), the median over
-    the seeds that have a value at each step (bold), and the targets."""
+    """Several seeds of one configuration, each given as its run's metrics rows: each seed's
+    periodic held-out and boundary-set evaluation success and its training episodes' collision
+    rate (thin lines), the median over the seeds that have a value at each step (bold), and the
+    targets."""
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), sharex=True)
     panels = [("eval_success_rate", "evaluation success, held-out resets"),
               ("eval_boundary_success_rate", "evaluation success, boundary validation set"),
               (None, "training episodes colliding (last 160 k env steps)")]
     for ax, (key, label) in zip(axes, panels):
         traces = []
-        for rows in runs.values():
+        for rows in runs:
             if key is None:
                 x, y = violation_trace(rows)
             else:
