@@ -35,7 +35,7 @@ def main(argv=None) -> dict:
     p.add_argument("--num-steps", type=int, default=None)
     p.add_argument("--num-minibatches", type=int, default=None)
     p.add_argument("--total-steps", type=int, default=None,
-                   help="default: 3 iterations of num_envs x 32 steps")
+                   help="default: 3 x num_envs x 32 env steps (--num-steps instead of 32 where given)")
     p.add_argument("--eval-episodes", type=int, default=128)
     p.add_argument("--out", default="compile_cache.json")
     args = p.parse_args(argv)
