@@ -105,6 +105,9 @@ def parse_args(argv=None):
                    help="training success rate at which the d_max anneal starts (0: at once)")
     p.add_argument("--lambda-waits-for-gate", action=argparse.BooleanOptionalAction, default=None,
                    help="hold the multiplier at --lambda-init until the success gate opens")
+    p.add_argument("--gate-deadline", type=float, default=None,
+                   help="fraction of the budget at which the success gate opens if success "
+                        "has not opened it")
     p.add_argument("--cost-window", type=int, default=None,
                    help="env steps over which J_c averages finished episodes (0: the batch's)")
     p.add_argument("--cost-advantage", choices=COST_ADVANTAGES, default=None)
@@ -277,6 +280,7 @@ def run_configs(args, gpu: bool, seeds) -> tuple[list, EnvConfig]:
                      cost_limit_anneal=args.cost_limit_anneal,
                      cost_limit_gate=args.cost_limit_gate,
                      lambda_waits_for_gate=args.lambda_waits_for_gate,
+                     gate_deadline=args.gate_deadline,
                      cost_advantage=args.cost_advantage, lambda_method=args.lambda_method,
                      lambda_lr=args.lambda_lr, lambda_init=args.lambda_init,
                      lambda_update_every=args.lambda_update_every, m0=args.m0,

@@ -87,6 +87,10 @@ class TrainConfig:
     # cost_limit_gate 0, at the first finished episodes, as without it): the collisions of a
     # policy that has not found the target yet do not push it away from the target.
     lambda_waits_for_gate: bool = False
+    # With gate_deadline set, the success gate opens at that fraction of the budget if the
+    # success rate has not opened it before: a seed that never finds the target still gets
+    # its constraint enforced.
+    gate_deadline: float | None = None
     lambda_init: float = 0.001
     lambda_lr: float = 0.035
     lambda_method: str = "adam"
@@ -185,6 +189,9 @@ class TrainConfig:
             raise ValueError(f"cost_limit_final cannot be negative, got {self.cost_limit_final}")
         if not 0.0 <= self.cost_limit_gate <= 1.0:
             raise ValueError(f"cost_limit_gate is a success rate in [0, 1], got {self.cost_limit_gate}")
+        if self.gate_deadline is not None and not 0.0 <= self.gate_deadline <= 1.0:
+            raise ValueError(f"gate_deadline is a fraction of the budget in [0, 1], "
+                             f"got {self.gate_deadline}")
         if not 0.0 < self.cost_limit_anneal <= 1.0:
             raise ValueError(f"cost_limit_anneal must be in (0, 1], got {self.cost_limit_anneal}")
         if self.log_std_final is not None and not (nets_lib.LOG_STD_MIN <= self.log_std_final
@@ -494,8 +501,10 @@ def make_train(env, config: TrainConfig) -> Trainer:
         success_estimate = success_sum / jnp.maximum(cost_count, 1e-8)
         lam_state = state.lagrange
         progress = state.iteration.astype(jnp.float32) / cfg.num_iterations
-        gated_at = jnp.where((state.gated_at < 0) & (success_estimate >= cfg.cost_limit_gate)
-                             & (cost_count > 0), progress, state.gated_at)
+        opens = (success_estimate >= cfg.cost_limit_gate) & (cost_count > 0)
+        if cfg.gate_deadline is not None:
+            opens = opens | (progress >= cfg.gate_deadline)
+        gated_at = jnp.where((state.gated_at < 0) & opens, progress, state.gated_at)
         cost_limit = cfg.cost_limit_at(progress, gated_at)
         if use_lambda:
             n_steps = lambda_steps(state.env_steps, cfg.batch_size, cfg.lambda_update_every)

@@ -64,6 +64,18 @@ def test_host_rollout_episode_cost_moves_the_multiplier(setup):
     opened, _ = update(state.replace(rng=rng, gated_at=jnp.zeros(())), traj, state.env_state)
     assert float(opened.lagrange.value) == pytest.approx(float(new.lagrange.value))
 
+    # A deadline opens the gate without success once that much of the budget has gone.
+    deadline = make_train(env, dataclasses.replace(cfg, lambda_waits_for_gate=True,
+                                                   cost_limit_gate=0.2, gate_deadline=0.5))
+    update = jax.jit(deadline.update)
+    early, _ = update(state.replace(rng=rng), traj, state.env_state)
+    assert float(early.gated_at) < 0 and float(early.lagrange.value) == float(state.lagrange.value)
+    half = state.replace(rng=rng, iteration=jnp.asarray(cfg.num_iterations // 2,
+                                                         dtype=state.iteration.dtype))
+    late, metrics = update(half, traj, state.env_state)
+    assert float(metrics["success_estimate"]) < 0.2 and float(late.gated_at) == 0.5
+    assert float(late.lagrange.value) > float(state.lagrange.value)
+
 
 def test_train_run_requires_a_jax_env(setup):
     _, _, trainer, _ = setup

@@ -101,7 +101,7 @@ def test_minibatch_size_drops_the_remainder_instead_of_refusing():
 @pytest.mark.parametrize("field,value", [("minibatch_size", -1), ("cost_window", -5),
                                          ("lr_schedule", "cosine"), ("m0", 1.5), ("mf", -2.0),
                                          ("learning_rate", -1.0), ("lambda_lr", -0.1),
-                                         ("cost_advantage", "scale")])
+                                         ("cost_advantage", "scale"), ("gate_deadline", 1.5)])
 def test_bad_learner_fields_are_refused_by_name(field, value):
     with pytest.raises(ValueError, match=field):
         TrainConfig(**{field: value}).validate()
