@@ -20,6 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from mjx_grasp import brax_env, brax_runs, run_files  # noqa: E402
+from mjx_grasp.config import env_config_from_dict  # noqa: E402
 from mjx_grasp.env import GraspEnv  # noqa: E402
 from mjx_grasp.train import preset_env  # noqa: E402
 
@@ -54,7 +55,9 @@ def main(argv=None) -> dict:
     out = args.out or args.run
     out.mkdir(parents=True, exist_ok=True)
     brax_env.install_brax_compat()
-    env_config = preset_env("default")
+    # A run recorded before its summary kept the env config trained on Eq. 1's observation.
+    env_config = (env_config_from_dict(summary["env_config"]) if "env_config" in summary
+                  else preset_env("default", task=dict(observe_obstacle=False)))
     make_policy, params = brax_runs.load_ppo_policy(
         args.run / "brax_ppo_params.npz", summary["brax_config"],
         env_config.task.observation_size, GraspEnv.action_size)

@@ -33,7 +33,6 @@ import jax  # noqa: E402
 
 from mjx_grasp import (assembly, distributed, domain, evaluation, export, lagrange, plots,  # noqa: E402
                        run_files)
-from mjx_grasp import task as cmdp  # noqa: E402
 from mjx_grasp.backends import make_env  # noqa: E402
 from mjx_grasp.config import ACTION_PROJECTIONS, BACKENDS, IMPLS, EnvConfig  # noqa: E402
 from mjx_grasp.train import (ALGORITHMS, COST_ADVANTAGES, LOG_STD_CAP_BY,  # noqa: E402
@@ -215,8 +214,8 @@ def parse_args(argv=None):
         if v is not None and v < 0:
             p.error(f"--{name.replace('_', '-')} is a cost per episode and cannot be negative, got {v}")
     try:
-        args.task_overrides = task_overrides(args.task)
-        args.randomize_overrides = field_overrides(domain.ROBUST, args.randomize_set,
+        args.task_overrides = run_files.task_overrides(args.task)
+        args.randomize_overrides = run_files.field_overrides(domain.ROBUST, args.randomize_set,
                                                    "--randomize-set")
     except ValueError as e:
         p.error(str(e))
@@ -231,38 +230,6 @@ def usage_error(message: str):
     """A bad argument: one line naming it, exit code 2, nothing written."""
     print(f"train.py: error: {message}", file=sys.stderr)
     raise SystemExit(2)
-
-
-def task_overrides(items: list[str]) -> dict:
-    """NAME=VALUE strings -> TaskConfig fields, typed like the defaults."""
-    return field_overrides(cmdp.TaskConfig(), items, "--task")
-
-
-def field_overrides(defaults, items: list[str], flag: str) -> dict:
-    """NAME=VALUE strings -> fields of the dataclass instance `defaults`, typed like them
-    (a tuple as comma-separated numbers)."""
-    fields = [f.name for f in dataclasses.fields(defaults)]
-    out = {}
-    for item in items:
-        name, sep, text = item.partition("=")
-        if not sep or name not in fields:
-            raise ValueError(f"{flag} takes NAME=VALUE with NAME one of {', '.join(fields)}; got {item!r}")
-        default = getattr(defaults, name)
-        try:
-            if isinstance(default, tuple):
-                value = tuple(float(t) for t in text.split(","))
-                if len(value) != len(default):
-                    raise ValueError
-            elif isinstance(default, bool):
-                value = {"true": True, "false": False}[text.lower()]
-            else:
-                value = type(default)(text)
-        except (ValueError, KeyError):
-            kind = f"{len(default)} comma-separated numbers" if isinstance(default, tuple) \
-                else type(default).__name__
-            raise ValueError(f"{flag} {name}: cannot read {text!r} as {kind}")
-        out[name] = value
-    return out
 
 
 def run_configs(args, gpu: bool, seeds) -> tuple[list, EnvConfig]:

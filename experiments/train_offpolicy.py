@@ -47,6 +47,9 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--preset", choices=tuple(TASK_PRESETS), default="default",
                    help="the task and training resets: 'paper' is the paper's literal reward")
+    p.add_argument("--task", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a field of task.TaskConfig on top of the preset's, e.g. "
+                        "--task observe_obstacle=false")
     p.add_argument("--total-steps", type=run_files.positive(int), default=2_000_000, help="env steps to train for")
     p.add_argument("--num-envs", type=run_files.positive(int), default=None,
                    help="parallel scenes (default 16; mjx on a GPU: 128)")
@@ -90,6 +93,10 @@ def parse_args(argv=None):
     args = p.parse_args(argv)
     if args.learning_starts < 0:
         p.error(f"--learning-starts must be non-negative, got {args.learning_starts}")
+    try:
+        args.task_overrides = run_files.task_overrides(args.task)
+    except ValueError as e:
+        p.error(str(e))
     return args, gpu
 
 
@@ -131,7 +138,8 @@ def main(argv=None) -> dict:
               f"{cfg.total_env_steps:,} env steps, backend={args.backend})", flush=True)
 
     impl = args.impl if mode != "native" else EnvConfig.impl  # plain MuJoCo has no MJX impl
-    env_config = preset_env(args.preset, num_envs=cfg.num_envs, impl=impl)
+    env_config = preset_env(args.preset, task=args.task_overrides, num_envs=cfg.num_envs,
+                            impl=impl)
     env = make_env(args.backend, env_config, seed=cfg.seed)
     algo = make_offpolicy(env, cfg)
     meta = {"train_config": dataclasses.asdict(cfg), "env_config": dataclasses.asdict(env.config),

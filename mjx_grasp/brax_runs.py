@@ -11,6 +11,7 @@ measured between brax's progress calls, so it includes brax's evaluations.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -106,7 +107,8 @@ class BraxRun:
             steady_steps_per_s=float(np.median(steady)) if steady else None,
             env_steps=times[-1][1] if times else args.total_steps, num_envs=args.num_envs,
             backend="mjx", impl=args.impl, algorithm=self.algorithm, command=self.command,
-            brax_config=brax_config, seed=args.seed, evaluation_backend="native")
+            brax_config=brax_config, seed=args.seed, evaluation_backend="native",
+            env_config=dataclasses.asdict(self.env_config))
 
 
 def deterministic_policy(make_policy, params):

@@ -4,6 +4,7 @@ evaluating its exported policy on the backend it trained on, and argument types.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -618,3 +619,37 @@ def hidden_sizes(text: str) -> tuple[int, ...]:
     if not sizes or min(sizes) <= 0:
         raise argparse.ArgumentTypeError(f"hidden sizes must be positive, got {text!r}")
     return sizes
+
+
+def task_overrides(items: list[str]) -> dict:
+    """--task NAME=VALUE strings -> TaskConfig fields, typed like the defaults."""
+    from mjx_grasp import task as cmdp
+
+    return field_overrides(cmdp.TaskConfig(), items, "--task")
+
+
+def field_overrides(defaults, items: list[str], flag: str) -> dict:
+    """NAME=VALUE strings -> fields of the dataclass instance `defaults`, typed like them
+    (a tuple as comma-separated numbers)."""
+    fields = [f.name for f in dataclasses.fields(defaults)]
+    out = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in fields:
+            raise ValueError(f"{flag} takes NAME=VALUE with NAME one of {', '.join(fields)}; got {item!r}")
+        default = getattr(defaults, name)
+        try:
+            if isinstance(default, tuple):
+                value = tuple(float(t) for t in text.split(","))
+                if len(value) != len(default):
+                    raise ValueError
+            elif isinstance(default, bool):
+                value = {"true": True, "false": False}[text.lower()]
+            else:
+                value = type(default)(text)
+        except (ValueError, KeyError):
+            kind = f"{len(default)} comma-separated numbers" if isinstance(default, tuple) \
+                else type(default).__name__
+            raise ValueError(f"{flag} {name}: cannot read {text!r} as {kind}")
+        out[name] = value
+    return out

@@ -275,8 +275,10 @@ PRESETS: dict[str, dict[str, Any]] = {
 TASK_PRESETS: dict[str, dict[str, Any]] = {
     # A collision also pays the shaping of the steps it skips; orientation weighs 4x Eq. 4's
     # default k (2e-3 per deg^2: 20 deg off in one angle costs 0.8 per step); the arm stops
-    # where the grasp triggered while the gripper closes.
-    "default": dict(early_end_penalty=True, k_orientation=(2e-3, 2e-3, 2e-3), hold_at_grasp=True),
+    # where the grasp triggered while the gripper closes; the policy also sees where the
+    # obstacle stands relative to the target.
+    "default": dict(early_end_penalty=True, k_orientation=(2e-3, 2e-3, 2e-3), hold_at_grasp=True,
+                    observe_obstacle=True),
     "paper": {}, "gpu": {}, "cpu": {},
 }
 
@@ -307,12 +309,13 @@ def preset_reset(name: str, **overrides):
                                **{k: v for k, v in overrides.items() if v is not None}})
 
 
-def preset_env(name: str = "default", **fields):
-    """The EnvConfig of a preset's task and training resets, with `fields` (num_envs, impl...)
-    on top: what every learner of the comparison trains on."""
+def preset_env(name: str = "default", task: dict | None = None, **fields):
+    """The EnvConfig of a preset's task (with the TaskConfig fields `task` on top) and training
+    resets, with `fields` (num_envs, impl...) on top: what every learner of the comparison
+    trains on."""
     from mjx_grasp.config import EnvConfig
 
-    return EnvConfig(task=preset_task(name), reset=preset_reset(name), **fields)
+    return EnvConfig(task=preset_task(name, **(task or {})), reset=preset_reset(name), **fields)
 
 
 # The batch the default's budget and multiplier cadence were tuned at: 2,048 scenes x 16 steps.

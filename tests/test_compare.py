@@ -282,10 +282,31 @@ def test_previous_default_arm_restores_the_multiplier_stepping_from_the_start():
     # the older arms' records predate hold_at_grasp: their runs pin it off; the default's don't
     for arm, method in (("before_hold", "dwl_ppo"), ("previous_default", "dwl_ppo")):
         args, _ = train_cli.parse_args(["--no-progress", *rerun.method_flags(arm, method)])
-        assert args.task_overrides == {"hold_at_grasp": False}
+        assert args.task_overrides == {"hold_at_grasp": False, "observe_obstacle": False}
     for arm, method in (("default", "ppo_lag"), ("frontier", "dwl_ppo_d10")):
         args, _ = train_cli.parse_args(["--no-progress", *rerun.method_flags(arm, method)])
         assert "hold_at_grasp" not in (args.task_overrides or {})
+
+
+def test_the_arms_records_keep_the_observation_they_ran_with():
+    """Every arm's records but the paper's predate observe_obstacle: their runs pin it off,
+    in train.py and in the off-policy script alike, so new seeds repeat the old ones."""
+    from mjx_grasp import task as cmdp
+    from mjx_grasp.train import preset_env, preset_task
+
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import train as train_cli  # noqa: PLC0415
+    import train_offpolicy  # noqa: PLC0415
+
+    assert preset_task("default").observation_size == cmdp.STATE_SIZE + 2
+    for arm, method in (("default", "dwl_ppo"), ("frontier", "ppo_lag_d5"),
+                        ("before_hold", "ppo"), ("previous_default", "pid_lag")):
+        args, _ = train_cli.parse_args(["--no-progress", *rerun.method_flags(arm, method)])
+        assert preset_task("default", **args.task_overrides).observation_size == cmdp.STATE_SIZE
+    args, _ = train_offpolicy.parse_args(["--no-progress", *rerun.method_flags("default", "td3")])
+    assert preset_env(args.preset, task=args.task_overrides).task.observation_size == cmdp.STATE_SIZE
+    args, _ = train_cli.parse_args(["--no-progress", *rerun.method_flags("paper", "dwl_ppo")])
+    assert preset_task(args.preset, **args.task_overrides).observation_size == cmdp.STATE_SIZE
 
 
 def test_the_default_and_frontier_arms_keep_the_budget_their_records_ran_at():

@@ -262,7 +262,7 @@ def test_export_works_on_a_native_run(straight, tmp_path):
     path, step = export_from_run(straight, tmp_path / "again.npz")
     assert step == 4
     a, b = NumpyPolicy.load(path), NumpyPolicy.load(straight / "policy_last.npz")
-    obs = np.random.default_rng(0).uniform(0, 1, (5, 12))
+    obs = np.random.default_rng(0).uniform(0, 1, (5, a.observation_size))
     np.testing.assert_array_equal(a(obs), b(obs))
 
 

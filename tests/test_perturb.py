@@ -11,7 +11,7 @@ import pytest
 
 from mjx_grasp import evaluation, perturb, scene
 from mjx_grasp import task as cmdp
-from mjx_grasp.config import EnvConfig
+from mjx_grasp.config import EnvConfig, env_config_from_dict, evaluation_config
 from mjx_grasp.native_env import NativeGraspEnv
 from mjx_grasp.numpy_policy import NumpyPolicy
 
@@ -241,7 +241,7 @@ def assert_same(a: dict, b: dict):
 
 def test_nominal_and_zero_magnitudes_are_bit_identical_to_evaluate_native(policy):
     n = 16
-    cfg = EnvConfig(num_envs=n)
+    cfg = evaluation_config(env_config_from_dict(policy.config["env_config"]), n)
     u = uniforms(n)
     ref = evaluation.evaluate_native(NativeGraspEnv(cfg, seed=5), policy, seed=5, uniforms=u)
     cases = [perturb.NOMINAL] + [perturb.Perturbation(f, perturb.IDENTITY[fam.kind])

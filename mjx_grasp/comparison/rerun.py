@@ -36,25 +36,29 @@ PAPER_ARM_STEPS = "2000000"  # the paper's 100 updates of 20,000 env steps
 
 # Each arm: the train.py flags of the PPO family and, where the off-policy learners run in it
 # too, the train_offpolicy.py flags that give them the arm's task, training resets and budget.
+# The records of every arm but the paper's predate observe_obstacle: their runs keep Eq. 1's
+# observation, as the default did then.
+UNSEEN_OBSTACLE = ["--task", "observe_obstacle=false"]
 ARMS = {
     "default": dict(label="the default learner (2,048 scenes, 4 M env steps, the arm stopped "
-                          "while the gripper closes)", flags=["--total-steps", DEFAULT_ARM_STEPS],
-                    offpolicy_flags=["--total-steps", DEFAULT_ARM_STEPS]),
+                          "while the gripper closes, the obstacle unobserved)",
+                    flags=["--total-steps", DEFAULT_ARM_STEPS, *UNSEEN_OBSTACLE],
+                    offpolicy_flags=["--total-steps", DEFAULT_ARM_STEPS, *UNSEEN_OBSTACLE]),
     # The records of the arms below predate hold_at_grasp: their runs keep the arm servoing
     # while the gripper closes, as the default did then.
     "before_hold": dict(label="the default learner before the arm stopped at the grasp "
                               "(--task hold_at_grasp=false; 2,048 scenes, 4 M env steps)",
-                        flags=["--task", "hold_at_grasp=false"]),
+                        flags=["--task", "hold_at_grasp=false", *UNSEEN_OBSTACLE]),
     "previous_default": dict(label="the previous default learner, its multiplier stepping from "
                                    "the first update, on the reset ranges as they are (2,048 "
                                    "scenes, 4 M env steps)",
                              flags=["--no-lambda-waits-for-gate", "--reset-margin", "0",
-                                    "--task", "hold_at_grasp=false"]),
+                                    "--task", "hold_at_grasp=false", *UNSEEN_OBSTACLE]),
     "paper": dict(label="the paper's configuration (--preset paper, 64 scenes, 2 M env steps)",
                   flags=["--preset", "paper", "--num-envs", "64", "--total-steps", PAPER_ARM_STEPS],
                   offpolicy_flags=["--preset", "paper", "--total-steps", PAPER_ARM_STEPS]),
     "frontier": dict(label="the default learner (4 M env steps) with the final cost limit swept",
-                     flags=["--total-steps", DEFAULT_ARM_STEPS]),
+                     flags=["--total-steps", DEFAULT_ARM_STEPS, *UNSEEN_OBSTACLE]),
 }
 ARM_METHODS = ("dwl_ppo", "ppo_lag", "pid_lag", "ppo", "optlayer")
 OFFPOLICY_METHODS = ("td3", "ddpg", "sac")
