@@ -9,6 +9,7 @@ import json
 from pathlib import Path
 
 from mjx_grasp import checkpoint, evaluation, plots
+from mjx_grasp import task as cmdp
 from mjx_grasp.backends import make_env
 from mjx_grasp.config import EnvConfig, env_config_from_dict, evaluation_config  # noqa: F401
 
@@ -623,8 +624,6 @@ def hidden_sizes(text: str) -> tuple[int, ...]:
 
 def task_overrides(items: list[str]) -> dict:
     """--task NAME=VALUE strings -> TaskConfig fields, typed like the defaults."""
-    from mjx_grasp import task as cmdp
-
     return field_overrides(cmdp.TaskConfig(), items, "--task")
 
 
