@@ -96,12 +96,16 @@ class HostCollector:
             env.stagger()
 
     def collect(self, act_step: Callable, num_steps: int, metric_keys=ROLLOUT_METRICS,
-                observe: Callable | None = None) -> Transition:
+                observe: Callable | None = None, until_first_episodes_end: bool = False
+                ) -> Transition:
         """`observe(env)`, if given, is called before each step and its outputs are stacked into
-        metrics["observed"] (for example the qpos of every scene, to render an episode)."""
+        metrics["observed"] (for example the qpos of every scene, to render an episode). With
+        `until_first_episodes_end` the rollout stops, short of num_steps, at the step that ends
+        the last scene's first episode (an evaluation reads nothing after it)."""
         fields = {k: [] for k in Transition._fields if k != "metrics"}
         mets = {k: [] for k in metric_keys}
         seen = []
+        ended = np.zeros(len(self.obs), bool)
         for t in range(num_steps):
             if observe is not None:
                 seen.append(observe(self.env))
@@ -114,6 +118,9 @@ class HostCollector:
             for k in metric_keys:
                 mets[k].append(info["metrics"][k])
             self.obs = obs
+            ended |= np.asarray(terminated | truncated, bool)
+            if until_first_episodes_end and ended.all():
+                break
         out = {k: np.stack(v).astype(np.bool_ if k in ("terminated", "done") else np.float32)
                for k, v in fields.items()}
         metrics = {k: np.stack(v).astype(np.float32) for k, v in mets.items()}

@@ -134,7 +134,8 @@ def evaluate_native(env, policy, seed: int = 0, record_qpos: bool = False,
         return action, np.zeros(len(obs)), action
 
     traj = collector.collect(act_step, env.config.task.episode_length, EVAL_METRICS,
-                             observe=(lambda e: e.get_state()["qpos"]) if record_qpos else None)
+                             observe=(lambda e: e.get_state()["qpos"]) if record_qpos else None,
+                             until_first_episodes_end=not record_qpos)
     out = first_episodes(traj)
     if record_qpos:
         out["qpos_trace"] = traj.metrics["observed"]

@@ -146,3 +146,35 @@ def test_collisions_after_the_grasp_triggered_count_as_while_closing():
     np.testing.assert_array_equal(out["collision_while_closing"], [1, 0, 0])
     summary = evaluation.summarize(out)
     assert summary["collision_while_closing_rate"] == 1 / 3 and summary["collision_rate"] == 1.0
+
+
+def test_a_native_evaluation_stops_when_every_first_episode_has_ended_and_reads_the_same():
+    import numpy as np
+
+    from mjx_grasp import evaluation
+    from mjx_grasp.acting import EVAL_METRICS, HostCollector
+    from mjx_grasp.config import env_config_from_dict, evaluation_config
+    from mjx_grasp.native_env import NativeGraspEnv
+    from mjx_grasp.numpy_policy import NumpyPolicy
+
+    policy = NumpyPolicy.load(ROOT / "policies" / "dwl_ppo.npz")
+    cfg = evaluation_config(env_config_from_dict(policy.config["env_config"]), 16)
+    horizon = cfg.task.episode_length
+    early = evaluation.evaluate_native(NativeGraspEnv(cfg, seed=3), policy, seed=3)
+
+    def act_step(_t, obs):
+        action = np.asarray(policy(obs))
+        return action, np.zeros(len(obs)), action
+
+    full = evaluation.first_episodes(HostCollector(NativeGraspEnv(cfg, seed=3), seed=3).collect(
+        act_step, horizon, EVAL_METRICS))
+    steps = len(early["active_trace"])
+    assert steps == early["length"].max() < horizon  # the grasps end well before truncation
+    assert not full["active_trace"][steps:].any()
+    for k, v in full.items():
+        np.testing.assert_array_equal(early[k], v[:steps] if k.endswith("_trace") else v,
+                                      err_msg=k)
+
+    still = lambda obs: np.zeros((len(obs), 6))  # never grasps: every episode runs to the horizon
+    idle = evaluation.evaluate_native(NativeGraspEnv(cfg, seed=3), still, seed=3)
+    assert len(idle["active_trace"]) == horizon and (idle["length"] == horizon).all()
