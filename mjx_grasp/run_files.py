@@ -173,8 +173,6 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
     (evaluation.boundary_uniforms, boundary_episodes rounded to a multiple of 8; 0 for none)
     is added as summary["boundary"].
     Returns (summary, eval env)."""
-    import dataclasses
-
     import jax
 
     cfg = evaluation_config(env_config, num_episodes)
@@ -276,8 +274,6 @@ def periodic_evaluator(backend: str, policy, num_episodes: int, seed: int, env_c
     With boundary_episodes (rounded to a multiple of 8), each evaluation also runs a boundary
     set of its own (joint signs from BOUNDARY_VALIDATION_SEED_OFFSET + seed) in plain MuJoCo,
     whatever the backend: eval_boundary_success_rate and eval_boundary_collision_rate."""
-    import dataclasses
-
     import jax
     import numpy as np
 

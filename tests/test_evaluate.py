@@ -175,6 +175,6 @@ def test_a_native_evaluation_stops_when_every_first_episode_has_ended_and_reads_
         np.testing.assert_array_equal(early[k], v[:steps] if k.endswith("_trace") else v,
                                       err_msg=k)
 
-    still = lambda obs: np.zeros((len(obs), 6))  # never grasps: every episode runs to the horizon
+    still = lambda obs: np.zeros((len(obs), NativeGraspEnv.action_size))  # never grasps: every episode runs to the horizon
     idle = evaluation.evaluate_native(NativeGraspEnv(cfg, seed=3), still, seed=3)
     assert len(idle["active_trace"]) == horizon and (idle["length"] == horizon).all()
