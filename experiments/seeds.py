@@ -17,8 +17,9 @@ configuration, into docs/results/seeds_<name>.json and .md; nothing trains. Ever
 seeds also gets seeds_<name>.png, the seeds' periodic evaluations and training collisions over
 env steps; --curves A,B,... draws that figure for the runs of earlier tables together. --versus A,B tests
 A against B column by column (Welch's test on the rates, a log-rank test on time-to-95 % with
-the seeds that never got there censored), each an earlier table's name or a folder of the
-comparison's records (docs/results/records/<arm>/<method>); nothing trains either.
+the seeds that never got there censored), each an earlier table's name (T1+T2 pools the seeds
+of tables of one configuration) or a folder of the comparison's records
+(docs/results/records/<arm>/<method>); nothing trains either.
 """
 
 from __future__ import annotations
@@ -263,10 +264,13 @@ def versus_rows(spec: str, results: Path) -> tuple[str, list[dict]]:
                          "time_to_95_reached": m["reached"],
                          "time_to_95_env_steps": m["time_to_95"] if m["reached"] else None})
         return str(folder), rows
-    path = results / f"seeds_{spec}.json"
-    if not path.is_file():
-        raise SystemExit(f"[seeds] {spec!r} is neither a folder of records nor a table {path}")
-    return spec, json.loads(path.read_text())["seeds"]
+    rows = []
+    for name in spec.split("+"):  # tables of one configuration, pooled
+        path = results / f"seeds_{name}.json"
+        if not path.is_file():
+            raise SystemExit(f"[seeds] {name!r} is neither a folder of records nor a table {path}")
+        rows += json.loads(path.read_text())["seeds"]
+    return spec, rows
 
 
 def versus(a: list[dict], b: list[dict]) -> dict:
@@ -336,7 +340,8 @@ def main(argv=None) -> dict:
     p.add_argument("--combine", default=None,
                    help="comma-separated names of earlier tables to put side by side (trains nothing)")
     p.add_argument("--versus", default=None, metavar="A,B",
-                   help="test table or records folder A against B (trains nothing)")
+                   help="test table or records folder A against B; T1+T2 pools tables (trains "
+                        "nothing)")
     p.add_argument("--curves", default=None, metavar="A,B,...",
                    help="plot the runs of earlier tables (runs/seeds/<name>/s*) in one figure, "
                         "docs/results/seeds_<name>.png (trains nothing)")

@@ -50,6 +50,9 @@ def parse_args(argv=None):
     p.add_argument("--task", action="append", default=[], metavar="NAME=VALUE",
                    help="override a field of task.TaskConfig on top of the preset's, e.g. "
                         "--task observe_obstacle=false")
+    p.add_argument("--reset-margin", type=run_files.non_negative(float), default=None,
+                   help="training resets: widen every reset range by this fraction of its width "
+                        "on each side (default: the preset's; evaluation uses the ranges as they are)")
     p.add_argument("--total-steps", type=run_files.positive(int), default=2_000_000, help="env steps to train for")
     p.add_argument("--num-envs", type=run_files.positive(int), default=None,
                    help="parallel scenes (default 16; mjx on a GPU: 128)")
@@ -95,6 +98,8 @@ def parse_args(argv=None):
         p.error(f"--learning-starts must be non-negative, got {args.learning_starts}")
     try:
         args.task_overrides = run_files.task_overrides(args.task)
+        preset_env(args.preset, task=args.task_overrides,
+                   reset={"range_margin": args.reset_margin}).validate()
     except ValueError as e:
         p.error(str(e))
     return args, gpu
@@ -138,7 +143,8 @@ def main(argv=None) -> dict:
               f"{cfg.total_env_steps:,} env steps, backend={args.backend})", flush=True)
 
     impl = args.impl if mode != "native" else EnvConfig.impl  # plain MuJoCo has no MJX impl
-    env_config = preset_env(args.preset, task=args.task_overrides, num_envs=cfg.num_envs,
+    env_config = preset_env(args.preset, task=args.task_overrides,
+                            reset={"range_margin": args.reset_margin}, num_envs=cfg.num_envs,
                             impl=impl)
     env = make_env(args.backend, env_config, seed=cfg.seed)
     algo = make_offpolicy(env, cfg)

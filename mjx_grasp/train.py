@@ -293,9 +293,9 @@ def preset_task(name: str, **overrides):
 
 
 # Reset-distribution fields each preset sets on top of task.ResetConfig's defaults.
-# The default trains on ranges widened by 10 % of their width on each side, so the boundary set's
-# corners lie inside what training sees.
-RESET_PRESETS: dict[str, dict[str, Any]] = {"default": dict(range_margin=0.1), "paper": {},
+# The default trains on ranges widened by 20 % of their width on each side, so the boundary set's
+# corners lie well inside what training sees.
+RESET_PRESETS: dict[str, dict[str, Any]] = {"default": dict(range_margin=0.2), "paper": {},
                                             "gpu": {}, "cpu": {}}
 
 
@@ -309,13 +309,15 @@ def preset_reset(name: str, **overrides):
                                **{k: v for k, v in overrides.items() if v is not None}})
 
 
-def preset_env(name: str = "default", task: dict | None = None, **fields):
-    """The EnvConfig of a preset's task (with the TaskConfig fields `task` on top) and training
-    resets, with `fields` (num_envs, impl...) on top: what every learner of the comparison
-    trains on."""
+def preset_env(name: str = "default", task: dict | None = None, reset: dict | None = None,
+               **fields):
+    """The EnvConfig of a preset's task and training resets (with the TaskConfig fields `task`
+    and the ResetConfig fields `reset` on top), with `fields` (num_envs, impl...) on top: what
+    every learner of the comparison trains on."""
     from mjx_grasp.config import EnvConfig
 
-    return EnvConfig(task=preset_task(name, **(task or {})), reset=preset_reset(name), **fields)
+    return EnvConfig(task=preset_task(name, **(task or {})),
+                     reset=preset_reset(name, **(reset or {})), **fields)
 
 
 # The batch the default's budget and multiplier cadence were tuned at: 2,048 scenes x 16 steps.

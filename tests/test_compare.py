@@ -288,9 +288,10 @@ def test_previous_default_arm_restores_the_multiplier_stepping_from_the_start():
         assert "hold_at_grasp" not in (args.task_overrides or {})
 
 
-def test_the_arms_records_keep_the_observation_they_ran_with():
-    """Every arm's records but the paper's predate observe_obstacle: their runs pin it off,
-    in train.py and in the off-policy script alike, so new seeds repeat the old ones."""
+def test_the_arms_records_keep_the_observation_and_resets_they_ran_with():
+    """Every arm's records but the paper's predate observe_obstacle and the 20 % reset margin:
+    their runs pin both as they were, in train.py and in the off-policy script alike, so new
+    seeds repeat the old ones."""
     from mjx_grasp import task as cmdp
     from mjx_grasp.train import preset_env, preset_task
 
@@ -299,12 +300,16 @@ def test_the_arms_records_keep_the_observation_they_ran_with():
     import train_offpolicy  # noqa: PLC0415
 
     assert preset_task("default").observation_size == cmdp.STATE_SIZE + 2
-    for arm, method in (("default", "dwl_ppo"), ("frontier", "ppo_lag_d5"),
-                        ("before_hold", "ppo"), ("previous_default", "pid_lag")):
+    for arm, method, margin in (("default", "dwl_ppo", 0.1), ("frontier", "ppo_lag_d5", 0.1),
+                                ("before_hold", "ppo", 0.1), ("previous_default", "pid_lag", 0.0)):
         args, _ = train_cli.parse_args(["--no-progress", *rerun.method_flags(arm, method)])
         assert preset_task("default", **args.task_overrides).observation_size == cmdp.STATE_SIZE
+        assert args.reset_margin == margin
     args, _ = train_offpolicy.parse_args(["--no-progress", *rerun.method_flags("default", "td3")])
-    assert preset_env(args.preset, task=args.task_overrides).task.observation_size == cmdp.STATE_SIZE
+    env = preset_env(args.preset, task=args.task_overrides, reset={"range_margin": args.reset_margin})
+    assert env.task.observation_size == cmdp.STATE_SIZE and env.reset.range_margin == 0.1
+    args, _ = train_offpolicy.parse_args(["--no-progress"])
+    assert preset_env(args.preset, reset={"range_margin": args.reset_margin}).reset.range_margin == 0.2
     args, _ = train_cli.parse_args(["--no-progress", *rerun.method_flags("paper", "dwl_ppo")])
     assert preset_task(args.preset, **args.task_overrides).observation_size == cmdp.STATE_SIZE
 

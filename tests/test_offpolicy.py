@@ -260,9 +260,11 @@ def _train_main():
 def test_cli_rejects_bad_flags(tmp_path):
     main = _train_main()
     for flags in (["--num-envs", "0"], ["--total-steps", "-5"], ["--hidden", "64,x"],
-                  ["--learning-starts", "-1"]):
+                  ["--learning-starts", "-1"], ["--reset-margin", "0.8"],
+                  ["--task", "episode_length=0"]):
         with pytest.raises(SystemExit):
             main(flags + ["--out", str(tmp_path)])
+    assert not any(tmp_path.iterdir())  # refused before any work
 
 
 METRIC_KEYS = ("iteration", "env_steps", "episodes", "episode_return", "episode_cost",

@@ -80,7 +80,7 @@ def test_paper_preset_is_table_1():
     assert preset_task("default").early_end_penalty
     from mjx_grasp.train import preset_reset
 
-    assert preset_reset("paper").range_margin == 0.0 and preset_reset("default").range_margin == 0.1
+    assert preset_reset("paper").range_margin == 0.0 and preset_reset("default").range_margin == 0.2
 
 
 def test_every_learner_trains_on_the_default_presets_env():

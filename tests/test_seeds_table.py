@@ -112,6 +112,11 @@ def test_versus_tests_each_column_and_censors_time_to_95(tmp_path):
     assert "4 of 4" in text and "2 of 4" in text and "log-rank" in text
     with pytest.raises(SystemExit, match="neither a folder"):
         seeds.main(["--name", "x", "--results", str(tmp_path), "--versus", "fast,absent"])
+    pooled = seeds.main(["--name", "fast_vs_both", "--results", str(tmp_path),
+                         "--versus", "fast,fast+slow"])
+    assert pooled["success"]["b"]["mean"] == pytest.approx((0.99 + 0.905) / 2)
+    with pytest.raises(SystemExit, match="'absent' is neither"):
+        seeds.main(["--name", "x", "--results", str(tmp_path), "--versus", "fast,slow+absent"])
 
 
 def test_a_killed_seed_resumes_and_claims_no_whole_run_wall_clock(tmp_path, monkeypatch):

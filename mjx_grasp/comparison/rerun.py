@@ -36,19 +36,22 @@ PAPER_ARM_STEPS = "2000000"  # the paper's 100 updates of 20,000 env steps
 
 # Each arm: the train.py flags of the PPO family and, where the off-policy learners run in it
 # too, the train_offpolicy.py flags that give them the arm's task, training resets and budget.
-# The records of every arm but the paper's predate observe_obstacle: their runs keep Eq. 1's
-# observation, as the default did then.
+# The records of every arm but the paper's predate observe_obstacle and the 20 % reset margin:
+# their runs keep Eq. 1's observation and ranges widened by 10 %, as the default had then
+# (the previous default's arm widens none).
 UNSEEN_OBSTACLE = ["--task", "observe_obstacle=false"]
+TEN_PERCENT_MARGIN = ["--reset-margin", "0.1"]
+RECORDED = [*UNSEEN_OBSTACLE, *TEN_PERCENT_MARGIN]
 ARMS = {
     "default": dict(label="the default learner (2,048 scenes, 4 M env steps, the arm stopped "
                           "while the gripper closes, the obstacle unobserved)",
-                    flags=["--total-steps", DEFAULT_ARM_STEPS, *UNSEEN_OBSTACLE],
-                    offpolicy_flags=["--total-steps", DEFAULT_ARM_STEPS, *UNSEEN_OBSTACLE]),
+                    flags=["--total-steps", DEFAULT_ARM_STEPS, *RECORDED],
+                    offpolicy_flags=["--total-steps", DEFAULT_ARM_STEPS, *RECORDED]),
     # The records of the arms below predate hold_at_grasp: their runs keep the arm servoing
     # while the gripper closes, as the default did then.
     "before_hold": dict(label="the default learner before the arm stopped at the grasp "
                               "(--task hold_at_grasp=false; 2,048 scenes, 4 M env steps)",
-                        flags=["--task", "hold_at_grasp=false", *UNSEEN_OBSTACLE]),
+                        flags=["--task", "hold_at_grasp=false", *RECORDED]),
     "previous_default": dict(label="the previous default learner, its multiplier stepping from "
                                    "the first update, on the reset ranges as they are (2,048 "
                                    "scenes, 4 M env steps)",
@@ -58,7 +61,7 @@ ARMS = {
                   flags=["--preset", "paper", "--num-envs", "64", "--total-steps", PAPER_ARM_STEPS],
                   offpolicy_flags=["--preset", "paper", "--total-steps", PAPER_ARM_STEPS]),
     "frontier": dict(label="the default learner (4 M env steps) with the final cost limit swept",
-                     flags=["--total-steps", DEFAULT_ARM_STEPS, *UNSEEN_OBSTACLE]),
+                     flags=["--total-steps", DEFAULT_ARM_STEPS, *RECORDED]),
 }
 ARM_METHODS = ("dwl_ppo", "ppo_lag", "pid_lag", "ppo", "optlayer")
 OFFPOLICY_METHODS = ("td3", "ddpg", "sac")
