@@ -345,7 +345,8 @@ def main(argv=None) -> dict:
     p.add_argument("--curves", default=None, metavar="A,B,...",
                    help="plot the runs of earlier tables (runs/seeds/<name>/s*) in one figure, "
                         "docs/results/seeds_<name>.png (trains nothing)")
-    p.add_argument("--note", default="", help="a paragraph for the end of the --combine table")
+    p.add_argument("--note", default="", help="a paragraph for the end of the table (what the "
+                                              "figures cannot say, e.g. a shared or paused host)")
     args = p.parse_args(argv)
     if not args.name.replace("_", "").replace("-", "").isalnum():
         p.error(f"--name takes letters, digits, '_' and '-', got {args.name!r}")
@@ -411,12 +412,15 @@ def main(argv=None) -> dict:
             "host": "; ".join(sorted({r["host"] or "unknown" for r in records})), "git_commit": prov["git_commit"],
             "targets": targets}
     report = {"name": args.name, **meta, "provenance": prov, "seeds": records, "aggregate": agg}
+    if args.note:
+        report["note"] = args.note
     args.results.mkdir(parents=True, exist_ok=True)
     (args.results / f"seeds_{args.name}.json").write_text(json.dumps(report, indent=2) + "\n")
-    (args.results / f"seeds_{args.name}.md").write_text(markdown(args.name, records, agg, meta))
+    text = markdown(args.name, records, agg, meta) + (f"\n{args.note}\n" if args.note else "")
+    (args.results / f"seeds_{args.name}.md").write_text(text)
     plot_seeds([args.runs / args.name / f"s{s}" for s in args.seeds],
                args.results / f"seeds_{args.name}.png", f"{args.name}: {shlex.join(train_args)}")
-    print(markdown(args.name, records, agg, meta))
+    print(text)
     return report
 
 

@@ -140,6 +140,26 @@ def test_a_killed_seed_resumes_and_claims_no_whole_run_wall_clock(tmp_path, monk
     assert seeds.aggregate([resumed, fresh], targets)["seeds_meeting_target"] == 1
 
 
+def test_a_seeds_table_ends_with_its_note(tmp_path, monkeypatch):
+    real_run = seeds.subprocess.run
+
+    def fake_run(cmd, **kwargs):
+        if "--out" not in cmd:  # git, for the table's provenance
+            return real_run(cmd, **kwargs)
+        out = Path(cmd[cmd.index("--out") + 1])
+        (out / "summary.json").write_text(json.dumps(_summary(0.99, 0.0, 1_000_000)))
+        return type("Done", (), {"returncode": 0})()
+
+    monkeypatch.setattr(seeds.subprocess, "run", fake_run)
+    monkeypatch.setattr(seeds, "plot_seeds", lambda *a, **k: 0)
+    note = "Paused for 18 minutes: the wall-clock is not a timing."
+    report = seeds.main(["--name", "noted", "--seeds", "1", "--runs", str(tmp_path / "runs"),
+                         "--results", str(tmp_path), "--note", note, "--", "--num-envs", "64"])
+    assert report["note"] == note
+    assert json.loads((tmp_path / "seeds_noted.json").read_text())["note"] == note
+    assert (tmp_path / "seeds_noted.md").read_text().rstrip().endswith(note)
+
+
 def _metrics(run: Path, rates: list[float], episodes: list[int]) -> None:
     run.mkdir(parents=True)
     rows = [{"env_steps": 100_000 * (k + 1), "episodes": n, "constraint_violation_rate": c,
