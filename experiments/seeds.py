@@ -13,7 +13,8 @@ held-out resets and on the 1,000-episode boundary set (exported NumPy policy, pl
 the native backend), time-to-95 % (evaluation.time_to_target), the training episodes' violation
 rate over the last 20 % of training, and the wall-clock of the whole command (compile and
 evaluation included). --combine puts the tables of earlier calls side by side, one row per
-configuration, into docs/results/seeds_<name>.json and .md; nothing trains. Every table of
+configuration (T1+T2 pools the seeds of tables run with the same flags), into
+docs/results/seeds_<name>.json and .md; nothing trains. Every table of
 seeds also gets seeds_<name>.png, the seeds' periodic evaluations and training collisions over
 env steps; --curves A,B,... draws that figure for the runs of earlier tables together. --versus A,B tests
 A against B column by column (Welch's test on the rates, a log-rank test on time-to-95 % with
@@ -183,23 +184,34 @@ def markdown(name: str, records: list[dict], agg: dict, meta: dict) -> str:
 
 
 def combine(parts: list[str], results: Path) -> dict:
-    """One row per earlier table (results/seeds_<part>.json): its configuration and aggregates."""
+    """One row per earlier table (results/seeds_<part>.json), or per T1+T2+... of tables run
+    with the same train.py flags, their seeds pooled: its configuration and aggregates."""
     rows = []
     for part in parts:
-        path = results / f"seeds_{part}.json"
-        if not path.is_file():
-            raise SystemExit(f"[seeds] no table {path}; run `seeds.py --name {part}` first")
-        report = json.loads(path.read_text())
-        recs = report["seeds"]
+        reports = []
+        for name in part.split("+"):
+            path = results / f"seeds_{name}.json"
+            if not path.is_file():
+                raise SystemExit(f"[seeds] no table {path}; run `seeds.py --name {name}` first")
+            reports.append(json.loads(path.read_text()))
+        first = reports[0]
+        differ = [r["name"] for r in reports if r["train_args"] != first["train_args"]]
+        if differ:
+            raise SystemExit(f"[seeds] {part}: {', '.join(differ)} ran with other train.py flags "
+                             f"than {first['name']}; only tables of one configuration pool")
+        recs = [rec for r in reports for rec in r["seeds"]]
+        aggregate_ = first["aggregate"] if len(reports) == 1 else aggregate(recs, first["targets"])
         reached = [r["time_to_95_env_steps"] for r in recs if r["time_to_95_reached"]]
-        rows.append({"name": part, "train_args": report["train_args"],
+        rows.append({"name": part, "train_args": first["train_args"],
                      "num_envs": sorted({r["num_envs"] for r in recs}),
-                     "seeds": [r["seed"] for r in recs], "host": report["host"],
-                     "jobs": report.get("jobs", 1), "git_commit": report["git_commit"],
+                     "seeds": [r["seed"] for r in recs],
+                     "host": "; ".join(sorted({r["host"] for r in reports})),
+                     "jobs": max(r.get("jobs", 1) for r in reports),
+                     "git_commit": ", ".join(dict.fromkeys(r["git_commit"] for r in reports)),
                      "success_range": [min(r["success"] for r in recs), max(r["success"] for r in recs)],
                      "time_to_95_reached": len(reached),
                      "time_to_95_env_steps_reached": mean_ci(reached) if reached else None,
-                     "aggregate": report["aggregate"]})
+                     "aggregate": aggregate_})
     return {"parts": rows}
 
 
@@ -338,7 +350,8 @@ def main(argv=None) -> dict:
     p.add_argument("--target-pooled-collisions", type=float, default=POOLED_COLLISIONS_TARGET)
     p.add_argument("--target-wall-s", type=float, default=None, help="wall-clock bound per seed")
     p.add_argument("--combine", default=None,
-                   help="comma-separated names of earlier tables to put side by side (trains nothing)")
+                   help="comma-separated names of earlier tables to put side by side; T1+T2 pools "
+                        "tables of one configuration (trains nothing)")
     p.add_argument("--versus", default=None, metavar="A,B",
                    help="test table or records folder A against B; T1+T2 pools tables (trains "
                         "nothing)")

@@ -88,6 +88,23 @@ def test_combine_writes_one_row_per_table_with_its_flags_and_censoring(tmp_path)
     assert json.loads((tmp_path / "seeds_both.json").read_text())["parts"][1]["name"] == "paper_64"
 
 
+def test_combine_pools_tables_of_one_configuration_and_refuses_other_flags(tmp_path):
+    _table(tmp_path, "a64", {0: _summary(1.0, 0.0, 1_000_000, num_envs=64)}, ["--num-envs", "64"])
+    _table(tmp_path, "b64", {1: _summary(0.9, 0.04, None, num_envs=64),
+                             2: _summary(0.98, 0.0, 2_000_000, num_envs=64)}, ["--num-envs", "64"])
+    table = seeds.main(["--name", "pooled", "--results", str(tmp_path), "--combine", "a64+b64"])
+    (row,) = table["parts"]
+    assert row["name"] == "a64+b64" and row["seeds"] == [0, 1, 2]
+    assert row["aggregate"]["pooled_collisions"] == pytest.approx(0.04 / 3)
+    assert row["aggregate"]["seeds_meeting_target"] == 2
+    assert row["time_to_95_reached"] == 2 and row["success_range"] == [0.9, 1.0]
+    assert "| a64+b64 | `--num-envs 64` | 64 | 3 |" in (tmp_path / "seeds_pooled.md").read_text()
+    _table(tmp_path, "paper64", {3: _summary(1.0, 0.0, 1_000_000, num_envs=64)},
+           ["--preset", "paper", "--num-envs", "64"])
+    with pytest.raises(SystemExit, match="other train.py flags"):
+        seeds.main(["--name", "x", "--results", str(tmp_path), "--combine", "a64+paper64"])
+
+
 def test_combine_refuses_a_missing_table_and_train_flags(tmp_path, capsys):
     with pytest.raises(SystemExit, match="no table"):
         seeds.main(["--name", "x", "--results", str(tmp_path), "--combine", "absent"])
