@@ -183,24 +183,31 @@ def markdown(name: str, records: list[dict], agg: dict, meta: dict) -> str:
     return "\n".join(lines)
 
 
+def read_tables(spec: str, results: Path, missing) -> list[dict]:
+    """The earlier tables T1+T2+... names (results/seeds_<T>.json); missing(name, path) is the
+    message for one that is not there."""
+    reports = []
+    for name in spec.split("+"):
+        path = results / f"seeds_{name}.json"
+        if not path.is_file():
+            raise SystemExit(missing(name, path))
+        reports.append(json.loads(path.read_text()))
+    return reports
+
+
 def combine(parts: list[str], results: Path) -> dict:
     """One row per earlier table (results/seeds_<part>.json), or per T1+T2+... of tables run
     with the same train.py flags, their seeds pooled: its configuration and aggregates."""
     rows = []
     for part in parts:
-        reports = []
-        for name in part.split("+"):
-            path = results / f"seeds_{name}.json"
-            if not path.is_file():
-                raise SystemExit(f"[seeds] no table {path}; run `seeds.py --name {name}` first")
-            reports.append(json.loads(path.read_text()))
+        reports = read_tables(part, results, lambda name, path: (
+            f"[seeds] no table {path}; run `seeds.py --name {name}` first"))
         first = reports[0]
         differ = [r["name"] for r in reports if r["train_args"] != first["train_args"]]
         if differ:
             raise SystemExit(f"[seeds] {part}: {', '.join(differ)} ran with other train.py flags "
                              f"than {first['name']}; only tables of one configuration pool")
         recs = [rec for r in reports for rec in r["seeds"]]
-        aggregate_ = first["aggregate"] if len(reports) == 1 else aggregate(recs, first["targets"])
         reached = [r["time_to_95_env_steps"] for r in recs if r["time_to_95_reached"]]
         rows.append({"name": part, "train_args": first["train_args"],
                      "num_envs": sorted({r["num_envs"] for r in recs}),
@@ -211,7 +218,7 @@ def combine(parts: list[str], results: Path) -> dict:
                      "success_range": [min(r["success"] for r in recs), max(r["success"] for r in recs)],
                      "time_to_95_reached": len(reached),
                      "time_to_95_env_steps_reached": mean_ci(reached) if reached else None,
-                     "aggregate": aggregate_})
+                     "aggregate": aggregate(recs, first["targets"])})
     return {"parts": rows}
 
 
@@ -276,13 +283,9 @@ def versus_rows(spec: str, results: Path) -> tuple[str, list[dict]]:
                          "time_to_95_reached": m["reached"],
                          "time_to_95_env_steps": m["time_to_95"] if m["reached"] else None})
         return str(folder), rows
-    rows = []
-    for name in spec.split("+"):  # tables of one configuration, pooled
-        path = results / f"seeds_{name}.json"
-        if not path.is_file():
-            raise SystemExit(f"[seeds] {name!r} is neither a folder of records nor a table {path}")
-        rows += json.loads(path.read_text())["seeds"]
-    return spec, rows
+    reports = read_tables(spec, results, lambda name, path: (
+        f"[seeds] {name!r} is neither a folder of records nor a table {path}"))
+    return spec, [rec for r in reports for rec in r["seeds"]]
 
 
 def versus(a: list[dict], b: list[dict]) -> dict:
