@@ -109,6 +109,11 @@ def parse_args(argv=None):
                         "has not opened it")
     p.add_argument("--cost-window", type=int, default=None,
                    help="env steps over which J_c averages finished episodes (0: the batch's)")
+    p.add_argument("--mean-policy-fraction", type=float, default=None,
+                   help="fraction of the scenes that act with the policy's mean action (the "
+                        "deployed policy): J_c and the success gate read their episodes only, "
+                        "and no update trains on their samples (default 0: J_c reads the "
+                        "training episodes, as the paper)")
     p.add_argument("--cost-advantage", choices=COST_ADVANTAGES, default=None)
     p.add_argument("--lambda-method", choices=lagrange.METHODS, default=None)
     p.add_argument("--lambda-lr", type=float, default=None)
@@ -243,6 +248,7 @@ def run_configs(args, gpu: bool, seeds) -> tuple[list, EnvConfig]:
                      num_minibatches=args.num_minibatches, learning_rate=args.learning_rate,
                      lr_schedule=args.lr_schedule, desired_kl=args.desired_kl,
                      cost_limit=args.cost_limit, cost_window=args.cost_window,
+                     mean_policy_fraction=args.mean_policy_fraction,
                      cost_limit_final=args.cost_limit_final,
                      cost_limit_anneal=args.cost_limit_anneal,
                      cost_limit_gate=args.cost_limit_gate,

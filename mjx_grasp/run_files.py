@@ -342,6 +342,9 @@ def progress_line(m: dict, tail: str) -> str:
     line = (f"steps {int(m['env_steps']):>10,d} | {m['steps_per_s']:>9,.0f}/s"
             f" | R {_num(m['episode_return'], '8.1f')} | C {_num(m['episode_cost'], '6.1f')}"
             f" | succ {_num(m['success_rate'], '.2f')} | coll {_num(m['constraint_violation_rate'], '.2f')}")
+    if "mean_policy_success_rate" in m:
+        line += (f" | mean {_num(m['mean_policy_success_rate'], '.2f')}"
+                 f"/{_num(m['mean_policy_constraint_violation_rate'], '.2f')}")
     if m.get("eval_success_rate") is not None:
         line += f" | eval {m['eval_success_rate']:.2f}/{m['eval_collision_rate']:.3f}"
     return f"{line} | {tail}"

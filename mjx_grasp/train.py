@@ -32,6 +32,8 @@ LOG_STD_CAP_BY = ("schedule", "success")
 # rate (averaged like J_c) reaches this.
 CAP_FULL_SUCCESS = 0.9
 COST_ADVANTAGES = ("center", "standardize")
+# What an iteration also reports, prefixed "mean_policy_", from the mean-action scenes' episodes.
+MEAN_POLICY_METRICS = ("episodes", "episode_cost", "success_rate", "constraint_violation_rate")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,6 +106,12 @@ class TrainConfig:
     # The first episodes end at spread-out times (env.stagger), so episode ends do not come in
     # waves every episode_length steps.
     stagger_episodes: bool = False
+    # The last mean_policy_fraction of the scenes act with the policy's mean action, as the
+    # deployed policy does: J_c and the success gate read their episodes alone, and no update
+    # trains on their samples. 0: every scene samples and J_c reads the training episodes (the
+    # paper). Under domain randomisation the sampled policy collides several times as often as
+    # the deterministic one; a multiplier that answers those collisions drives it off the target.
+    mean_policy_fraction: float = 0.0
     m0: float = 0.2  # Eq. 14, m(0): more weight on the constraint early
     mf: float = 0.8  # m(T)
     normalize_by_weights: bool = True
@@ -114,18 +122,35 @@ class TrainConfig:
         return self.num_envs * self.num_steps
 
     @property
+    def mean_policy_envs(self) -> int:
+        """Scenes acting with the mean action (the last ones), at least one where the fraction
+        is positive."""
+        if self.mean_policy_fraction <= 0:
+            return 0
+        return max(1, round(self.num_envs * self.mean_policy_fraction))
+
+    @property
+    def train_envs(self) -> int:
+        return self.num_envs - self.mean_policy_envs
+
+    @property
+    def train_batch_size(self) -> int:
+        """Samples an update trains on: the sampling scenes' steps."""
+        return self.train_envs * self.num_steps
+
+    @property
     def minibatches(self) -> int:
         """SGD steps per epoch."""
         if self.minibatch_size:
-            return max(1, self.batch_size // self.minibatch_size)
+            return max(1, self.train_batch_size // self.minibatch_size)
         return self.num_minibatches
 
     @property
     def sgd_batch(self) -> int:
         """Samples per SGD step (the whole batch when it is smaller than minibatch_size)."""
         if self.minibatch_size:
-            return min(self.minibatch_size, self.batch_size)
-        return self.batch_size // self.num_minibatches
+            return min(self.minibatch_size, self.train_batch_size)
+        return self.train_batch_size // self.num_minibatches
 
     @property
     def sgd_steps_per_env_step(self) -> float:
@@ -172,9 +197,14 @@ class TrainConfig:
         if not self.minibatch_size:
             if not self.num_minibatches:
                 raise ValueError("set minibatch_size or num_minibatches (both are 0)")
-            if self.batch_size % self.num_minibatches:
-                raise ValueError(f"num_envs * num_steps = {self.batch_size} is not divisible by "
-                                 f"num_minibatches = {self.num_minibatches}")
+            if self.train_batch_size % self.num_minibatches:
+                raise ValueError(f"the {self.train_batch_size} samples an update trains on are not "
+                                 f"divisible by num_minibatches = {self.num_minibatches}")
+        if not 0.0 <= self.mean_policy_fraction < 1.0 or (self.mean_policy_envs
+                                                          and not self.train_envs):
+            raise ValueError(f"mean_policy_fraction is the fraction of scenes acting with the mean "
+                             f"action, in [0, 1) and leaving a scene that samples; got "
+                             f"{self.mean_policy_fraction} of {self.num_envs} scenes")
         for name in ("learning_rate", "desired_kl", "lambda_lr", "value_scale", "max_grad_norm"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
@@ -470,7 +500,10 @@ def make_train(env, config: TrainConfig) -> Trainer:
         """Samples (pre-squash action u, its log-probability, action tanh(u))."""
         obs = nets_lib.normalize(normalizer, obs, cfg.normalize_obs)
         mean, log_std = nets.actor.apply({"params": params["actor"]}, obs)
-        u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+        noise = jax.random.normal(key, mean.shape)
+        if cfg.mean_policy_envs:
+            noise = noise * (jnp.arange(mean.shape[-2]) < cfg.train_envs)[:, None]
+        u = mean + jnp.exp(log_std) * noise
         return u, nets_lib.gaussian_log_prob(u, mean, log_std), jnp.tanh(u)
 
     def rollout(state: TrainState):
@@ -499,10 +532,14 @@ def make_train(env, config: TrainConfig) -> Trainer:
                                       cfg.gamma, cfg.gae_lambda)
         cost_adv, cost_ret = losses.compute_gae(traj.cost, v_c, v_c_next, traj.terminated,
                                                 traj.done, cfg.gamma, cfg.gae_lambda)
-        stats = episode_stats(traj.metrics)
-        cost_sum, cost_count, cost_estimate = cost_average(state, stats)
+        n_train = cfg.train_envs
+        stats = episode_stats(jax.tree.map(lambda x: x[:, :n_train], traj.metrics))
+        judged = stats
+        if cfg.mean_policy_envs:
+            judged = episode_stats(jax.tree.map(lambda x: x[:, n_train:], traj.metrics))
+        cost_sum, cost_count, cost_estimate = cost_average(state, judged)
         success_sum = (cost_decay * state.success_sum
-                       + jnp.nan_to_num(stats["success_rate"]) * stats["episodes"])
+                       + jnp.nan_to_num(judged["success_rate"]) * judged["episodes"])
         success_estimate = success_sum / jnp.maximum(cost_count, 1e-8)
         lam_state = state.lagrange
         progress = state.iteration.astype(jnp.float32) / cfg.num_iterations
@@ -526,7 +563,8 @@ def make_train(env, config: TrainConfig) -> Trainer:
         batch = {"obs": obs, "raw_action": traj.action,
                  "log_prob": traj.log_prob, "adv": adv, "return": ret,
                  "cost_adv": cost_adv, "cost_return": cost_ret}
-        batch = jax.tree.map(lambda x: x.reshape((cfg.batch_size,) + x.shape[2:]), batch)
+        batch = jax.tree.map(lambda x: x[:, :n_train].reshape((cfg.train_batch_size,) + x.shape[2:]),
+                             batch)
         n_mb, mb_size = cfg.minibatches, cfg.sgd_batch
         lr_scale = state.lr_scale
         if cfg.lr_schedule == "linear":
@@ -547,7 +585,7 @@ def make_train(env, config: TrainConfig) -> Trainer:
 
         def epoch(carry, key):
             # A fresh permutation each epoch; a remainder past n_mb * mb_size waits for the next.
-            perm = jax.random.permutation(key, cfg.batch_size)[:n_mb * mb_size]
+            perm = jax.random.permutation(key, cfg.train_batch_size)[:n_mb * mb_size]
             shuffled = jax.tree.map(
                 lambda x: x[perm].reshape((n_mb, mb_size) + x.shape[1:]), batch)
             return jax.lax.scan(sgd_step, carry, shuffled)
@@ -572,6 +610,8 @@ def make_train(env, config: TrainConfig) -> Trainer:
             cost_sum=cost_sum, cost_count=cost_count, success_sum=success_sum,
             gated_at=gated_at.astype(jnp.float32), lr_scale=lr_scale)
         stats.pop("episode_cost_sum")
+        if cfg.mean_policy_envs:
+            stats.update({"mean_policy_" + k: judged[k] for k in MEAN_POLICY_METRICS})
         metrics = {**stats, **jax.tree.map(jnp.mean, loss_metrics),
                    "lambda": lam_state.value, "weight": weight, "cost_estimate": cost_estimate,
                    "cost_limit": jnp.asarray(cost_limit, jnp.float32),
