@@ -108,9 +108,8 @@ class TrainConfig:
     stagger_episodes: bool = False
     # The last mean_policy_fraction of the scenes act with the policy's mean action, as the
     # deployed policy does: J_c and the success gate read their episodes alone, and no update
-    # trains on their samples. 0: every scene samples and J_c reads the training episodes (the
-    # paper). Under domain randomisation the sampled policy collides several times as often as
-    # the deterministic one; a multiplier that answers those collisions drives it off the target.
+    # trains on their samples; metrics logs their rates as mean_policy_*. 0: every scene samples
+    # and J_c reads the training episodes (the paper).
     mean_policy_fraction: float = 0.0
     m0: float = 0.2  # Eq. 14, m(0): more weight on the constraint early
     mf: float = 0.8  # m(T)
