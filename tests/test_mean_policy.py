@@ -90,3 +90,17 @@ def test_a_fraction_leaving_no_sampling_scene_is_refused(fraction):
     cfg = TrainConfig(num_envs=N, num_steps=T, minibatch_size=8, mean_policy_fraction=fraction)
     with pytest.raises(ValueError, match="mean_policy_fraction"):
         cfg.validate()
+
+
+def test_progress_line_shows_the_mean_action_scenes_rates_when_there_are_some():
+    from mjx_grasp.run_files import progress_line
+
+    trainer = _trainer(0.25)
+    state = trainer.init(jax.random.PRNGKey(0))
+    _, m = trainer.update(state, _rollout(), state.env_state)
+    m = {k: float(v) for k, v in m.items()}
+    assert "mean 1.00/0.00" in progress_line({**m, "steps_per_s": 1.0}, "")
+    plain = _trainer(0.0)
+    _, m0 = plain.update(plain.init(jax.random.PRNGKey(0)), _rollout(), state.env_state)
+    assert " mean " not in progress_line({**{k: float(v) for k, v in m0.items()},
+                                          "steps_per_s": 1.0}, "")
