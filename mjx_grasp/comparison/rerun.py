@@ -558,7 +558,7 @@ def plot_frontier(points: dict, path: Path) -> None:
                         yerr=[stat(s, success, "std") for _, s in pts], marker="o", capsize=3,
                         color=color, label=name)
             for (limit, s), x, y in zip(pts, xs, ys):
-                ax.annotate(f"d={limit:g} (n={len(s['seeds'])})", (x, y), fontsize=7,
+                ax.annotate(f"d={limit:g}", (x, y), fontsize=7, color=color,
                             textcoords="offset points", xytext=(4, 4))
         axes[2].errorbar([limit for limit, _ in pts], [stat(s, "violations_last20") for _, s in pts],
                          yerr=[stat(s, "violations_last20", "std") for _, s in pts], marker="o",
@@ -572,7 +572,10 @@ def plot_frontier(points: dict, path: Path) -> None:
     axes[2].set_ylabel("colliding training episodes, last 20 % (%)")
     axes[2].set_title("collisions paid while learning")
     for ax in axes[:2]:
-        ax.legend(fontsize=8)
+        # Rates live in [0, 100] %; the standard deviations' bars are cut there.
+        ax.set_xlim(left=-0.03 * ax.get_xlim()[1])
+        ax.set_ylim(top=102)
+        ax.legend(fontsize=8, title="error bars: std over seeds", title_fontsize=7)
         ax.grid(alpha=0.3)
     _save(fig, axes[2], path)
 
