@@ -21,8 +21,9 @@
 #                                               # that stops early is continued by the next one
 #
 # Each run is `python experiments/train.py --num-envs 2048 --impl <impl>` at its defaults; its
-# summary.json (time-to-95 %, final evaluation, wall-clock, card) goes to $OUT/<name>.json and
-# the console to $OUT/<name>.log. "warm" reuses warp's kernel cache and JAX's compilation cache
+# summary.json (time-to-95 %, final evaluation, wall-clock, card) goes to $OUT/<name>.json, its
+# metrics to $OUT/<name>_metrics.jsonl, the kept policy to $OUT/<name>_policy.npz (for
+# `python experiments/evaluate.py` in plain MuJoCo) and the console to $OUT/<name>.log. "warm" reuses warp's kernel cache and JAX's compilation cache
 # written by "cold" on the same machine; the cold run's times are reported apart.
 set -uo pipefail
 what=${1:-all}
@@ -44,6 +45,8 @@ run() {
   python experiments/train.py --num-envs 2048 --out "$dir" --no-progress "$@" >> "$out/$name.log" 2>&1
   local rc=$?
   local t1; t1=$(date +%s)
+  cp "$dir/metrics.jsonl" "$out/${name}_metrics.jsonl" 2>/dev/null
+  cp "$dir/policy.npz" "$out/${name}_policy.npz" 2>/dev/null
   python - "$dir/summary.json" "$out/$name.json" "$rc" "$((t1 - t0))" "$*" <<'PY'
 import json, sys
 src, dst, rc, wall, flags = sys.argv[1:]
