@@ -38,7 +38,7 @@ sys.path.insert(0, str(ROOT))
 
 from mjx_grasp import plots, run_files  # noqa: E402
 from mjx_grasp.comparison import inference  # noqa: E402
-from mjx_grasp.evaluation import POOLED_COLLISIONS_TARGET, SEED_TARGETS  # noqa: E402
+from mjx_grasp.evaluation import POOLED_COLLISIONS_TARGET, SEED_TARGETS, seed_targets_met  # noqa: E402
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -136,6 +136,14 @@ def aggregate(records: list[dict], targets: dict) -> dict:
     agg["seeds_meeting_target"] = sum(ok(r) for r in records)
     agg["all_seeds_meet_target"] = (agg["seeds_meeting_target"] == len(records)
                                     and agg["pooled_collisions"] <= targets["pooled_collisions"])
+    # the other per-seed targets (evaluation.SEED_TARGETS), judged where the seed has the figure
+    for target in ("boundary", "late_violations"):
+        verdicts = [(r.get("seed"), seed_targets_met({
+            "boundary_success": r["boundary_success"], "boundary_collisions": r["boundary_collisions"],
+            "violations_last20": r["training_violation_rate_last20"]})[target]) for r in records]
+        agg[f"{target}_target"] = {
+            "met": sum(v is True for _, v in verdicts), "judged": sum(v is not None for _, v in verdicts),
+            "missed_by": [seed for seed, v in verdicts if v is False]}
     return agg
 
 
@@ -179,8 +187,25 @@ def markdown(name: str, records: list[dict], agg: dict, meta: dict) -> str:
     lines += ["", f"Pooled collisions {pct(agg['pooled_collisions'])}; {agg['seeds_reaching_95']} of "
               f"{len(records)} seeds reached 95 % success with <= 1 % collisions in a periodic "
               f"evaluation (the others are censored at their budget); {agg['seeds_meeting_target']} of "
-              f"{len(records)} meet the per-seed target.", ""]
+              f"{len(records)} meet the per-seed target above.{other_targets(agg)}", ""]
     return "\n".join(lines)
+
+
+def other_targets(agg: dict) -> str:
+    """The sentence on the boundary-set and late-violation targets, where any seed has them."""
+    parts = []
+    for key, label in (("boundary_target", f"the boundary set (>= {pct(SEED_TARGETS['boundary_success'])} "
+                                             f"success, <= {pct(SEED_TARGETS['boundary_collisions'])} "
+                                             "collisions)"),
+                       ("late_violations_target", "late training violations <= "
+                                                  f"{pct(SEED_TARGETS['violations_last20'])}")):
+        t = agg.get(key)
+        if t and t["judged"]:
+            missed = t["missed_by"]
+            parts.append(f"{label}: {t['met']} of {t['judged']}"
+                         + (f" (missed by seed{'s' if len(missed) > 1 else ''} "
+                            f"{', '.join(str(x) for x in missed)})" if missed else ""))
+    return f" Of the seeds with the figure, {'; '.join(parts)}." if parts else ""
 
 
 def read_tables(spec: str, results: Path, missing) -> list[dict]:

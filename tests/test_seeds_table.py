@@ -207,3 +207,22 @@ def test_curves_plots_the_runs_of_earlier_tables_and_refuses_missing_ones(tmp_pa
         seeds.main(["--name", "ac", "--curves", "a,c", "--runs", str(runs),
                     "--results", str(tmp_path)])
     assert "no runs for c" in capsys.readouterr().err
+
+
+def test_aggregate_judges_the_boundary_and_late_violation_targets_where_a_seed_has_them():
+    base = {"success": 1.0, "collisions": 0.0, "episodes": 1000, "time_to_95_reached": True,
+            "time_to_95_env_steps": 1e6, "time_to_95_train_s": 90.0, "wall_clock_s": None}
+    records = [dict(base, seed=1, boundary_success=None, boundary_collisions=None,
+                    training_violation_rate_last20=0.037),
+               dict(base, seed=8, boundary_success=1.0, boundary_collisions=0.0,
+                    training_violation_rate_last20=0.053),
+               dict(base, seed=9, boundary_success=0.9, boundary_collisions=0.0,
+                    training_violation_rate_last20=0.02)]
+    targets = {"success": 0.95, "seed_collisions": 0.02, "pooled_collisions": 0.01, "wall_s": None}
+    agg = seeds.aggregate(records, targets)
+    assert agg["seeds_meeting_target"] == 3
+    assert agg["boundary_target"] == {"met": 1, "judged": 2, "missed_by": [9]}
+    assert agg["late_violations_target"] == {"met": 2, "judged": 3, "missed_by": [8]}
+    text = seeds.other_targets(agg)
+    assert "boundary set" in text and "1 of 2 (missed by seed 9)" in text
+    assert "late training violations <= 5.0 %: 2 of 3 (missed by seed 8)" in text
