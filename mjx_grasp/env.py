@@ -30,7 +30,8 @@ class EpisodeInfo:
     episode_return: jax.Array
     episode_cost: jax.Array
     # config.randomize: the scene's draw (domain.domain_from_uniforms) and its delay line
-    # "action_queue"; empty without randomisation, so it adds no leaves then.
+    # "action_queue"; task.observe_actions: "past_actions" (task.pushed_actions). Empty without
+    # either, so it adds no leaves then.
     domain: dict
 
 
@@ -128,6 +129,8 @@ class GraspEnv:
             scene_domain = domain.domain_from_uniforms(du, cfg.randomize)
             scene_domain["action_queue"] = jnp.zeros((cfg.randomize.max_latency, self.action_size))
             target_xy = domain.target_standoff(target_xy, obstacle_xy, scene_domain.pop("standoff"))
+        if cfg.task.observe_actions:
+            scene_domain["past_actions"] = jnp.zeros((cfg.task.observe_actions, self.action_size))
         target_pos = jnp.concatenate([target_xy, jnp.array([ids.target_half_height])])
         qpos = self._template.qpos
         qpos = qpos.at[ids.arm_qpos].set(arm_q)
@@ -146,7 +149,7 @@ class GraspEnv:
             normal = jax.random.normal(jax.random.fold_in(key, 3), obs.shape)
             obs = domain.noisy_observation(obs, normal, cfg.randomize)
         obstacle = cmdp.obstacle_features(obstacle_xy, target_pos)
-        obs = cmdp.policy_observation(obs, obstacle, cfg.task)
+        obs = cmdp.policy_observation(obs, obstacle, cfg.task, scene_domain.get("past_actions"))
         book = cmdp.initial_bookkeeping(tcp, tcp_rot, target_pos, arm_q, cfg.task)
         info = EpisodeInfo(rng=rng, domain=scene_domain, **strong_float32(book))
         return fields, info, obs
@@ -180,6 +183,10 @@ class GraspEnv:
         ids, cfg = self.ids, self.config
         info, data = state.info, state.data
         approaching = info.grasp_timer == 0
+        past_actions = None
+        if cfg.task.observe_actions:
+            past_actions = cmdp.pushed_actions(info.domain["past_actions"], action)
+            info = info.replace(domain={**info.domain, "past_actions": past_actions})
         if cfg.randomize.max_latency:
             action, queue = domain.delayed_action(info.domain["action_queue"], action,
                                                   info.domain["latency"])
@@ -229,7 +236,7 @@ class GraspEnv:
             info = info.replace(rng=rng)
         obstacle = cmdp.obstacle_features(data.mocap_pos[ids.obstacle_mocap, :2],
                                           readout["target_pos"])
-        obs = cmdp.policy_observation(obs, obstacle, cfg.task)
+        obs = cmdp.policy_observation(obs, obstacle, cfg.task, past_actions)
         return EnvState(data=data, obs=f32(obs), reward=f32(out["reward"]),
                         cost=f32(out["cost"]), terminated=out["terminated"],
                         truncated=out["truncated"], final_obs=f32(obs), info=info,

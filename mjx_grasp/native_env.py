@@ -96,6 +96,7 @@ class NativeGraspEnv:
         self._domain_u = np.zeros((n, domain.N_DOMAIN_UNIFORMS)) if rand.enabled else None
         self._action_queue = np.zeros((n, rand.max_latency, self.action_size))
         self._latency = np.zeros(n, np.int32)
+        self._past_actions = np.zeros((n, config.task.observe_actions, self.action_size))
         self._scene_fields = {}
         if rand.physics:
             self._masks = domain.field_masks(self.mj_model)
@@ -140,6 +141,7 @@ class NativeGraspEnv:
             self._mocap_pos[ids] = np.reshape(mocap_pos, (k, self.mj_model.nmocap, 3))
         self._warmstart[ids] = 0.0
         self._time[ids] = 0.0
+        self._past_actions[ids] = 0.0
         self.joint_target[ids] = joint_target
         self.target_start[ids] = (qpos[:, i.target_qpos:i.target_qpos + 3]
                                   if target_start is None else target_start)
@@ -199,6 +201,8 @@ class NativeGraspEnv:
         if self._domain_u is not None:
             packed["domain"] = words(self._domain_u)
             packed["action_queue"] = words(self._action_queue)
+        if self.config.task.observe_actions:
+            packed["past_actions"] = words(self._past_actions)
         return packed
 
     def load_packed_state(self, packed: dict) -> np.ndarray:
@@ -224,6 +228,11 @@ class NativeGraspEnv:
             self._domain_u = as_type(packed["domain"], self._domain_u).copy()
             self._action_queue = as_type(packed["action_queue"], self._action_queue).copy()
             self._apply_domain(self._all)
+        if self.config.task.observe_actions:
+            if "past_actions" not in packed:
+                raise ValueError("the packed state has no past actions; it was written by an env "
+                                 "whose policy did not observe them (task.observe_actions)")
+            self._past_actions = as_type(packed["past_actions"], self._past_actions).copy()
         return self._obs.copy()
 
     def _reset_ids(self, ids: np.ndarray, uniforms: np.ndarray | None = None) -> None:
@@ -276,7 +285,8 @@ class NativeGraspEnv:
         i = self.ids
         obstacle = cmdp.obstacle_features(self._mocap_pos[ids, i.obstacle_mocap, :2],
                                           self._qpos[ids, i.target_qpos:i.target_qpos + 3])
-        return cmdp.policy_observation(obs, obstacle, self.config.task).astype(np.float32)
+        return cmdp.policy_observation(obs, obstacle, self.config.task,
+                                       self._past_actions[ids]).astype(np.float32)
 
     def domain_draws(self) -> dict[str, np.ndarray] | None:
         """Each scene's current domain draw (domain.domain_from_uniforms), or None without
@@ -317,6 +327,8 @@ class NativeGraspEnv:
             raise ValueError(f"actions must be ({self.num_envs}, {self.action_size}), "
                              f"got {actions.shape}")
         approaching = self.grasp_timer == 0
+        if tcfg.observe_actions:
+            self._past_actions = cmdp.pushed_actions(self._past_actions, actions)
         if cfg.randomize.max_latency:
             actions, self._action_queue = domain.delayed_action(self._action_queue, actions,
                                                                 self._latency)

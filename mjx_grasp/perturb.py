@@ -421,15 +421,23 @@ def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.
         std = float(p.magnitude)
         rng = noise_generator(seed, p)
 
+    # the env records the actions it is given, which the delay line here holds back: a policy
+    # that observes its past actions (task.observe_actions) sees the ones it commanded instead
+    past = (np.zeros((n, config.task.observe_actions, env.action_size))
+            if config.task.observe_actions else None)
+
     def act_step(_t, obs):
         # noise on Eq. 1's entries; the offset entries (observe_offset) are read from them and
-        # the obstacle's (observe_obstacle, the last two) are kept as observed
+        # the obstacle's (observe_obstacle) are kept as observed
+        nonlocal past
         seen = obs
-        if noisy:
-            obstacle = obs[:, -2:] * cmdp.OFFSET_SCALE if config.task.observe_obstacle else None
-            seen = cmdp.policy_observation(add_noise(obs[:, :cmdp.STATE_SIZE], rng, columns, std),
-                                           obstacle, config.task)
+        if noisy or past is not None:
+            parts = cmdp.observation_parts(obs, config.task)
+            state = add_noise(parts["state"], rng, columns, std) if noisy else parts["state"]
+            seen = cmdp.policy_observation(state, parts.get("obstacle_offset"), config.task, past)
         action = np.asarray(policy(seen))
+        if past is not None:
+            past = cmdp.pushed_actions(past, action)
         return action, np.zeros(len(obs)), delay.push(action)
 
     collector = HostCollector(env, seed=seed, uniforms=u)

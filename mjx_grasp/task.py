@@ -84,10 +84,15 @@ class TaskConfig:
     # the targets stay as the last action left them, up to target_band ahead of the arm, and
     # the arm keeps moving (about 0.05 rad per joint at the default's speeds) into the closing.
     hold_at_grasp: bool = False
+    # The policy also observes its own last observe_actions actions (newest first, clipped to
+    # [-1, 1] as control_targets clips them), so under an action latency of up to that many
+    # control steps it sees every command still on its way to the servos.
+    observe_actions: int = 0
 
     @property
     def observation_size(self) -> int:
-        return STATE_SIZE + 3 * self.observe_offset + 2 * self.observe_obstacle
+        return (STATE_SIZE + 3 * self.observe_offset + 2 * self.observe_obstacle
+                + ACTION_SIZE * self.observe_actions)
 
     def validate(self) -> None:
         if self.shaping not in SHAPINGS:
@@ -96,6 +101,10 @@ class TaskConfig:
             raise ValueError("episode_length must be at least 1")
         if self.grasp_steps < 0 or self.d_threshold <= 0 or self.progress_scale <= 0:
             raise ValueError("grasp_steps must be >= 0, d_threshold and progress_scale positive")
+        if (not isinstance(self.observe_actions, (int, np.integer)) or isinstance(self.observe_actions, bool)
+                or not 0 <= self.observe_actions <= 10):
+            raise ValueError(f"observe_actions must be an integer in 0..10 (actions the policy "
+                             f"observes), got {self.observe_actions!r}")
 
 
 SHAPINGS = ("paper", "progress")
@@ -123,6 +132,7 @@ def normalise(x, low, high):
 
 
 STATE_SIZE = 12  # Eq. 1
+ACTION_SIZE = 6  # Eq. 2: one joint increment per arm joint
 
 
 def observation(arm_q, tcp_pos, target_pos, joint_range):
@@ -139,13 +149,15 @@ def observation(arm_q, tcp_pos, target_pos, joint_range):
 OFFSET_SCALE = 0.05
 
 
-def policy_observation(obs, obstacle_offset, cfg: TaskConfig):
+def policy_observation(obs, obstacle_offset, cfg: TaskConfig, past_actions=None):
     """The policy's observation from Eq. 1's state `obs` (..., STATE_SIZE): itself; with
     cfg.observe_offset also tanh(offset / OFFSET_SCALE) per axis, the offset from the TCP to
     the target read from obs's own (possibly noisy) positions, so a grasp's last centimetres
     are as visible to the policy as its first decimetres; with cfg.observe_obstacle also
-    obstacle_offset (..., 2; obstacle_features) in units of OFFSET_SCALE."""
-    if not (cfg.observe_offset or cfg.observe_obstacle):
+    obstacle_offset (..., 2; obstacle_features) in units of OFFSET_SCALE; with
+    cfg.observe_actions also past_actions (..., observe_actions, ACTION_SIZE; pushed_actions),
+    flattened newest first."""
+    if not (cfg.observe_offset or cfg.observe_obstacle or cfg.observe_actions):
         return obs
     xp = _xp(obs)
     parts = [obs]
@@ -155,7 +167,35 @@ def policy_observation(obs, obstacle_offset, cfg: TaskConfig):
         parts.append(xp.tanh(offset / OFFSET_SCALE))
     if cfg.observe_obstacle:
         parts.append(xp.asarray(obstacle_offset, dtype=obs.dtype) / OFFSET_SCALE)
+    if cfg.observe_actions:
+        past = xp.asarray(past_actions, dtype=obs.dtype)
+        parts.append(xp.reshape(past, past.shape[:-2] + (cfg.observe_actions * ACTION_SIZE,)))
     return xp.concatenate(parts, axis=-1)
+
+
+def observation_parts(policy_obs, cfg: TaskConfig) -> dict:
+    """policy_observation's output split back into its parts: "state" (..., STATE_SIZE) and,
+    where cfg observes them, "offset", "obstacle_offset" (obstacle_features' units, metres) and
+    "past_actions" (..., observe_actions, ACTION_SIZE)."""
+    xp = _xp(policy_obs)
+    parts, k = {"state": policy_obs[..., :STATE_SIZE]}, STATE_SIZE
+    if cfg.observe_offset:
+        parts["offset"], k = policy_obs[..., k:k + 3], k + 3
+    if cfg.observe_obstacle:
+        parts["obstacle_offset"], k = policy_obs[..., k:k + 2] * OFFSET_SCALE, k + 2
+    if cfg.observe_actions:
+        n = cfg.observe_actions * ACTION_SIZE
+        parts["past_actions"] = xp.reshape(policy_obs[..., k:k + n], policy_obs.shape[:-1]
+                                           + (cfg.observe_actions, ACTION_SIZE))
+    return parts
+
+
+def pushed_actions(past_actions, action):
+    """The last actions (..., N, ACTION_SIZE), newest first, with `action` pushed in as
+    control_targets reads it (non-finite entries 0, clipped to [-1, 1]) and the oldest dropped."""
+    xp = _xp(past_actions, action)
+    applied = xp.clip(xp.nan_to_num(xp.asarray(action, dtype=past_actions.dtype)), -1.0, 1.0)
+    return xp.concatenate([applied[..., None, :], past_actions[..., :-1, :]], axis=-2)
 
 
 def obstacle_features(obstacle_xy, target_pos):

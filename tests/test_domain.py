@@ -98,6 +98,26 @@ def test_latency_delays_the_servo_targets_by_each_scenes_k_steps():
                                    atol=1e-9)
 
 
+def test_past_actions_are_the_commanded_ones_under_latency_and_restart_with_the_episode():
+    task = cmdp.TaskConfig(observe_obstacle=True, observe_actions=3)
+    env = native(domain.RandomizeConfig(max_latency=2), task=task)
+    assert env.observations().shape == (N, 14 + 18)
+    assert np.all(env.observations()[:, 14:] == 0.0)
+    commanded = [np.full((N, 6), a) for a in (0.5, -0.25, 2.0)]
+    for a in commanded:
+        obs = env.step(a)[0]
+    past = cmdp.observation_parts(obs, task)["past_actions"]
+    np.testing.assert_array_equal(past[:, :, 0], np.broadcast_to([1.0, -0.25, 0.5], (N, 3)))
+    packed = env.packed_state()
+    twin = native(domain.RandomizeConfig(max_latency=2), task=task, seed=4)
+    twin.load_packed_state(packed)
+    np.testing.assert_array_equal(twin.observations(), env.observations())
+    np.testing.assert_array_equal(twin.step(commanded[0])[0], env.step(commanded[0])[0])
+    state = env.get_state()
+    fresh = env.set_state(state["qpos"][:1], mocap_pos=state["mocap_pos"][:1], ids=[0])
+    assert np.all(fresh[0, 14:] == 0.0) and np.all(fresh[1, 14:20] == 0.5)
+
+
 def test_scaled_servo_gain_and_physics_fields_differ_per_scene():
     env = native(domain.RandomizeConfig(servo_gain=(0.5, 1.5), friction=(0.5, 2.0)))
     draw, ids = env.domain_draws(), env.ids
@@ -211,7 +231,8 @@ def test_bad_ranges_are_refused_by_name(change, message):
 def test_randomised_mjx_scenes_differ_with_static_shapes():
     from mjx_grasp.env import GraspEnv
 
-    env = GraspEnv(EnvConfig(num_envs=3, impl="jax", randomize=domain.ROBUST))
+    env = GraspEnv(EnvConfig(num_envs=3, impl="jax", randomize=domain.ROBUST,
+                             task=cmdp.TaskConfig(observe_actions=2)))
     reset, step = jax.jit(env.reset), jax.jit(env.step)
     state = reset(jax.random.PRNGKey(0))
     draws = state.info.domain
@@ -223,6 +244,10 @@ def test_randomised_mjx_scenes_differ_with_static_shapes():
                                rtol=1e-6)
     for k in range(40):  # through episode ends, where scenes draw afresh
         state = step(state, jnp.full((3, 6), 0.5 if k % 2 else -0.5))
+        if k == 1:  # the commanded actions, newest first, whatever each scene's latency
+            past = cmdp.observation_parts(np.asarray(state.obs), env.config.task)["past_actions"]
+            live = ~np.asarray(state.done)
+            np.testing.assert_allclose(past[live][:, :, 0], [[0.5, -0.5]] * int(live.sum()))
     assert step._cache_size() == 1
     again = reset(jax.random.PRNGKey(1))
     assert not np.allclose(np.asarray(again.info.domain["friction"]), np.asarray(draws["friction"]))

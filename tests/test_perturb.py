@@ -139,6 +139,28 @@ def test_latency_applies_the_action_of_k_steps_before(k, monkeypatch):
     assert np.array_equal(applied[k:], outputs[:-k])
 
 
+def test_a_policy_observing_its_actions_sees_the_commanded_ones_under_latency():
+    import dataclasses
+
+    cfg = EnvConfig(num_envs=2)
+    cfg = dataclasses.replace(cfg, task=dataclasses.replace(cfg.task, observe_actions=3))
+    outputs, seen = [], []
+
+    def counting(obs):
+        seen.append(cmdp.observation_parts(np.asarray(obs), cfg.task)["past_actions"][:, :, 0])
+        outputs.append(0.01 * (len(outputs) + 1))
+        return np.full((len(obs), 6), outputs[-1])
+
+    perturb.evaluate(counting, cfg, perturb.Perturbation("obs_noise_target", 0.05), uniforms(2),
+                     lift=None)  # noise and past actions together
+    np.testing.assert_allclose(seen[4], np.broadcast_to(outputs[1:4][::-1], (2, 3)), atol=1e-7)
+    start = len(seen)
+    perturb.evaluate(counting, cfg, perturb.Perturbation("latency", 2), uniforms(2), lift=None)
+    t = start + 4  # the fifth step: its last three outputs, not the three the env applied
+    np.testing.assert_allclose(seen[t], np.broadcast_to(outputs[t - 3:t][::-1], (2, 3)), atol=1e-7)
+    np.testing.assert_array_equal(seen[start], 0.0)
+
+
 def one_step_motion(p: perturb.Perturbation) -> np.ndarray:
     env = perturb.make_env(EnvConfig(num_envs=1), p)
     env.reset(uniforms=np.full((1, cmdp.N_RESET_UNIFORMS), 0.5))

@@ -76,6 +76,31 @@ def test_obstacle_offset_is_appended_last_in_offset_units():
     np.testing.assert_array_equal(only, np.concatenate([obs, full[:, -2:]], axis=1))
 
 
+def test_past_actions_are_appended_after_the_obstacle_and_split_back():
+    cfg = cmdp.TaskConfig(observe_offset=True, observe_obstacle=True, observe_actions=3)
+    assert cfg.observation_size == 12 + 3 + 2 + 3 * cmdp.ACTION_SIZE
+    obs = np.random.default_rng(0).uniform(0, 1, (4, 12)).astype(np.float32)
+    obstacle = np.full((4, 2), 0.07)
+    past = np.zeros((4, 3, cmdp.ACTION_SIZE))
+    for a in (0.25, np.inf, -3.0):  # pushed newest first, clipped and made finite
+        past = cmdp.pushed_actions(past, np.full((4, cmdp.ACTION_SIZE), a))
+    np.testing.assert_array_equal(past[0, :, 0], [-1.0, 1.0, 0.25])
+    full = cmdp.policy_observation(obs, obstacle, cfg, past)
+    assert full.shape == (4, cfg.observation_size) and full.dtype == np.float32
+    parts = cmdp.observation_parts(full, cfg)
+    np.testing.assert_array_equal(parts["state"], obs)
+    np.testing.assert_allclose(parts["obstacle_offset"], obstacle, atol=1e-7)
+    np.testing.assert_array_equal(parts["past_actions"], past)
+    np.testing.assert_array_equal(cmdp.policy_observation(
+        parts["state"], parts["obstacle_offset"], cfg, parts["past_actions"]), full)
+
+
+@pytest.mark.parametrize("bad", [-1, 11, True, 1.5])
+def test_observe_actions_out_of_range_is_refused_by_name(bad):
+    with pytest.raises(ValueError, match="observe_actions"):
+        cmdp.TaskConfig(observe_actions=bad).validate()
+
+
 def test_grasp_rotation_reads_paper_angles_and_zero_orientation_term():
     np.testing.assert_allclose(cmdp.tait_bryan_deg(cmdp.GRASP_ROTATION), [-90.0, 0.0, -90.0], atol=1e-9)
     assert cmdp.orientation_error_deg(cmdp.GRASP_ROTATION) == pytest.approx(0.0, abs=1e-5)
