@@ -13,8 +13,10 @@
 #   bash experiments/gpu_measure.sh brax sac    # one of them (ppo or sac)
 #   bash experiments/gpu_measure.sh seeds NAME 1-8 [train.py flags]   # K seeds of one
 #                                           # configuration vmapped in one MJX run (impl=jax);
-#                                           # each seed's summary.json to $OUT/NAME/s<seed>/, for
-#                                           # `experiments/seeds.py --skip-existing` to table
+#                                           # each seed's summary, metrics and policy.npz in
+#                                           # $OUT/seeds_NAME_1-8.tgz, to unpack into
+#                                           # runs/seeds/NAME for `experiments/seeds.py
+#                                           # --skip-existing` to table
 #   bash experiments/gpu_measure.sh native16k   # the default at 16,384 scenes, native backend on
 #                                               # the machine's CPU cores, 36 M env steps (138
 #                                               # updates, as many as 4.5 M at 2,048); a call
@@ -84,17 +86,15 @@ if [ "$what" = brax ]; then
 fi
 if [ "$what" = seeds ]; then
   name=$2; seeds=$3; shift 3
-  dir=/tmp/mjx_grasp_gpu/seeds_$name
+  dir=/tmp/mjx_grasp_gpu/seeds_${name}_$seeds
   rm -rf "$dir"
   t0=$(date +%s)
   python experiments/train.py --seeds "$seeds" --impl jax --num-envs 2048 --no-progress \
-    --out "$dir/s{seed}" "$@" > "$out/seeds_$name.log" 2>&1
+    --out "$dir/s{seed}" "$@" > "$out/seeds_${name}_$seeds.log" 2>&1
   echo "seeds $name $seeds: exit $?, $(( $(date +%s) - t0 )) s" | tee -a "$out/seeds.txt"
-  for run_dir in "$dir"/s*; do
-    mkdir -p "$out/$name/$(basename "$run_dir")"
-    cp "$run_dir"/summary.json "$run_dir"/evaluation.json "$run_dir"/metrics.jsonl \
-      "$out/$name/$(basename "$run_dir")/" 2>/dev/null
-  done
+  # one file back for all the seeds: mkdir -p runs/seeds/NAME && tar xzf seeds_NAME_K.tgz -C runs/seeds/NAME
+  (cd "$dir" && tar czf "$out/seeds_${name}_$seeds.tgz" s*/summary.json s*/evaluation.json \
+    s*/metrics.jsonl s*/policy.npz 2>/dev/null)
 fi
 if [ "$what" = native16k ]; then
   RESUME=1 run native_16384 --backend native --num-envs 16384
