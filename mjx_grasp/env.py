@@ -76,7 +76,7 @@ class GraspEnv:
     truncation). `reset_one` / `step_one` are the unbatched pieces (no auto-reset).
     """
 
-    action_size = 6
+    action_size = cmdp.ACTION_SIZE
     jax_native = True  # stepped inside compiled code (see train.make_train)
 
     def __init__(self, config: EnvConfig = EnvConfig()):

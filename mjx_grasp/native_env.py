@@ -53,7 +53,7 @@ class NativeGraspEnv:
     so that several runs sharing one host can be given a thread each.
     """
 
-    action_size = 6
+    action_size = cmdp.ACTION_SIZE
 
     def __init__(self, config: EnvConfig = EnvConfig(), seed: int = 0, nthread: int | None = None):
         config.validate()
