@@ -469,11 +469,17 @@ def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_st
 def write_summary(out: Path, summary: dict, *, train_s: float, first_iteration_s, steady_steps_per_s,
                   env_steps: int, num_envs: int, backend: str, impl: str, algorithm: str,
                   command: str, **extra) -> dict:
-    """summary.json: the evaluation summary plus how the run went (the keys reproduce.py reads)."""
+    """summary.json: the evaluation summary plus how the run went (the keys reproduce.py reads).
+    first_iteration_s times the first iteration's call; first_iteration_end_s, read from the
+    first row of out/metrics.jsonl, is how far into the run that iteration ended, so it also
+    holds what compiled before it (the env's reset, warp's kernels)."""
     import jax
 
+    metrics = out / "metrics.jsonl"
+    first_row = next(iter(plots.read_jsonl(metrics)), {}) if metrics.is_file() else {}
     report = {
         **summary, "wall_clock_s": train_s, "first_iteration_s": first_iteration_s,
+        "first_iteration_end_s": first_row.get("wall_s"),
         "steady_steps_per_s": steady_steps_per_s, "env_steps": int(env_steps),
         "num_envs": num_envs, "backend": backend, "impl": impl if backend == "mjx" else None,
         "algorithm": algorithm, **extra, "card": jax.devices()[0].device_kind, "host": host_cpu(),
@@ -481,7 +487,8 @@ def write_summary(out: Path, summary: dict, *, train_s: float, first_iteration_s
     }
     write_json(out / "summary.json", report)
     print(f"[mjx_grasp] trained {report['env_steps']:,} env steps in {train_s:.1f} s "
-          f"(first iteration, compile included: {first_iteration_s or 0:.1f} s); outputs in {out}",
+          f"(first iteration, compile included: {first_iteration_s or 0:.1f} s, ending "
+          f"{report['first_iteration_end_s'] or 0:.1f} s into the run); outputs in {out}",
           flush=True)
     return report
 

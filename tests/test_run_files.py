@@ -122,3 +122,15 @@ def test_shipped_policies_record_no_machine_paths():
         meta = json.loads(str(np.load(path)["config_json"]))
         words = meta.get("command", "").split()
         assert not [w for w in words if w.startswith("/")], (path.name, meta.get("command"))
+
+
+def test_summary_says_how_far_into_the_run_the_first_iteration_ended(tmp_path):
+    kwargs = dict(train_s=300.0, first_iteration_s=16.0, steady_steps_per_s=1e5, env_steps=4096,
+                  num_envs=8, backend="mjx", impl="warp", algorithm="dwl_ppo", command="python x")
+    report = run_files.write_summary(tmp_path, {"success_rate": 1.0}, **kwargs)
+    assert report["first_iteration_end_s"] is None  # no metrics written
+    (tmp_path / "metrics.jsonl").write_text(json.dumps({"wall_s": 240.0}) + "\n"
+                                            + json.dumps({"wall_s": 240.2}) + "\n")
+    report = run_files.write_summary(tmp_path, {"success_rate": 1.0}, **kwargs)
+    assert report["first_iteration_end_s"] == 240.0 and report["first_iteration_s"] == 16.0
+    assert json.loads((tmp_path / "summary.json").read_text())["first_iteration_end_s"] == 240.0
