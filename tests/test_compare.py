@@ -447,3 +447,18 @@ def test_brax_references_are_tabled_from_their_gpu_summaries(tmp_path):
                    "| [gpu_h200_brax_ppo.json](results/gpu_h200_brax_ppo.json) |"]
     assert not any(l.startswith("| brax's SAC") for l in lines)
     assert rerun.brax_reference_markdown(tmp_path / "empty") == []
+
+
+def test_observed_obstacle_arm_pins_what_the_main_command_runs_today():
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import train  # noqa: PLC0415
+
+    def configs(argv):
+        args, _ = train.parse_args(["--backend", "native", *argv])
+        cfgs, env = train.run_configs(args, gpu=False, seeds=[505])
+        return cfgs[0], env
+
+    assert configs(rerun.method_flags("observed_obstacle", "dwl_ppo")) == configs(["--num-envs", "2048"])
+    lag, _ = configs(rerun.method_flags("observed_obstacle", "ppo_lag"))
+    assert lag.algorithm == "ppo_lag" and lag.total_env_steps == 4_500_000
+    assert rerun.REPORTED_ARMS[0] == "observed_obstacle"

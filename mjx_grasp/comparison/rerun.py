@@ -33,6 +33,7 @@ from mjx_grasp.evaluation import SEED_TARGETS, seed_targets_met
 
 DEFAULT_ARM_STEPS = "4000000"  # the default's budget when the arm ran (now 4.5 M)
 PAPER_ARM_STEPS = "2000000"  # the paper's 100 updates of 20,000 env steps
+OBSERVED_ARM_STEPS = "4500000"  # the default budget when the observed_obstacle arm ran
 
 # Each arm: the train.py flags of the PPO family and, where the off-policy learners run in it
 # too, the train_offpolicy.py flags that give them the arm's task, training resets and budget.
@@ -60,9 +61,16 @@ ARMS = {
     "paper": dict(label="the paper's configuration (--preset paper, 64 scenes, 2 M env steps)",
                   flags=["--preset", "paper", "--num-envs", "64", "--total-steps", PAPER_ARM_STEPS],
                   offpolicy_flags=["--preset", "paper", "--total-steps", PAPER_ARM_STEPS]),
+    # Today's default, every flag that defines it pinned so that a later default leaves it be.
+    "observed_obstacle": dict(label="the default learner with the obstacle observed and the "
+                                    "training ranges widened by 20 % (2,048 scenes, 4.5 M env "
+                                    "steps), the default since seeds 505-514",
+                              flags=["--num-envs", "2048", "--total-steps", OBSERVED_ARM_STEPS,
+                                     "--task", "observe_obstacle=true", "--reset-margin", "0.2"]),
     "frontier": dict(label="the default learner (4 M env steps) with the final cost limit swept",
                      flags=["--total-steps", DEFAULT_ARM_STEPS, *RECORDED]),
 }
+REPORTED_ARMS = ("observed_obstacle", "default", "before_hold", "previous_default", "paper")
 ARM_METHODS = ("dwl_ppo", "ppo_lag", "pid_lag", "ppo", "optlayer")
 OFFPOLICY_METHODS = ("td3", "ddpg", "sac")
 FRONTIER_BASES = ("dwl_ppo", "ppo_lag", "pid_lag")
@@ -647,7 +655,7 @@ def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
              "including TD3, DDPG and SAC, 2 M env steps on the `cpu` preset) is "
              f"[{old_grid}]({old_grid}).", ""]
     out = {"arms": {}}
-    for arm in ("default", "before_hold", "previous_default", "paper"):
+    for arm in REPORTED_ARMS:
         by_method = by_arm.get(arm, {})
         if not by_method:
             lines += [f"## Arm `{arm}`: {ARMS[arm]['label']}", "", "No records yet: "
