@@ -378,14 +378,20 @@ def test_m_schedule_equivalence_covers_both_success_rates():
     def runs(values):
         return {"runs": [{"success": v, "boundary_success": v - 0.05} for v in values]}
 
-    close = rerun.equivalence({"dwl_ppo": runs([0.98, 0.99, 0.97, 0.99]),
-                               rerun.M_SCHEDULE_METHOD: runs([0.99, 0.98, 0.98, 0.97])})
-    apart = rerun.equivalence({"dwl_ppo": runs([0.98, 0.99, 0.97, 0.99]),
-                               rerun.M_SCHEDULE_METHOD: runs([0.80, 0.85, 0.90, 0.75])})
+    close = rerun.equivalence({"dwl_ppo": runs([0.98, 0.99, 0.97, 0.99, 0.98]),
+                               rerun.M_SCHEDULE_METHOD: runs([0.99, 0.98, 0.98, 0.97, 0.99])})
+    apart = rerun.equivalence({"dwl_ppo": runs([0.98, 0.99, 0.97, 0.99, 0.98]),
+                               rerun.M_SCHEDULE_METHOD: runs([0.80, 0.85, 0.90, 0.75, 0.80])})
     assert set(close["metrics"]) == {"success", "boundary_success"}
     assert close["metrics"]["success"]["p"] < 0.05 and apart["metrics"]["success"]["p"] > 0.5
-    assert "TOST" in rerun.equivalence_markdown(close)
+    assert "TOST p =" in rerun.equivalence_markdown(close)
     assert rerun.equivalence({"dwl_ppo": runs([0.9, 0.9])}) is None
+    # below five seeds a side nothing is tested; with no spread on either side the t statistic
+    # is undefined, so no p-value is given
+    assert rerun.equivalence({"dwl_ppo": runs([0.98] * 5), rerun.M_SCHEDULE_METHOD: runs([0.99] * 4)}) is None
+    same = rerun.equivalence({"dwl_ppo": runs([1.0] * 5), rerun.M_SCHEDULE_METHOD: runs([1.0] * 5)})
+    assert same["metrics"]["success"]["p"] is None
+    assert "no TOST: every seed of both scored the same" in rerun.equivalence_markdown(same)
 
 
 def test_seed_targets_are_judged_per_seed_and_counted_in_the_report():
@@ -432,6 +438,9 @@ def test_a_method_with_fewer_than_five_seeds_is_described_and_left_out_of_the_te
     assert {t["method"] for t in tests} == {"ppo"} and len(tests) == len(rerun.METRICS)
     assert "Described, without intervals or tests, until they have 5 seeds: td3 (2)." in \
         rerun.verdict("default", summary, tests)
+    only_short = {m: summary[m] for m in ("dwl_ppo", "td3")}
+    assert rerun.verdict("default", only_short, rerun.compare(only_short))[0] == \
+        "No other method has 5 seeds yet: nothing is tested."
 
 
 def test_brax_references_are_tabled_from_their_gpu_summaries(tmp_path):

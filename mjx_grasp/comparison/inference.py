@@ -111,14 +111,15 @@ def difference(a, b, level: float = 0.95) -> dict | None:
 
 def tost(a, b, margin: float) -> float | None:
     """p-value of the equivalence |mean(a) - mean(b)| < margin (Welch's two one-sided tests:
-    the larger of the two one-sided p-values)."""
+    the larger of the two one-sided p-values); None below two samples a side or without spread
+    on both sides, where the t statistic is undefined."""
     from scipy import stats
 
     if len(a) < 2 or len(b) < 2:
         return None
     diff, se, df = _welch_terms(a, b)
     if se == 0:
-        return 0.0 if abs(diff) < margin else 1.0
+        return None
     p_lower = 1 - stats.t.cdf((diff + margin) / se, df)
     p_upper = stats.t.cdf((diff - margin) / se, df)
     return float(max(p_lower, p_upper))

@@ -3,6 +3,9 @@
 Arms (each a set of train.py flags every method of the arm shares; the default and the paper
 arm also give TD3, DDPG and SAC, experiments/train_offpolicy.py, their task and budget):
 
+    observed_obstacle
+               the default learner since seeds 505-514: 2,048 scenes, 4.5 M env steps, the
+               obstacle in the observation, training ranges widened by 20 % (all pinned)
     default    the default learner as `python experiments/train.py` ran it until its budget rose
                to 4.5 M env steps: 2,048 scenes, 4 M env steps (pinned), its gated d_max 25 -> 2
     paper      the paper's configuration: --preset paper (Table 1, the literal reward) at 64
@@ -235,7 +238,7 @@ def equivalence(summary: dict, a: str = REFERENCE, b: str = M_SCHEDULE_METHOD,
     """TOST on the final success rates of two methods (the m(t) schedule, or DWL-PPO against
     PPO-Lag): per metric, the mean difference a - b with its 95 % interval and the p-value of
     equivalence within +-margin."""
-    if a not in summary or b not in summary:
+    if a not in summary or b not in summary or min(len(summary[m]["runs"]) for m in (a, b)) < MIN_TESTED_SEEDS:
         return None
     out = {"a": a, "b": b, "margin": margin, "metrics": {}}
     for metric in metrics:
@@ -251,7 +254,9 @@ def equivalence(summary: dict, a: str = REFERENCE, b: str = M_SCHEDULE_METHOD,
 
 def equivalence_markdown(eq: dict) -> str:
     parts = [f"{METRICS[m][0]} {100 * r['difference']:+.1f} points, 95 % interval "
-             f"[{100 * r['low']:+.1f}, {100 * r['high']:+.1f}] (TOST p = {_p(r['p'])})"
+             f"[{100 * r['low']:+.1f}, {100 * r['high']:+.1f}] "
+             + (f"(TOST p = {_p(r['p'])})" if r["p"] is not None
+                else "(no TOST: every seed of both scored the same)")
              for m, r in eq["metrics"].items()]
     n = next(iter(eq["metrics"].values()))["n"]
     return (f"Equivalence, {METHODS[eq['a']]['label']} ({n[0]} seeds) minus "
@@ -426,7 +431,9 @@ def verdict(arm: str, summary: dict, tests: list[dict]) -> list[str]:
     if REFERENCE not in summary:
         return ["No DWL-PPO records in this arm yet: nothing is compared."]
     if not tests:
-        return ["Only DWL-PPO has records in this arm yet: nothing is compared."]
+        if len(summary) == 1:
+            return ["Only DWL-PPO has records in this arm yet: nothing is compared."]
+        return [f"No other method has {MIN_TESTED_SEEDS} seeds yet: nothing is tested."]
     sig = [t for t in tests if t["p_holm"] is not None and t["p_holm"] < 0.05]
     ref = summary[REFERENCE]["stats"]
     out = []
