@@ -386,7 +386,7 @@ def test_m_schedule_equivalence_covers_both_success_rates():
     assert close["metrics"]["success"]["p"] < 0.05 and apart["metrics"]["success"]["p"] > 0.5
     assert "TOST p =" in rerun.equivalence_markdown(close)
     assert rerun.equivalence({"dwl_ppo": runs([0.9, 0.9])}) is None
-    # below five seeds a side nothing is tested; with no spread on either side the t statistic
+    # below five seeds a side nothing is tested; with no spread on both sides the t statistic
     # is undefined, so no p-value is given
     assert rerun.equivalence({"dwl_ppo": runs([0.98] * 5), rerun.M_SCHEDULE_METHOD: runs([0.99] * 4)}) is None
     same = rerun.equivalence({"dwl_ppo": runs([1.0] * 5), rerun.M_SCHEDULE_METHOD: runs([1.0] * 5)})

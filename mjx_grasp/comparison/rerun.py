@@ -238,7 +238,9 @@ def equivalence(summary: dict, a: str = REFERENCE, b: str = M_SCHEDULE_METHOD,
     """TOST on the final success rates of two methods (the m(t) schedule, or DWL-PPO against
     PPO-Lag): per metric, the mean difference a - b with its 95 % interval and the p-value of
     equivalence within +-margin."""
-    if a not in summary or b not in summary or min(len(summary[m]["runs"]) for m in (a, b)) < MIN_TESTED_SEEDS:
+    if a not in summary or b not in summary:
+        return None
+    if min(len(summary[m]["runs"]) for m in (a, b)) < MIN_TESTED_SEEDS:
         return None
     out = {"a": a, "b": b, "margin": margin, "metrics": {}}
     for metric in metrics:
