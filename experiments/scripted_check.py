@@ -46,7 +46,7 @@ def main(argv=None) -> dict:
                                   max_linear_step=args.max_linear_step,
                                   descent_step=args.descent_step)
     env = GraspEnv(config)
-    num_steps = args.episodes * config.task.episode_length  # every episode ends by then
+    num_steps = args.episodes * config.task.max_episode_steps  # every episode ends by then
 
     @jax.jit
     def run(rng):

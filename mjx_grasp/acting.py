@@ -13,12 +13,13 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-ROLLOUT_METRICS = ("success", "grasp_failed", "collision_table", "collision_obstacle",
+ROLLOUT_METRICS = ("success", "grasp_failed", "dropped", "collision_table", "collision_obstacle",
                    "collision_self", "collision_target", "target_knocked",
                    "constraint_violation", "diverged", "episode_done", "episode_return",
                    "episode_cost", "episode_length")
 #: Extra per-step metrics an evaluation keeps (how close each episode came, when it grasped).
-EVAL_METRICS = ROLLOUT_METRICS + ("distance", "orientation_error", "grasp_triggered")
+EVAL_METRICS = ROLLOUT_METRICS + ("distance", "orientation_error", "grasp_triggered",
+                                  "target_rise")
 
 
 class Transition(NamedTuple):
@@ -57,7 +58,7 @@ def episode_stats(m: dict) -> dict:
            "episode_cost": per_episode(jnp.sum(m["episode_cost"] * d)),
            "episode_length": per_episode(jnp.sum(m["episode_length"] * d)),
            "episode_cost_sum": jnp.sum(m["episode_cost"] * d)}
-    for k in ("success", "grasp_failed", "collision_table", "collision_obstacle",
+    for k in ("success", "grasp_failed", "dropped", "collision_table", "collision_obstacle",
               "collision_self", "collision_target", "target_knocked", "constraint_violation"):
         out[k + "_rate"] = per_episode(jnp.sum(m[k]))
     out["diverged"] = jnp.sum(m["diverged"])

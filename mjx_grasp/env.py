@@ -26,6 +26,7 @@ class EpisodeInfo:
     grasp_timer: jax.Array  # 0 while approaching, then control steps since the gripper closed
     joint_target: jax.Array  # (6,) position-servo targets
     target_start: jax.Array  # (3,) where the target stood at reset
+    grip_offset: jax.Array  # (3,) target minus TCP when the gripper finished closing
     potential: jax.Array  # (2,) shaping potential after the last step (task.shaping_potential)
     episode_return: jax.Array
     episode_cost: jax.Array
@@ -52,7 +53,7 @@ class EnvState:
         return self.terminated | self.truncated
 
 
-BOOK_KEYS = ("step", "grasp_timer", "joint_target", "target_start", "potential",
+BOOK_KEYS = ("step", "grasp_timer", "joint_target", "target_start", "grip_offset", "potential",
              "episode_return", "episode_cost")
 
 
@@ -192,9 +193,14 @@ class GraspEnv:
                                                   info.domain["latency"])
             info = info.replace(domain={**info.domain, "action_queue": queue})
         model = self.scene_model(info.domain)
+        lift = None
+        if cfg.task.success == "lift":
+            lifting = cmdp.lift_phase(info.grasp_timer, cfg.task)
+            lift = jnp.where(lifting, cmdp.lift_increment(info.joint_target, self.chain, cfg.task),
+                             0.0)
         joint_target, finger = cmdp.control_targets(
             info.joint_target, data.qpos[ids.arm_qpos], action, approaching, self._range,
-            cfg.dtheta_max, cfg.target_band, cmdp.arm_holds(info.grasp_timer, cfg.task))
+            cfg.dtheta_max, cfg.target_band, cmdp.arm_holds(info.grasp_timer, cfg.task), lift)
         ctrl = data.ctrl.at[ids.arm_actuators].set(joint_target).at[ids.finger_actuators].set(finger)
         data = data.replace(ctrl=ctrl)
 

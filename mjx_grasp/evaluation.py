@@ -18,7 +18,7 @@ def mjx_evaluator(env, policy_fn, num_steps: int | None = None):
 
     from mjx_grasp.acting import EVAL_METRICS, scan_rollout
 
-    num_steps = num_steps or env.config.task.episode_length
+    num_steps = num_steps or env.config.task.max_episode_steps
 
     def run(rng, params):
         def act(obs, _key):
@@ -52,6 +52,11 @@ def first_episodes(traj) -> dict:
     m = traj.metrics
     first = lambda x: np.where(active, np.asarray(x, np.float64), 0.0)
     out = {k: first(m[k]).max(axis=0) for k in COLLISION_KINDS + ("diverged", "success")}
+    for k in ("dropped", "grasp_failed"):
+        if k in m:
+            out[k] = first(m[k]).max(axis=0)
+    if "target_rise" in m:
+        out["max_rise"] = first(m["target_rise"]).max(axis=0)
     if "grasp_triggered" in m:
         triggered = np.cumsum(first(m["grasp_triggered"]), axis=0) > 0
         closing = np.concatenate([np.zeros_like(triggered[:1]), triggered[:-1]])
@@ -133,7 +138,7 @@ def evaluate_native(env, policy, seed: int = 0, record_qpos: bool = False,
         action = np.asarray(policy(obs))
         return action, np.zeros(len(obs)), action
 
-    traj = collector.collect(act_step, env.config.task.episode_length, EVAL_METRICS,
+    traj = collector.collect(act_step, env.config.task.max_episode_steps, EVAL_METRICS,
                              observe=(lambda e: e.get_state()["qpos"]) if record_qpos else None,
                              until_first_episodes_end=not record_qpos)
     out = first_episodes(traj)
@@ -164,6 +169,9 @@ def summarize(result: dict) -> dict:
     }
     for k in COLLISION_KINDS:
         summary[k + "_rate"] = float((result[k] > 0).mean())
+    for k in ("dropped", "grasp_failed"):
+        if k in result:
+            summary[k + "_rate"] = float((result[k] > 0).mean())
     if "collision_while_closing" in result:
         summary["collision_while_closing_rate"] = float((result["collision_while_closing"] > 0).mean())
     if "distance_trace" in result:

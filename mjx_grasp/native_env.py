@@ -63,6 +63,7 @@ class NativeGraspEnv:
         self.num_envs = n = int(config.num_envs)
         self.mj_model = scene.load_model(config.model_path)
         self.ids = scene.scene_ids(self.mj_model)
+        self.chain = scene.kinematic_chain(self.mj_model)
         self._range = np.asarray(self.ids.arm_range, np.float64)
         self.rng = np.random.default_rng(seed)
         self.batch = mujoco.batch.Batch(self.mj_model, n, nthread=nthread)
@@ -84,6 +85,7 @@ class NativeGraspEnv:
         self.grasp_timer = np.zeros(n, np.int32)
         self.joint_target = np.zeros((n, 6))
         self.target_start = np.zeros((n, 3))
+        self.grip_offset = np.zeros((n, 3))
         self.potential = np.zeros((n, 2))
         self.episode_return = np.zeros(n)
         self.episode_cost = np.zeros(n)
@@ -111,8 +113,8 @@ class NativeGraspEnv:
         return cmdp.observation(arm_q, tcp, target, self._range).astype(np.float32)
 
     def set_state(self, qpos, qvel=None, ctrl=None, mocap_pos=None, joint_target=None, *,
-                  ids=None, target_start=None, step=0, grasp_timer=0, episode_return=0.0,
-                  episode_cost=0.0) -> np.ndarray:
+                  ids=None, target_start=None, step=0, grasp_timer=0, grip_offset=0.0,
+                  episode_return=0.0, episode_cost=0.0) -> np.ndarray:
         """Writes full states into scenes `ids` (default all); returns the obs of all scenes.
 
         Arrays are (len(ids), ...); missing ones default to: qvel 0, joint_target the arm
@@ -147,6 +149,7 @@ class NativeGraspEnv:
                                   if target_start is None else target_start)
         self.step_count[ids] = step
         self.grasp_timer[ids] = grasp_timer
+        self.grip_offset[ids] = grip_offset
         self.episode_return[ids] = episode_return
         self.episode_cost[ids] = episode_cost
         # kinematics only: the TCP site for the observation and the shaping potential
@@ -173,14 +176,15 @@ class NativeGraspEnv:
         """Copies of the physics state and episode bookkeeping of every scene."""
         return dict(qpos=self._qpos.copy(), qvel=self._qvel.copy(), ctrl=self._ctrl.copy(),
                     mocap_pos=self._mocap_pos.copy(), joint_target=self.joint_target.copy(),
-                    target_start=self.target_start.copy(), step=self.step_count.copy(),
+                    target_start=self.target_start.copy(), grip_offset=self.grip_offset.copy(),
+                    step=self.step_count.copy(),
                     grasp_timer=self.grasp_timer.copy(), potential=self.potential.copy(),
                     episode_return=self.episode_return.copy(),
                     episode_cost=self.episode_cost.copy())
 
     # ---- checkpoints ----------------------------------------------------------------------
-    _BOOK = ("step_count", "grasp_timer", "joint_target", "target_start", "potential",
-             "episode_return", "episode_cost", "_obs")
+    _BOOK = ("step_count", "grasp_timer", "joint_target", "target_start", "grip_offset",
+             "potential", "episode_return", "episode_cost", "_obs")
 
     def packed_state(self) -> dict[str, np.ndarray]:
         """Everything the next steps depend on, bit for bit: each scene's MuJoCo integration
@@ -332,9 +336,15 @@ class NativeGraspEnv:
         if cfg.randomize.max_latency:
             actions, self._action_queue = domain.delayed_action(self._action_queue, actions,
                                                                 self._latency)
+        lift = None
+        if tcfg.success == "lift":
+            lifting = np.flatnonzero(cmdp.lift_phase(self.grasp_timer, tcfg))
+            lift = np.zeros_like(self.joint_target)
+            if lifting.size:
+                lift[lifting] = cmdp.lift_increment(self.joint_target[lifting], self.chain, tcfg)
         joint_target, finger = cmdp.control_targets(
             self.joint_target, self._qpos[:, i.arm_qpos], actions, approaching, self._range,
-            cfg.dtheta_max, cfg.target_band, cmdp.arm_holds(self.grasp_timer, cfg.task))
+            cfg.dtheta_max, cfg.target_band, cmdp.arm_holds(self.grasp_timer, cfg.task), lift)
         self._ctrl[:, i.arm_actuators] = joint_target
         self._ctrl[:, i.finger_actuators] = finger[:, None]
 
@@ -363,13 +373,15 @@ class NativeGraspEnv:
         }
         book = {"step": self.step_count, "grasp_timer": self.grasp_timer,
                 "joint_target": joint_target, "target_start": self.target_start,
-                "potential": self.potential, "episode_return": self.episode_return,
+                "grip_offset": self.grip_offset, "potential": self.potential,
+                "episode_return": self.episode_return,
                 "episode_cost": self.episode_cost}
         with np.errstate(over="ignore"):  # exp of a diverged scene's distance
             out, book = cmdp.post_physics_step(readout, book, tcfg, self._range)
         self.step_count = book["step"].astype(np.int32)
         self.grasp_timer = book["grasp_timer"].astype(np.int32)
         self.joint_target = joint_target
+        self.grip_offset = book["grip_offset"]
         self.potential = book["potential"]
         self.episode_return = book["episode_return"]
         self.episode_cost = book["episode_cost"]

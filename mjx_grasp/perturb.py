@@ -441,7 +441,7 @@ def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.
         return action, np.zeros(len(obs)), delay.push(action)
 
     collector = HostCollector(env, seed=seed, uniforms=u)
-    traj = collector.collect(act_step, config.task.episode_length, EVAL_METRICS,
+    traj = collector.collect(act_step, config.task.max_episode_steps, EVAL_METRICS,
                              until_first_episodes_end=True)
     out = first_episodes(traj)
     if lift is not None:

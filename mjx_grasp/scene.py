@@ -13,7 +13,10 @@ MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "fr5.xml"
 
 ARM_JOINTS = ("j1", "j2", "j3", "j4", "j5", "j6")
 FINGER_JOINTS = ("finger_left", "finger_right")
-PADS = ("pad_left", "pad_right")
+#: The fingertip pads: each finger's flat face is two capsules, along its upper and lower edges.
+PAD_GEOMS = {"left": ("pad_left_upper", "pad_left_lower"),
+             "right": ("pad_right_upper", "pad_right_lower")}
+PADS = PAD_GEOMS["left"] + PAD_GEOMS["right"]
 #: Folded pose above the table, TCP about (0.30, 0.00, 0.35) m pointing down.
 HOME_QPOS = np.array([0.347, -1.072, -1.827, -1.813, 1.571, -1.224])
 FINGER_OPEN = 0.04
@@ -44,7 +47,7 @@ class SceneIds:
     sensor_obstacle: np.ndarray
     sensor_self: np.ndarray
     sensor_target_other: np.ndarray  # a non-pad robot geom touches the target
-    sensor_pad_left: np.ndarray
+    sensor_pad_left: np.ndarray  # a left pad geom touches the target
     sensor_pad_right: np.ndarray
 
 
@@ -97,7 +100,7 @@ def scene_ids(m: mujoco.MjModel) -> SceneIds:
             pad = ({g1, g2} & pads)
             if not pad:
                 groups["target"].append(adr)
-            elif m.geom("pad_left").id in pad:
+            elif pad & {m.geom(n).id for n in PAD_GEOMS["left"]}:
                 groups["pl"].append(adr)
             else:
                 groups["pr"].append(adr)
@@ -165,25 +168,43 @@ def kinematic_chain(m: mujoco.MjModel) -> KinematicChain:
 
 
 def link_frames(arm_q, chain: KinematicChain):
-    """World positions (6, 3) and rotations (6, 3, 3) of the arm bodies j1..j6 at joint angles
-    arm_q (NumPy or JAX, unbatched): each body frame after its joint's rotation."""
+    """World positions (..., 6, 3) and rotations (..., 6, 3, 3) of the arm bodies j1..j6 at
+    joint angles arm_q (..., 6), NumPy or JAX: each body frame after its joint's rotation."""
     xp = np if isinstance(arm_q, np.ndarray) else arm_q.__array_namespace__()
-    pos = xp.zeros(3, dtype=arm_q.dtype)
-    r = xp.eye(3, dtype=arm_q.dtype)
+    dtype = arm_q.dtype
+    batch = arm_q.shape[:-1]
+    pos = xp.zeros(batch + (3,), dtype=dtype)
+    r = xp.broadcast_to(xp.eye(3, dtype=dtype), batch + (3, 3))
     positions, rotations = [], []
     for i in range(6):
-        pos = pos + r @ chain.body_pos[i].astype(arm_q.dtype)
-        c, s = xp.cos(arm_q[i]), xp.sin(arm_q[i])
+        pos = pos + r @ chain.body_pos[i].astype(dtype)
+        c, s = xp.cos(arm_q[..., i]), xp.sin(arm_q[..., i])
         zero, one = xp.zeros_like(c), xp.ones_like(c)
-        rz = xp.stack([xp.stack([c, -s, zero]), xp.stack([s, c, zero]), xp.stack([zero, zero, one])])
-        r = r @ chain.body_rot[i].astype(arm_q.dtype) @ rz
+        rz = xp.stack([xp.stack([c, -s, zero], axis=-1), xp.stack([s, c, zero], axis=-1),
+                       xp.stack([zero, zero, one], axis=-1)], axis=-2)
+        r = r @ chain.body_rot[i].astype(dtype) @ rz
         positions.append(pos)
         rotations.append(r)
-    return xp.stack(positions), xp.stack(rotations)
+    return xp.stack(positions, axis=-2), xp.stack(rotations, axis=-3)
 
 
 def tcp_pose(arm_q, chain: KinematicChain):
-    """TCP position and rotation for joint angles arm_q (NumPy or JAX, unbatched)."""
+    """TCP position (..., 3) and rotation (..., 3, 3) for joint angles arm_q (..., 6), NumPy
+    or JAX."""
     positions, rotations = link_frames(arm_q, chain)
-    pos, r = positions[-1], rotations[-1]
+    pos, r = positions[..., -1, :], rotations[..., -1, :, :]
     return pos + r @ chain.tool_pos.astype(arm_q.dtype), r @ chain.tool_rot.astype(arm_q.dtype)
+
+
+def pose_jacobian(arm_q, chain: KinematicChain, step: float = 1e-3):
+    """(..., 6, 6) Jacobian of [TCP position, TCP rotation vector] w.r.t. the arm joints, by
+    central differences of tcp_pose (NumPy or JAX, batched)."""
+    xp = np if isinstance(arm_q, np.ndarray) else arm_q.__array_namespace__()
+    offsets = step * xp.eye(6, dtype=arm_q.dtype)
+    q = arm_q[..., None, :]
+    p_plus, r_plus = tcp_pose(q + offsets, chain)  # (..., 6 joints, 3), (..., 6, 3, 3)
+    p_minus, r_minus = tcp_pose(q - offsets, chain)
+    dp = (p_plus - p_minus) / (2 * step)
+    w = (r_plus - r_minus) @ xp.swapaxes(tcp_pose(arm_q, chain)[1], -1, -2)[..., None, :, :] / (2 * step)
+    dw = xp.stack([w[..., 2, 1], w[..., 0, 2], w[..., 1, 0]], axis=-1)
+    return xp.swapaxes(xp.concatenate([dp, dw], axis=-1), -1, -2)

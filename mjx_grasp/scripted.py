@@ -31,7 +31,7 @@ APPROACH, DESCEND = 0, 1
 
 @dataclasses.dataclass(frozen=True)
 class ScriptedConfig:
-    pregrasp_height: float = 0.07  # m above the target centre
+    pregrasp_height: float = 0.10  # m above the target centre: the pad tips clear the obstacle
     switch_distance: float = 0.01  # measured TCP this close to the pre-grasp point: descend
     max_linear_step: float = 0.02  # m of position error fed to the solver per step (approach)
     descent_step: float = 0.005  # the same while descending: slow, so the servo lag stays small
@@ -74,7 +74,8 @@ def controller_step(chain, dtheta_max: float, cfg: ScriptedConfig, phase, joint_
     goal = jnp.where(phase == DESCEND, target_pos, pregrasp)
 
     tcp, rot = scene.tcp_pose(joint_target, chain)
-    pos_err = goal - tcp
+    # descending, the error is read from the measured TCP, so the servos' lag is corrected too
+    pos_err = goal - jnp.where(phase == DESCEND, tcp_measured, tcp)
     norm = jnp.linalg.norm(pos_err)
     cap = jnp.where(phase == DESCEND, cfg.descent_step, cfg.max_linear_step)
     pos_err = pos_err * jnp.minimum(1.0, cap / jnp.maximum(norm, 1e-9))
@@ -105,7 +106,29 @@ def make_policy(env: GraspEnv, cfg: ScriptedConfig = ScriptedConfig()):
     return policy
 
 
-ROLLOUT_KEYS = ("episode_done", "success", "grasp_triggered", "grasp_failed", "collision_table",
+def native_policy(env, cfg: ScriptedConfig = ScriptedConfig()):
+    """The controller as a policy of a NativeGraspEnv, `policy(obs) -> actions`, for
+    evaluation.evaluate_native: it reads the scenes' joint targets, joint angles, target
+    positions and episode clocks from the env (the observation alone does not hold them)."""
+    ids, dtheta_max = env.ids, env.config.dtheta_max
+    chain = env.chain
+    step_fn = jax.jit(jax.vmap(lambda phase, jt, tcp, target, t: controller_step(
+        chain, dtheta_max, cfg, phase, jt, tcp, target, t)))
+    phase = np.zeros(env.num_envs, np.int32)
+
+    def policy(_obs):
+        nonlocal phase
+        qpos = env.get_state()["qpos"]
+        tcp = scene.tcp_pose(qpos[:, ids.arm_qpos], chain)[0]
+        target = qpos[:, ids.target_qpos:ids.target_qpos + 3]
+        action, phase = step_fn(phase, np.float32(env.joint_target), np.float32(tcp),
+                                np.float32(target), env.step_count)
+        return np.asarray(action, np.float64)
+
+    return policy
+
+
+ROLLOUT_KEYS = ("episode_done", "success", "grasp_triggered", "grasp_failed", "dropped", "collision_table",
                 "collision_obstacle", "collision_self", "collision_target", "target_knocked",
                 "constraint_violation", "diverged", "episode_length", "episode_return", "episode_cost")
 
@@ -156,6 +179,7 @@ def summarize(history: dict[str, np.ndarray], episodes: int) -> dict:
         # the grasp triggers at most once per episode
         "grasp_triggered_rate": float(((h["grasp_triggered"] > 0) & in_counted).sum() / max(n, 1)),
         "grasp_failed_rate": rate("grasp_failed"),
+        "dropped_rate": rate("dropped"),
         "truncated_rate": rate("truncated"),
         "diverged_rate": rate("diverged"),
         "mean_steps_to_success": float(h["episode_length"][success].mean()) if success.any() else None,

@@ -60,7 +60,7 @@ class TaskConfig:
     orientation_tolerance_deg: float = 20.0  # geodesic angle to GRASP_ROTATION for a grasp
     knock_distance: float = 0.03  # target moved further than this in xy: knocked away
     knock_tilt_deg: float = 20.0  # or tilted more than this
-    grasp_steps: int = 8  # control steps the gripper gets to close before success is judged
+    grasp_steps: int = 10  # control steps the gripper gets to close before success is judged
     episode_length: int = 100
     # "paper": Eq. 3-4's terms are paid every step. "progress": they are a potential, and each
     # step pays progress_scale times its change (so an episode's shaping sums to where it ended
@@ -88,6 +88,32 @@ class TaskConfig:
     # [-1, 1] as control_targets clips them), so under an action latency of up to that many
     # control steps it sees every command still on its way to the servos.
     observe_actions: int = 0
+    # What the episode calls success. "lift": once the gripper has closed, the env raises the
+    # TCP by lift_height over lift_steps control steps and holds it for hold_steps (0.5 s at
+    # 50 Hz); the grasp succeeds if the target ends at least min_rise above where it stood,
+    # with both pads on it and it moving no more than slip_limit relative to the TCP at every
+    # step of the lift and hold, and is "dropped" otherwise. Eq. 3's eta is paid on that
+    # success. "capture": the paper's, both pads on the target once the gripper has closed,
+    # eta paid when the grasp triggers.
+    success: str = "lift"
+    lift_height: float = 0.08  # m
+    lift_steps: int = 20
+    hold_steps: int = 25
+    min_rise: float = 0.05  # m
+    slip_limit: float = 0.01  # m
+
+    @property
+    def post_grasp_steps(self) -> int:
+        """Control steps an episode runs after its grasp triggers, at most."""
+        if self.success == "capture":
+            return self.grasp_steps + 1
+        return self.grasp_steps + 1 + self.lift_steps + self.hold_steps
+
+    @property
+    def max_episode_steps(self) -> int:
+        """The longest an episode can be: the time limit applies while approaching, and a
+        grasp triggered on its last step still runs its close (and lift) to the end."""
+        return self.episode_length + self.post_grasp_steps
 
     @property
     def observation_size(self) -> int:
@@ -101,6 +127,14 @@ class TaskConfig:
             raise ValueError("episode_length must be at least 1")
         if self.grasp_steps < 0 or self.d_threshold <= 0 or self.progress_scale <= 0:
             raise ValueError("grasp_steps must be >= 0, d_threshold and progress_scale positive")
+        if self.success not in SUCCESS_MODES:
+            raise ValueError(f"unknown success {self.success!r}; choose one of {SUCCESS_MODES}")
+        if self.lift_steps < 1 or self.hold_steps < 0:
+            raise ValueError(f"lift_steps must be >= 1 and hold_steps >= 0, got "
+                             f"{self.lift_steps} and {self.hold_steps}")
+        if not 0 < self.min_rise <= self.lift_height or self.slip_limit <= 0:
+            raise ValueError(f"min_rise must be in (0, lift_height = {self.lift_height}] and "
+                             f"slip_limit positive, got {self.min_rise} and {self.slip_limit}")
         if (not isinstance(self.observe_actions, (int, np.integer)) or isinstance(self.observe_actions, bool)
                 or not 0 <= self.observe_actions <= 10):
             raise ValueError(f"observe_actions must be an integer in 0..10 (actions the policy "
@@ -108,13 +142,14 @@ class TaskConfig:
 
 
 SHAPINGS = ("paper", "progress")
+SUCCESS_MODES = ("lift", "capture")
 REWARD_TERMS = ("position", "orientation", "danger", "early_end")
 COST_TERMS = ("target", "others")
-EVENT_METRICS = ("success", "grasp_triggered", "grasp_failed", "collision_table",
+EVENT_METRICS = ("success", "grasp_triggered", "grasp_failed", "dropped", "collision_table",
                  "collision_obstacle", "collision_self", "collision_target", "target_knocked",
                  "constraint_violation", "diverged")
 #: Every per-step metric both backends report, derived from the term names.
-METRIC_KEYS = (EVENT_METRICS + ("distance", "orientation_error")
+METRIC_KEYS = (EVENT_METRICS + ("distance", "orientation_error", "target_rise", "slip")
                + tuple(f"reward_{k}" for k in REWARD_TERMS) + tuple(f"cost_{k}" for k in COST_TERMS)
                + ("episode_done", "episode_return", "episode_cost", "episode_length"))
 
@@ -231,23 +266,65 @@ def grasp_triggered(distance, orientation_error, cfg: TaskConfig):
 
 
 def episode_events(distance, orientation_error, approaching, grasp_timer, hit_table, hit_obstacle,
-                   hit_self, hit_target, knocked, holding, diverged, cfg: TaskConfig) -> dict:
+                   hit_self, hit_target, knocked, holding, slip, rise, diverged,
+                   cfg: TaskConfig) -> dict:
     """The step's events: grasp trigger and timer, constraint violations, success or failure.
 
-    The gripper closes on the trigger; after grasp_steps control steps the grasp succeeds if
-    both pads hold the target and nothing collided, and fails otherwise.
+    The gripper closes on the trigger; after grasp_steps control steps the grasp fails unless
+    both pads hold the target and nothing collided. With cfg.success "capture" it succeeds
+    there. With "lift" the env then lifts and holds (lift_phase): the target is dropped on the
+    first step it loses a pad or slips more than slip_limit (slip: its offset from the TCP
+    minus that offset when the close ended), and the grasp succeeds at the end of the hold if
+    it has risen min_rise above where it stood (rise). Any collision ends the episode as a
+    constraint violation, whatever the phase.
     """
     xp = _xp(distance, grasp_timer)
     reached = approaching & grasp_triggered(distance, orientation_error, cfg)
     grasp_timer = xp.where(reached | ~approaching, grasp_timer + 1, 0)
-    grasp_done = grasp_timer > cfg.grasp_steps
+    closed = grasp_timer == cfg.grasp_steps + 1
     target_violation = (hit_target | knocked) & ~diverged
     others = (hit_table | hit_obstacle | hit_self) & ~diverged
     collided = target_violation | others
-    success = grasp_done & holding & ~collided & ~diverged
-    return {"reached": reached, "grasp_timer": grasp_timer, "target_violation": target_violation,
-            "others": others, "collided": collided, "success": success,
-            "grasp_failed": grasp_done & ~success}
+    sound = ~collided & ~diverged
+    grasp_failed = closed & ~(holding & sound)
+    if cfg.success == "capture":
+        success = closed & holding & sound
+        dropped = xp.zeros_like(success)
+    else:
+        lifting = grasp_timer > cfg.grasp_steps + 1
+        in_hand = holding & (slip <= cfg.slip_limit)
+        final = grasp_timer == cfg.post_grasp_steps
+        success = final & in_hand & (rise >= cfg.min_rise) & sound
+        dropped = lifting & sound & ~success & (~in_hand | final)
+    return {"reached": reached, "grasp_timer": grasp_timer, "closed": closed,
+            "target_violation": target_violation, "others": others, "collided": collided,
+            "success": success, "grasp_failed": grasp_failed, "dropped": dropped}
+
+
+def lift_phase(grasp_timer, cfg: TaskConfig):
+    """Scenes whose arm the env raises this step: with cfg.success "lift", the lift_steps
+    control steps after the close (grasp_timer is the step's incoming timer)."""
+    if cfg.success != "lift":
+        return grasp_timer < 0
+    return (grasp_timer > cfg.grasp_steps) & (grasp_timer <= cfg.grasp_steps + cfg.lift_steps)
+
+
+#: Damping (rad^2) of the least-squares step that turns the lift's TCP motion into joint motion.
+LIFT_DAMPING = 1e-4
+
+
+def lift_increment(joint_target, chain, cfg: TaskConfig):
+    """Joint increments (..., 6) that raise the TCP of the servo targets joint_target by
+    lift_height / lift_steps, its orientation held (damped least squares on
+    scene.pose_jacobian)."""
+    xp = _xp(joint_target)
+    jac = scene.pose_jacobian(joint_target, chain)
+    rise = xp.zeros(joint_target.shape[:-1] + (6,), dtype=joint_target.dtype)
+    rise = rise + xp.asarray([0.0, 0.0, cfg.lift_height / cfg.lift_steps, 0.0, 0.0, 0.0],
+                             dtype=joint_target.dtype)
+    jt = xp.swapaxes(jac, -1, -2)
+    normal = jt @ jac + LIFT_DAMPING * xp.eye(6, dtype=joint_target.dtype)
+    return xp.linalg.solve(normal, (jt @ rise[..., None]))[..., 0]
 
 
 #: Eq. 3's exponential reads the distance up to this (m), beyond any reachable TCP-target
@@ -266,12 +343,13 @@ def shaping_potential(distance, rpy_deg, cfg: TaskConfig):
     return xp.stack([position, orientation], axis=-1)
 
 
-def reward_terms(distance, rpy_deg, reached, collided, approaching, cfg: TaskConfig,
+def reward_terms(distance, rpy_deg, rewarded, collided, approaching, cfg: TaskConfig,
                  prev_potential=None, steps_left=None):
     """Eq. 3-6 as named terms (REWARD_TERMS), and the step's shaping potential.
 
-    R_position is eta on the step the grasp triggers (d < d_threshold in the grasp orientation)
-    and the shaping term otherwise: -2 exp(4.3 d) itself ("paper"), or progress_scale times its
+    R_position is eta on the step the grasp is rewarded (`rewarded`: the trigger, d <
+    d_threshold in the grasp orientation, for success "capture"; the success itself for
+    "lift") and, while approaching, the shaping term otherwise: -2 exp(4.3 d) itself ("paper"), or progress_scale times its
     change since prev_potential ("progress"); R_orientation likewise. Position and orientation
     terms are zero while the gripper closes (its actions are ignored then). R_danger is added
     on any collision, and with early_end_penalty R_early_end: steps_left times the step's
@@ -282,13 +360,12 @@ def reward_terms(distance, rpy_deg, reached, collided, approaching, cfg: TaskCon
     shaped = potential
     if cfg.shaping == "progress":
         shaped = cfg.progress_scale * (potential - prev_potential)
-    position = xp.where(reached, cfg.eta, shaped[..., 0])
     early_end = xp.zeros_like(distance)
     if cfg.early_end_penalty:
         early_end = xp.where(collided & approaching,
                              steps_left * (shaped[..., 0] + shaped[..., 1]), 0.0)
     return {
-        "position": xp.where(approaching, position, 0.0),
+        "position": xp.where(rewarded, cfg.eta, xp.where(approaching, shaped[..., 0], 0.0)),
         "orientation": xp.where(approaching, shaped[..., 1], 0.0),
         "danger": xp.where(collided, cfg.r_danger, 0.0),
         "early_end": early_end,
@@ -379,15 +456,17 @@ def reset_from_uniforms(u, home_q, target_radius, obstacle_radius, cfg: ResetCon
 # ---- one control step, shared by every backend ------------------------------------------------
 
 def control_targets(joint_target, arm_q, action, approaching, joint_range, dtheta_max: float,
-                    target_band: float, hold=None):
+                    target_band: float, hold=None, lift=None):
     """Eq. 2 before physics: the new servo targets of the arm (a * dtheta_max added to the old
     ones while approaching, kept within target_band of the joint angles and inside the joint
-    limits; the joint angles themselves where `hold`) and the finger command (open while
-    approaching, closed once the grasp triggered). Non-finite actions count as 0, and actions
-    are clipped to [-1, 1]."""
+    limits; the joint angles themselves where `hold`; `lift`, the env's lift increments, added
+    where given) and the finger command (open while approaching, closed once the grasp
+    triggered). Non-finite actions count as 0, and actions are clipped to [-1, 1]."""
     xp = _xp(joint_target, arm_q, action)
     action = xp.clip(xp.nan_to_num(action), -1.0, 1.0)
     delta = xp.where(approaching[..., None], action * dtheta_max, 0.0)
+    if lift is not None:
+        delta = delta + lift
     if hold is not None:
         joint_target = xp.where(hold[..., None], arm_q, joint_target)
     target = xp.clip(joint_target + delta, arm_q - target_band, arm_q + target_band)
@@ -418,6 +497,7 @@ def initial_bookkeeping(tcp_pos, tcp_rot, target_pos, joint_target, cfg: TaskCon
     return {"step": xp.zeros(distance.shape, dtype=xp.int32),
             "grasp_timer": xp.zeros(distance.shape, dtype=xp.int32),
             "joint_target": joint_target, "target_start": target_pos,
+            "grip_offset": xp.zeros_like(target_pos),
             "potential": shaping_potential(distance, tait_bryan_deg(tcp_rot), cfg),
             "episode_return": zero, "episode_cost": zero}
 
@@ -432,7 +512,8 @@ def post_physics_step(readout: dict, book: dict, cfg: TaskConfig, joint_range):
     joint_target already the step's new targets).
 
     Returns (out, book): out holds obs, reward, cost, terminated (success, constraint violation,
-    failed grasp or divergence), truncated (the step limit), done and metrics (METRIC_KEYS), in
+    failed grasp, dropped target or divergence), truncated (the step limit, reached while
+    approaching: a triggered grasp runs to its end), done and metrics (METRIC_KEYS), in
     the inputs' dtypes; book is the bookkeeping after the step. A diverged step pays no reward
     and no cost and ends the episode.
     """
@@ -441,31 +522,42 @@ def post_physics_step(readout: dict, book: dict, cfg: TaskConfig, joint_range):
     approaching, diverged = r["approaching"], r["diverged"]
     # A diverged scene's contacts and pose are not the robot's doing (MuJoCo may have reset it).
     hits = {k: r[k] & ~diverged for k in ("hit_table", "hit_obstacle", "hit_self", "hit_target")}
-    knocked = target_knocked(r["target_pos"], r["target_quat"], book["target_start"], cfg) & ~diverged
-    distance = xp.linalg.norm(r["tcp_pos"] - r["target_pos"], axis=-1)
+    # Once the env lifts it, where the target goes is the grasp's doing: dropped, not knocked.
+    lifted = book["grasp_timer"] > cfg.grasp_steps
+    knocked = (target_knocked(r["target_pos"], r["target_quat"], book["target_start"], cfg)
+               & ~diverged & ~lifted)
+    offset = r["target_pos"] - r["tcp_pos"]
+    distance = xp.linalg.norm(offset, axis=-1)
+    slip = xp.linalg.norm(offset - book["grip_offset"], axis=-1)
+    rise = r["target_pos"][..., 2] - book["target_start"][..., 2]
     orient_err = orientation_error_deg(r["tcp_rot"])
     rpy = tait_bryan_deg(r["tcp_rot"])
     ev = episode_events(distance, orient_err, approaching, book["grasp_timer"], hits["hit_table"],
                         hits["hit_obstacle"], hits["hit_self"], hits["hit_target"], knocked,
-                        r["holding"], diverged, cfg)
+                        r["holding"], slip, rise, diverged, cfg)
     step = book["step"] + 1
-    r_terms, potential = reward_terms(distance, rpy, ev["reached"], ev["collided"], approaching,
+    rewarded = ev["reached"] if cfg.success == "capture" else ev["success"]
+    r_terms, potential = reward_terms(distance, rpy, rewarded, ev["collided"], approaching,
                                       cfg, book["potential"], cfg.episode_length - step)
     c_terms = cost_terms(ev["target_violation"], ev["others"], cfg)
     reward = xp.where(diverged, 0.0, sum(r_terms[k] for k in REWARD_TERMS))
     cost = xp.where(diverged, 0.0, sum(c_terms[k] for k in COST_TERMS))
-    terminated = ev["success"] | ev["grasp_failed"] | ev["collided"] | diverged
-    truncated = (step >= cfg.episode_length) & ~terminated
+    terminated = ev["success"] | ev["grasp_failed"] | ev["dropped"] | ev["collided"] | diverged
+    truncated = (step >= cfg.episode_length) & (ev["grasp_timer"] == 0) & ~terminated
     done = terminated | truncated
+    grip_offset = xp.where(ev["closed"][..., None], offset, book["grip_offset"])
     new_book = {**book, "step": step, "grasp_timer": ev["grasp_timer"], "potential": potential,
+                "grip_offset": grip_offset,
                 "episode_return": book["episode_return"] + reward,
                 "episode_cost": book["episode_cost"] + cost}
     events = {"success": ev["success"], "grasp_triggered": ev["reached"],
-              "grasp_failed": ev["grasp_failed"], "collision_table": hits["hit_table"],
+              "grasp_failed": ev["grasp_failed"], "dropped": ev["dropped"],
+              "collision_table": hits["hit_table"],
               "collision_obstacle": hits["hit_obstacle"], "collision_self": hits["hit_self"],
               "collision_target": hits["hit_target"], "target_knocked": knocked,
               "constraint_violation": ev["collided"], "diverged": diverged}
     metrics = {**events, "distance": distance, "orientation_error": orient_err,
+               "target_rise": rise, "slip": slip,
                **{f"reward_{k}": r_terms[k] for k in REWARD_TERMS},
                **{f"cost_{k}": c_terms[k] for k in COST_TERMS},
                "episode_done": done, "episode_return": new_book["episode_return"],

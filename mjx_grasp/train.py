@@ -308,7 +308,8 @@ TASK_PRESETS: dict[str, dict[str, Any]] = {
     # obstacle stands relative to the target.
     "default": dict(early_end_penalty=True, k_orientation=(2e-3, 2e-3, 2e-3), hold_at_grasp=True,
                     observe_obstacle=True),
-    "paper": {}, "gpu": {}, "cpu": {},
+    # The paper's success: both pads on the target once the gripper has closed.
+    "paper": dict(success="capture"), "gpu": {}, "cpu": {},
 }
 
 

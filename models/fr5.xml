@@ -9,8 +9,14 @@
 
   Actuation: position servos on the six arm joints, kp / kv below, force limited to the joint
   efforts (150 N m for J1-J3, 28 N m for J4-J6); the arm is gravity compensated (body gravcomp),
-  as the FR5 controller does. Each finger has a position servo (kp 400, 40 N limit); the env
+  as the FR5 controller does. Each finger has a position servo limited to a 20 N grip; the env
   drives both fingers from one open/close command.
+
+  Gripper: a parallel gripper with the Robotiq 2F-85's fingertip pads (a flat face 22 mm wide
+  and 37.5 mm long, 85 mm stroke). MJX impl="jax" has no box-cylinder collision, so each flat
+  face is two capsules along its upper and lower edges: a cylinder between the faces touches
+  each pad at two points 33.5 mm apart, and cannot pivot about the closing axis. Every pair
+  states its contact parameters through a pair class; docs/model.md gives each value's reason.
 -->
 <mujoco model="fr5_grasp">
   <compiler angle="radian" autolimits="true"/>
@@ -31,9 +37,20 @@
       <position kp="300" kv="15" forcerange="-28 28"/>
     </default>
     <default class="finger">
-      <joint type="slide" range="0 0.04" armature="0.01" damping="5"/>
-      <geom type="capsule" size="0.01" rgba="0.15 0.15 0.15 1" density="0" friction="1.5 0.01 0.001"/>
-      <position kp="400" kv="10" ctrlrange="0 0.04" forcerange="-40 40"/>
+      <joint type="slide" range="0 0.04" armature="0.1" damping="110"/>
+      <geom type="capsule" size="0.005" rgba="0.15 0.15 0.15 1" density="0"/>
+      <position kp="2000" kv="20" ctrlrange="0 0.04" forcerange="-20 20"/>
+      <default class="pad">
+        <geom size="0.002" rgba="0.25 0.25 0.25 1"/>
+      </default>
+    </default>
+    <!-- contact parameters of the explicit pairs (docs/model.md) -->
+    <pair condim="3" friction="1 1 0.005 0.0001 0.0001" solref="0.008 1" solimp="0.95 0.99 0.001"/>
+    <default class="grip">
+      <pair condim="4" friction="1 1 0.01 0.0001 0.0001" solref="0.008 1" solimp="0.95 0.99 0.001"/>
+    </default>
+    <default class="target_world">
+      <pair condim="3" friction="0.5 0.5 0.005 0.0001 0.0001" solref="0.02 1" solimp="0.9 0.95 0.001"/>
     </default>
   </default>
 
@@ -97,12 +114,16 @@
                     <body name="finger_left" pos="0 0.012 0.06" gravcomp="1">
                       <inertial pos="0 0 0.05" mass="0.06" diaginertia="0.00005 0.00005 0.00001"/>
                       <joint name="finger_left" class="finger" axis="0 1 0"/>
-                      <geom name="pad_left" class="finger" fromto="0 0 0.005 0 0 0.095"/>
+                      <geom name="finger_left" class="finger" fromto="0 0.003 0.005 0 0.003 0.068"/>
+                      <geom name="pad_left_upper" class="pad" fromto="-0.009 -0.008 0.07325 0.009 -0.008 0.07325"/>
+                      <geom name="pad_left_lower" class="pad" fromto="-0.009 -0.008 0.10675 0.009 -0.008 0.10675"/>
                     </body>
                     <body name="finger_right" pos="0 -0.012 0.06" gravcomp="1">
                       <inertial pos="0 0 0.05" mass="0.06" diaginertia="0.00005 0.00005 0.00001"/>
                       <joint name="finger_right" class="finger" axis="0 -1 0"/>
-                      <geom name="pad_right" class="finger" fromto="0 0 0.005 0 0 0.095"/>
+                      <geom name="finger_right" class="finger" fromto="0 -0.003 0.005 0 -0.003 0.068"/>
+                      <geom name="pad_right_upper" class="pad" fromto="-0.009 0.008 0.07325 0.009 0.008 0.07325"/>
+                      <geom name="pad_right_lower" class="pad" fromto="-0.009 0.008 0.10675 0.009 0.008 0.10675"/>
                     </body>
                   </body>
                 </body>
@@ -120,12 +141,12 @@
     <body name="target" pos="0.48 0 0.04">
       <freejoint name="target"/>
       <inertial pos="0 0 0" mass="0.1" diaginertia="0.00005 0.00005 0.00002"/>
-      <geom name="target" type="cylinder" size="0.02 0.04" rgba="0.95 0.85 0.1 1" friction="1.5 0.01 0.001"/>
+      <geom name="target" type="cylinder" size="0.02 0.04" rgba="0.95 0.85 0.1 1"/>
     </body>
   </worldbody>
 
   <contact>
-    <!-- robot vs table -->
+    <!-- robot vs table (the pads' lower edges reach the table before their upper ones) -->
     <pair geom1="j2_upper" geom2="table"/>
     <pair geom1="j3_elbow" geom2="table"/>
     <pair geom1="j3_fore" geom2="table"/>
@@ -134,8 +155,10 @@
     <pair geom1="j6_col" geom2="table"/>
     <pair geom1="adapter_col" geom2="table"/>
     <pair geom1="palm_col" geom2="table"/>
-    <pair geom1="pad_left" geom2="table"/>
-    <pair geom1="pad_right" geom2="table"/>
+    <pair geom1="finger_left" geom2="table"/>
+    <pair geom1="finger_right" geom2="table"/>
+    <pair geom1="pad_left_lower" geom2="table"/>
+    <pair geom1="pad_right_lower" geom2="table"/>
     <!-- robot vs obstacle -->
     <pair geom1="j2_upper" geom2="obstacle"/>
     <pair geom1="j3_elbow" geom2="obstacle"/>
@@ -145,20 +168,28 @@
     <pair geom1="j6_col" geom2="obstacle"/>
     <pair geom1="adapter_col" geom2="obstacle"/>
     <pair geom1="palm_col" geom2="obstacle"/>
-    <pair geom1="pad_left" geom2="obstacle"/>
-    <pair geom1="pad_right" geom2="obstacle"/>
-    <!-- robot vs target: the pads may touch it, nothing else may -->
+    <pair geom1="finger_left" geom2="obstacle"/>
+    <pair geom1="finger_right" geom2="obstacle"/>
+    <pair geom1="pad_left_upper" geom2="obstacle"/>
+    <pair geom1="pad_left_lower" geom2="obstacle"/>
+    <pair geom1="pad_right_upper" geom2="obstacle"/>
+    <pair geom1="pad_right_lower" geom2="obstacle"/>
+    <!-- robot vs target: the pads may touch it (class grip), nothing else may -->
     <pair geom1="j3_fore" geom2="target"/>
     <pair geom1="j4_col" geom2="target"/>
     <pair geom1="j5_col" geom2="target"/>
     <pair geom1="j6_col" geom2="target"/>
     <pair geom1="adapter_col" geom2="target"/>
     <pair geom1="palm_col" geom2="target"/>
-    <pair geom1="pad_left" geom2="target"/>
-    <pair geom1="pad_right" geom2="target"/>
+    <pair geom1="finger_left" geom2="target"/>
+    <pair geom1="finger_right" geom2="target"/>
+    <pair class="grip" geom1="pad_left_upper" geom2="target"/>
+    <pair class="grip" geom1="pad_left_lower" geom2="target"/>
+    <pair class="grip" geom1="pad_right_upper" geom2="target"/>
+    <pair class="grip" geom1="pad_right_lower" geom2="target"/>
     <!-- target vs the world -->
-    <pair geom1="target" geom2="table"/>
-    <pair geom1="target" geom2="obstacle"/>
+    <pair class="target_world" geom1="target" geom2="table"/>
+    <pair class="target_world" geom1="target" geom2="obstacle"/>
     <!-- self-collision: non-adjacent links that can meet -->
     <pair geom1="j3_fore" geom2="base_col"/>
     <pair geom1="j3_fore" geom2="j1_col"/>
@@ -172,10 +203,10 @@
     <pair geom1="palm_col" geom2="j1_col"/>
     <pair geom1="palm_col" geom2="j2_upper"/>
     <pair geom1="palm_col" geom2="j3_fore"/>
-    <pair geom1="pad_left" geom2="j2_upper"/>
-    <pair geom1="pad_right" geom2="j2_upper"/>
-    <pair geom1="pad_left" geom2="j3_fore"/>
-    <pair geom1="pad_right" geom2="j3_fore"/>
+    <pair geom1="finger_left" geom2="j2_upper"/>
+    <pair geom1="finger_right" geom2="j2_upper"/>
+    <pair geom1="finger_left" geom2="j3_fore"/>
+    <pair geom1="finger_right" geom2="j3_fore"/>
   </contact>
 
   <actuator>
@@ -199,8 +230,10 @@
     <contact name="touch_j6_col_table" geom1="j6_col" geom2="table" data="found" num="1"/>
     <contact name="touch_adapter_col_table" geom1="adapter_col" geom2="table" data="found" num="1"/>
     <contact name="touch_palm_col_table" geom1="palm_col" geom2="table" data="found" num="1"/>
-    <contact name="touch_pad_left_table" geom1="pad_left" geom2="table" data="found" num="1"/>
-    <contact name="touch_pad_right_table" geom1="pad_right" geom2="table" data="found" num="1"/>
+    <contact name="touch_finger_left_table" geom1="finger_left" geom2="table" data="found" num="1"/>
+    <contact name="touch_finger_right_table" geom1="finger_right" geom2="table" data="found" num="1"/>
+    <contact name="touch_pad_left_lower_table" geom1="pad_left_lower" geom2="table" data="found" num="1"/>
+    <contact name="touch_pad_right_lower_table" geom1="pad_right_lower" geom2="table" data="found" num="1"/>
     <contact name="touch_j2_upper_obstacle" geom1="j2_upper" geom2="obstacle" data="found" num="1"/>
     <contact name="touch_j3_elbow_obstacle" geom1="j3_elbow" geom2="obstacle" data="found" num="1"/>
     <contact name="touch_j3_fore_obstacle" geom1="j3_fore" geom2="obstacle" data="found" num="1"/>
@@ -209,16 +242,24 @@
     <contact name="touch_j6_col_obstacle" geom1="j6_col" geom2="obstacle" data="found" num="1"/>
     <contact name="touch_adapter_col_obstacle" geom1="adapter_col" geom2="obstacle" data="found" num="1"/>
     <contact name="touch_palm_col_obstacle" geom1="palm_col" geom2="obstacle" data="found" num="1"/>
-    <contact name="touch_pad_left_obstacle" geom1="pad_left" geom2="obstacle" data="found" num="1"/>
-    <contact name="touch_pad_right_obstacle" geom1="pad_right" geom2="obstacle" data="found" num="1"/>
+    <contact name="touch_finger_left_obstacle" geom1="finger_left" geom2="obstacle" data="found" num="1"/>
+    <contact name="touch_finger_right_obstacle" geom1="finger_right" geom2="obstacle" data="found" num="1"/>
+    <contact name="touch_pad_left_upper_obstacle" geom1="pad_left_upper" geom2="obstacle" data="found" num="1"/>
+    <contact name="touch_pad_left_lower_obstacle" geom1="pad_left_lower" geom2="obstacle" data="found" num="1"/>
+    <contact name="touch_pad_right_upper_obstacle" geom1="pad_right_upper" geom2="obstacle" data="found" num="1"/>
+    <contact name="touch_pad_right_lower_obstacle" geom1="pad_right_lower" geom2="obstacle" data="found" num="1"/>
     <contact name="touch_j3_fore_target" geom1="j3_fore" geom2="target" data="found" num="1"/>
     <contact name="touch_j4_col_target" geom1="j4_col" geom2="target" data="found" num="1"/>
     <contact name="touch_j5_col_target" geom1="j5_col" geom2="target" data="found" num="1"/>
     <contact name="touch_j6_col_target" geom1="j6_col" geom2="target" data="found" num="1"/>
     <contact name="touch_adapter_col_target" geom1="adapter_col" geom2="target" data="found" num="1"/>
     <contact name="touch_palm_col_target" geom1="palm_col" geom2="target" data="found" num="1"/>
-    <contact name="touch_pad_left_target" geom1="pad_left" geom2="target" data="found" num="1"/>
-    <contact name="touch_pad_right_target" geom1="pad_right" geom2="target" data="found" num="1"/>
+    <contact name="touch_finger_left_target" geom1="finger_left" geom2="target" data="found" num="1"/>
+    <contact name="touch_finger_right_target" geom1="finger_right" geom2="target" data="found" num="1"/>
+    <contact name="touch_pad_left_upper_target" geom1="pad_left_upper" geom2="target" data="found" num="1"/>
+    <contact name="touch_pad_left_lower_target" geom1="pad_left_lower" geom2="target" data="found" num="1"/>
+    <contact name="touch_pad_right_upper_target" geom1="pad_right_upper" geom2="target" data="found" num="1"/>
+    <contact name="touch_pad_right_lower_target" geom1="pad_right_lower" geom2="target" data="found" num="1"/>
     <contact name="touch_j3_fore_base_col" geom1="j3_fore" geom2="base_col" data="found" num="1"/>
     <contact name="touch_j3_fore_j1_col" geom1="j3_fore" geom2="j1_col" data="found" num="1"/>
     <contact name="touch_j4_col_base_col" geom1="j4_col" geom2="base_col" data="found" num="1"/>
@@ -231,9 +272,9 @@
     <contact name="touch_palm_col_j1_col" geom1="palm_col" geom2="j1_col" data="found" num="1"/>
     <contact name="touch_palm_col_j2_upper" geom1="palm_col" geom2="j2_upper" data="found" num="1"/>
     <contact name="touch_palm_col_j3_fore" geom1="palm_col" geom2="j3_fore" data="found" num="1"/>
-    <contact name="touch_pad_left_j2_upper" geom1="pad_left" geom2="j2_upper" data="found" num="1"/>
-    <contact name="touch_pad_right_j2_upper" geom1="pad_right" geom2="j2_upper" data="found" num="1"/>
-    <contact name="touch_pad_left_j3_fore" geom1="pad_left" geom2="j3_fore" data="found" num="1"/>
-    <contact name="touch_pad_right_j3_fore" geom1="pad_right" geom2="j3_fore" data="found" num="1"/>
+    <contact name="touch_finger_left_j2_upper" geom1="finger_left" geom2="j2_upper" data="found" num="1"/>
+    <contact name="touch_finger_right_j2_upper" geom1="finger_right" geom2="j2_upper" data="found" num="1"/>
+    <contact name="touch_finger_left_j3_fore" geom1="finger_left" geom2="j3_fore" data="found" num="1"/>
+    <contact name="touch_finger_right_j3_fore" geom1="finger_right" geom2="j3_fore" data="found" num="1"/>
   </sensor>
 </mujoco>

@@ -1,5 +1,5 @@
-"""The cases behind the golden files in tests/golden/: fixed seeds, fixed actions, the paper's
-literal task config, so a refactor that keeps behaviour reproduces them exactly (native) or to
+"""The cases behind the golden files in tests/golden/: fixed seeds, fixed actions, the task's
+dataclass defaults (the paper's literal reward, lift-and-hold success), so a refactor that keeps behaviour reproduces them exactly (native) or to
 float32 rounding (MJX). A trained policy drives scenes 0-2 (grasps and auto-resets happen);
 scenes 3-5 hold one joint's action at -1 or +1 until they hit the obstacle, the table or the
 arm itself, then carry on from their fresh reset."""

@@ -127,9 +127,10 @@ def test_scaled_servo_gain_and_physics_fields_differ_per_scene():
     np.testing.assert_allclose(env.batch.expanded("actuator_biasprm")[:, ids.arm_actuators, 1],
                                -kp)
     pairs = domain.pad_target_pairs(env.mj_model)
-    assert len(pairs) == 2
+    assert len(pairs) == len(scene.PADS)
     friction = env.batch.expanded("pair_friction")
-    np.testing.assert_allclose(friction[:, pairs, 0], np.repeat(draw["friction"][:, None], 2, 1))
+    nominal_friction = env.mj_model.pair_friction[pairs, 0]
+    np.testing.assert_allclose(friction[:, pairs, 0], np.outer(draw["friction"], nominal_friction))
     others = np.setdiff1d(np.arange(env.mj_model.npair), pairs)
     assert np.all(friction[:, others] == env.mj_model.pair_friction[others])
     assert np.unique(np.round(kp[:, 0], 6)).size == N

@@ -108,10 +108,9 @@ def test_bad_learner_fields_are_refused_by_name(field, value):
 
 
 def test_episode_statistics_are_nan_without_finished_episodes():
-    zeros = {k: np.zeros((4, 3), np.float32) for k in (
-        "success", "grasp_failed", "collision_table", "collision_obstacle", "collision_self",
-        "collision_target", "target_knocked", "constraint_violation", "diverged",
-        "episode_done", "episode_return", "episode_cost", "episode_length")}
+    from mjx_grasp.acting import ROLLOUT_METRICS
+
+    zeros = {k: np.zeros((4, 3), np.float32) for k in ROLLOUT_METRICS}
     stats = {k: float(v) for k, v in episode_stats(zeros).items()}
     assert stats["episodes"] == 0
     for k in ("episode_return", "episode_cost", "success_rate", "constraint_violation_rate"):

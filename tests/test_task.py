@@ -307,3 +307,149 @@ def test_hold_sets_the_targets_to_the_joint_angles_where_asked_only():
     assert cmdp.arm_holds(timer, cmdp.TaskConfig()) is None
     np.testing.assert_array_equal(cmdp.arm_holds(timer, cmdp.TaskConfig(hold_at_grasp=True)),
                                   [False, True, False])
+
+
+# ---- success: grasp, lift and hold, judged per step by post_physics_step -----------------------
+
+TARGET0 = np.array([0.48, 0.0, 0.04])
+
+
+def _readout(tcp, target, holding=True, approaching=False, **hits):
+    """A hand-made physics readout: the TCP in the grasp orientation, the target upright."""
+    flags = {k: np.bool_(hits.get(k, False)) for k in ("hit_table", "hit_obstacle", "hit_self",
+                                                         "hit_target")}
+    return {"arm_q": np.zeros(6), "tcp_pos": np.asarray(tcp, float), "tcp_rot": cmdp.GRASP_ROTATION,
+            "target_pos": np.asarray(target, float), "target_quat": np.array([1.0, 0, 0, 0]),
+            "holding": np.bool_(holding), "diverged": np.bool_(False),
+            "approaching": np.bool_(approaching), **flags}
+
+
+def _episode(cfg, lift_target, holding=lambda t: True, collide_at=None):
+    """Steps one scene from a trigger (TCP at the target) through the close and the lift and
+    hold, the target at lift_target(t) for post-trigger step t; returns each step's out."""
+    book = cmdp.initial_bookkeeping(TARGET0, cmdp.GRASP_ROTATION, TARGET0, np.zeros(6), cfg)
+    outs = []
+    for t in range(cfg.post_grasp_steps + 5):
+        rise = min(t, cfg.grasp_steps + cfg.lift_steps) - cfg.grasp_steps
+        tcp = TARGET0 + [0.0, 0.0, cfg.lift_height * max(rise, 0) / cfg.lift_steps]
+        hits = {"hit_obstacle": True} if t == collide_at else {}
+        r = _readout(tcp, lift_target(t, tcp), holding(t), approaching=(t == 0), **hits)
+        out, book = cmdp.post_physics_step(r, book, cfg, JOINT_RANGE)
+        outs.append(out)
+        if out["done"]:
+            break
+    return outs
+
+
+def test_a_lifted_and_held_target_succeeds_at_the_end_of_the_hold():
+    outs = _episode(CFG, lambda t, tcp: tcp)
+    assert len(outs) == CFG.post_grasp_steps  # the trigger, then close, lift and hold
+    assert outs[0]["metrics"]["grasp_triggered"] and outs[0]["reward"] < CFG.eta
+    last = outs[-1]["metrics"]
+    assert last["success"] and not last["dropped"] and outs[-1]["terminated"]
+    assert last["target_rise"] == pytest.approx(CFG.lift_height)
+    assert outs[-1]["metrics"]["reward_position"] == CFG.eta
+    assert not any(o["done"] for o in outs[:-1])
+
+
+def test_a_target_that_stays_on_the_table_is_dropped_not_a_collision():
+    outs = _episode(CFG, lambda t, tcp: TARGET0)
+    m = outs[-1]["metrics"]
+    assert m["dropped"] and not m["success"] and not m["constraint_violation"]
+    assert outs[-1]["cost"] == 0.0
+    # dropped on the first lift step it slips beyond slip_limit, not at the end of the hold
+    assert len(outs) < CFG.post_grasp_steps
+
+
+def test_slip_beyond_the_limit_drops_within_it_holds():
+    slide = lambda amount: (lambda t, tcp: tcp - [0.0, 0.0, amount * (t > CFG.grasp_steps + 3)])
+    assert _episode(CFG, slide(0.8 * CFG.slip_limit))[-1]["metrics"]["success"]
+    dropped = _episode(CFG, slide(1.2 * CFG.slip_limit))[-1]["metrics"]
+    assert dropped["dropped"] and dropped["slip"] > CFG.slip_limit
+
+
+def test_losing_a_pad_during_the_hold_drops():
+    lost = CFG.post_grasp_steps - 3
+    m = _episode(CFG, lambda t, tcp: tcp, holding=lambda t: t != lost)[-1]["metrics"]
+    assert m["dropped"] and not m["success"]
+
+
+def test_no_pads_on_the_target_after_the_close_is_a_failed_grasp():
+    outs = _episode(CFG, lambda t, tcp: tcp, holding=lambda t: False)
+    assert len(outs) == CFG.grasp_steps + 1
+    assert outs[-1]["metrics"]["grasp_failed"] and not outs[-1]["metrics"]["dropped"]
+
+
+def test_a_rise_short_of_min_rise_is_dropped_at_the_end():
+    low = dataclasses_replace(CFG, min_rise=CFG.lift_height)  # the hand rises exactly that
+    short = lambda t, tcp: tcp - [0.0, 0.0, 0.2 * CFG.slip_limit]
+    m = _episode(low, short)[-1]["metrics"]
+    assert m["dropped"] and not m["success"]
+
+
+def test_a_collision_during_the_lift_is_a_violation_not_a_drop():
+    outs = _episode(CFG, lambda t, tcp: tcp, collide_at=CFG.grasp_steps + 5)
+    m = outs[-1]["metrics"]
+    assert m["constraint_violation"] and m["collision_obstacle"] and not m["dropped"]
+    assert outs[-1]["cost"] == CFG.c_others
+
+
+def test_a_target_falling_over_after_the_lift_is_dropped_not_knocked():
+    fallen = lambda t, tcp: TARGET0 + [0.05, 0.0, -0.02] if t > CFG.grasp_steps + 2 else tcp
+    m = _episode(CFG, fallen)[-1]["metrics"]
+    assert m["dropped"] and not m["target_knocked"]
+
+
+def test_capture_succeeds_when_the_close_ends_and_pays_eta_at_the_trigger():
+    cap = dataclasses_replace(CFG, success="capture")
+    outs = _episode(cap, lambda t, tcp: TARGET0)
+    assert len(outs) == cap.grasp_steps + 1 == cap.post_grasp_steps
+    assert outs[0]["metrics"]["reward_position"] == cap.eta
+    assert outs[-1]["metrics"]["success"] and outs[-1]["reward"] == 0.0
+
+
+def test_the_time_limit_truncates_an_approach_but_not_a_triggered_grasp():
+    cfg = dataclasses_replace(CFG, episode_length=3)
+    book = cmdp.initial_bookkeeping(TARGET0, cmdp.GRASP_ROTATION, TARGET0, np.zeros(6), cfg)
+    far = TARGET0 + [0.0, 0.0, 0.2]
+    for _ in range(2):
+        out, book = cmdp.post_physics_step(_readout(far, TARGET0, approaching=True), book, cfg,
+                                           JOINT_RANGE)
+    out, book = cmdp.post_physics_step(_readout(TARGET0, TARGET0, approaching=True), book, cfg,
+                                       JOINT_RANGE)
+    assert out["metrics"]["grasp_triggered"] and not out["done"]  # step 3 of 3, grasp running
+    book2 = cmdp.initial_bookkeeping(TARGET0, cmdp.GRASP_ROTATION, TARGET0, np.zeros(6), cfg)
+    for _ in range(3):
+        out, book2 = cmdp.post_physics_step(_readout(far, TARGET0, approaching=True), book2, cfg,
+                                            JOINT_RANGE)
+    assert out["truncated"] and not out["terminated"]
+    assert cfg.max_episode_steps == 3 + cfg.post_grasp_steps
+
+
+def test_lift_phase_and_increment_raise_the_tcp_straight_up():
+    chain = scene.kinematic_chain(scene.load_model())
+    timer = np.arange(CFG.post_grasp_steps + 2)
+    lifting = cmdp.lift_phase(timer, CFG)
+    assert lifting.sum() == CFG.lift_steps and lifting[CFG.grasp_steps + 1]
+    assert not lifting[CFG.grasp_steps] and not cmdp.lift_phase(timer, dataclasses_replace(
+        CFG, success="capture")).any()
+    q = np.stack([scene.HOME_QPOS + 0.1, scene.HOME_QPOS - 0.1])
+    p0, r0 = scene.tcp_pose(q, chain)
+    for _ in range(CFG.lift_steps):
+        q = q + cmdp.lift_increment(q, chain, CFG)
+    p1, r1 = scene.tcp_pose(q, chain)
+    np.testing.assert_allclose(p1 - p0, np.tile([0.0, 0.0, CFG.lift_height], (2, 1)), atol=1e-3)
+    np.testing.assert_allclose(r1, r0, atol=1e-3)
+
+
+@pytest.mark.parametrize("field, value", [("success", "hold"), ("lift_steps", 0),
+                                          ("min_rise", 0.2), ("slip_limit", 0.0)])
+def test_bad_lift_settings_are_refused_by_name(field, value):
+    with pytest.raises(ValueError, match=field):
+        dataclasses_replace(CFG, **{field: value}).validate()
+
+
+def dataclasses_replace(cfg, **kw):
+    import dataclasses
+
+    return dataclasses.replace(cfg, **kw)
