@@ -37,6 +37,7 @@ class ScriptedConfig:
     descent_step: float = 0.005  # the same while descending: slow, so the servo lag stays small
     rotation_weight: float = 0.2  # m of position error per rad of orientation error
     damping: float = 0.02  # damped least squares lambda (in m)
+    aim_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, world: aim off the target centre
 
 
 @struct.dataclass
@@ -68,6 +69,7 @@ def controller_step(chain, dtheta_max: float, cfg: ScriptedConfig, phase, joint_
                     tcp_measured, target_pos, episode_step):
     """One scene: (action in [-1, 1]^6, next phase)."""
     phase = jnp.where(episode_step == 0, APPROACH, phase)
+    target_pos = target_pos + jnp.asarray(cfg.aim_offset, target_pos.dtype)
     pregrasp = target_pos + jnp.array([0.0, 0.0, cfg.pregrasp_height])
     at_pregrasp = jnp.linalg.norm(tcp_measured - pregrasp) < cfg.switch_distance
     phase = jnp.where(at_pregrasp, DESCEND, phase)

@@ -8,6 +8,7 @@ import numpy as np
 
 from mjx_grasp import scene, scripted
 from mjx_grasp import task as cmdp
+from mjx_grasp.native_env import NativeGraspEnv
 
 
 def test_pose_jacobian_matches_finite_differences(env):
@@ -48,14 +49,17 @@ def test_summarize_counts_first_episodes():
     assert out2["episodes"] == 3 and out2["collision_rate"]["obstacle"] == 1 / 3
 
 
-def test_scripted_controller_grasps_every_scene(env, reset_fn, step_fn):
+def test_scripted_controller_grasps_lifts_and_holds_every_scene_as_native_does(env, reset_fn,
+                                                                               step_fn):
     policy = jax.jit(scripted.make_policy(env))
     state = reset_fn(jax.random.PRNGKey(11))
+    start = jax.device_get(state)
     ctrl = scripted.init_controller(env.config.num_envs)
     finished = np.zeros(env.config.num_envs, bool)
     success = np.zeros(env.config.num_envs, bool)
+    rise = np.zeros(env.config.num_envs)
     phases = []
-    for _ in range(env.config.task.episode_length):
+    for _ in range(env.config.task.max_episode_steps):
         action, ctrl = policy(ctrl, state)
         assert np.all(np.abs(np.asarray(action)) <= 1.0 + 1e-6)
         phases.append(np.asarray(ctrl.phase))
@@ -63,11 +67,30 @@ def test_scripted_controller_grasps_every_scene(env, reset_fn, step_fn):
         m = {k: np.asarray(v) for k, v in state.metrics.items()}
         first = ~finished & (m["episode_done"] > 0)
         success |= first & (m["success"] > 0)
+        rise = np.where(first, m["target_rise"], rise)
         assert not np.any(first & (m["constraint_violation"] > 0)), m
         finished |= first
         if finished.all():
             break
-    assert success.all(), "every scene grasps its target within one episode"
+    assert success.all(), "every scene grasps, lifts and holds its target within one episode"
+    assert np.all(rise >= env.config.task.min_rise)
+    # the same initial states on the native backend: the target ends the hold at the same height
+    native = NativeGraspEnv(env.config, seed=0, nthread=1)
+    obs = native.set_state(np.asarray(start.data.qpos, np.float64),
+                           mocap_pos=np.asarray(start.data.mocap_pos, np.float64))
+    native_policy = scripted.native_policy(native)
+    ended = np.zeros(env.config.num_envs, bool)
+    native_rise = np.zeros(env.config.num_envs)
+    for _ in range(env.config.task.max_episode_steps):
+        obs, _, _, terminated, truncated, info = native.step(native_policy(obs))
+        first = ~ended & (terminated | truncated)
+        assert np.all(info["metrics"]["success"][first] > 0)
+        native_rise = np.where(first, info["metrics"]["target_rise"], native_rise)
+        ended |= first
+        if ended.all():
+            break
+    assert ended.all()
+    np.testing.assert_allclose(native_rise, rise, atol=0.005)
     # it went through the pre-grasp point before descending
     phases = np.stack(phases)
     assert np.all(phases[0] == scripted.APPROACH) and np.all(phases.max(0) == scripted.DESCEND)
