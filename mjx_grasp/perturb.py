@@ -12,6 +12,9 @@ backend with fixed reset uniforms:
     and 0.8 cm in z of the target (noise_units gives one unit per entry in radians / metres). It
     does not depend on any policy (not on a policy's normaliser obs_std), so every policy sees
     the same noise. Noisy observations are not clipped to [0, 1].
+  * target_bias: the observed target position off by a per-episode error, drawn once per scene
+    from a Gaussian of std `magnitude` metres in x and in y (z exact), as a camera's
+    calibration error would be; the offset entries (observe_offset) are read from it.
   * latency: the action applied at control step t is the one the policy computed at t - k; the
     first k steps apply the zero action (the arm holds its servo targets).
   * servo_gain: kp of the six arm position servos (gainprm[0] and biasprm[1]) scaled, kv kept.
@@ -62,15 +65,15 @@ from mjx_grasp.native_env import NativeGraspEnv
 
 @dataclasses.dataclass(frozen=True)
 class Family:
-    kind: str  # noise | latency | scale | offset | standoff | beyond
+    kind: str  # noise | bias | latency | scale | offset | standoff | beyond
     magnitudes: tuple
     moderate: float
     unit: str
     label: str
 
 
-IDENTITY = {"noise": 0.0, "latency": 0, "scale": 1.0, "offset": 0.0, "standoff": 0.0,
-            "beyond": 0.0}
+IDENTITY = {"noise": 0.0, "bias": 0.0, "latency": 0, "scale": 1.0, "offset": 0.0,
+            "standoff": 0.0, "beyond": 0.0}
 
 FAMILIES = {
     "obs_noise_joints": Family("noise", (0.005, 0.01, 0.02, 0.05), 0.01,
@@ -79,6 +82,8 @@ FAMILIES = {
     "obs_noise_target": Family("noise", (0.005, 0.01, 0.02, 0.05), 0.01,
                                "std in obs units (x workspace size)",
                                "observation noise on the target position"),
+    "target_bias": Family("bias", (0.002, 0.005, 0.01), 0.005, "m, std in x and in y",
+                          "per-episode error in the observed target position"),
     "latency": Family("latency", (1, 2, 3), 2, "control steps (20 ms)", "action latency"),
     "servo_gain": Family("scale", (0.5, 0.75, 1.25, 1.5), 0.75, "x kp", "arm servo gain kp"),
     "joint_damping": Family("scale", (0.5, 0.75, 1.25, 1.5), 0.75, "x damping",
@@ -193,6 +198,19 @@ def noise_units(model: mujoco.MjModel | None = None) -> np.ndarray:
     joint_range = np.diff(scene.scene_ids(model).arm_range, axis=1)[:, 0]
     box = task.WORKSPACE_HIGH - task.WORKSPACE_LOW
     return np.concatenate([joint_range, box, box])
+
+
+#: Eq. 1's target x and y entries, and their scale (observation units per metre).
+TARGET_XY_COLUMNS = slice(9, 11)
+
+
+def target_bias(rng: np.random.Generator, n: int, std: float) -> np.ndarray:
+    """Per-scene errors (n, 2) of the observed target x and y, in observation units, for a
+    std of `std` metres."""
+    from mjx_grasp import task
+
+    box = (task.WORKSPACE_HIGH - task.WORKSPACE_LOW)[:2]
+    return rng.standard_normal((n, 2)) * std / box
 
 
 def add_noise(obs: np.ndarray, rng: np.random.Generator, columns: slice,
@@ -420,6 +438,9 @@ def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.
         columns = NOISE_COLUMNS[p.family]
         std = float(p.magnitude)
         rng = noise_generator(seed, p)
+    bias = None
+    if p.kind == "bias" and not p.is_nominal:
+        bias = target_bias(noise_generator(seed, p), n, float(p.magnitude))
 
     # the env records the actions it is given, which the delay line here holds back: a policy
     # that observes its past actions (task.observe_actions) sees the ones it commanded instead
@@ -431,9 +452,12 @@ def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.
         # the obstacle's (observe_obstacle) are kept as observed
         nonlocal past
         seen = obs
-        if noisy or past is not None:
+        if noisy or past is not None or bias is not None:
             parts = cmdp.observation_parts(obs, config.task)
             state = add_noise(parts["state"], rng, columns, std) if noisy else parts["state"]
+            if bias is not None:
+                state = np.array(state, np.float64)
+                state[:, TARGET_XY_COLUMNS] += bias
             seen = cmdp.policy_observation(state, parts.get("obstacle_offset"), config.task, past)
         action = np.asarray(policy(seen))
         if past is not None:

@@ -459,3 +459,26 @@ def test_first_below_finds_the_nearest_failing_magnitude_on_each_side():
     assert got["latency"] == {"a": {"up": 1}, "b": {"up": 3}}
     table = robustness.first_below_table(report)
     assert "| servo_gain | up | none (to x1.5) | x1.5 |" in table
+
+
+def test_target_bias_offsets_the_observed_target_xy_by_one_error_per_episode():
+    cfg = EnvConfig(num_envs=64)
+    seen = {}
+
+    def recording(key):
+        def policy(obs):
+            seen.setdefault(key, []).append(np.array(obs))
+            return np.zeros((len(obs), 6))
+        return policy
+
+    u = uniforms(64)
+    perturb.evaluate(recording("nominal"), cfg, perturb.NOMINAL, u, seed=3, lift=None)
+    perturb.evaluate(recording("bias"), cfg, perturb.Perturbation("target_bias", 0.005), u,
+                     seed=3, lift=None)
+    steps = min(len(seen["nominal"]), len(seen["bias"]), 5)
+    diff = np.stack(seen["bias"][:steps]) - np.stack(seen["nominal"][:steps])  # (T, N, D)
+    box = (cmdp.WORKSPACE_HIGH - cmdp.WORKSPACE_LOW)[:2]
+    err = diff[:, :, 9:11] * box  # metres
+    np.testing.assert_allclose(err, np.broadcast_to(err[0], err.shape), atol=1e-6)  # per episode
+    assert 0.003 < err[0].std() < 0.007
+    np.testing.assert_allclose(np.delete(diff, [9, 10], axis=-1), 0.0, atol=1e-6)

@@ -76,7 +76,7 @@ def test_paper_preset_is_table_1():
     assert not cfg.lambda_waits_for_gate and preset("default").lambda_waits_for_gate
     from mjx_grasp.train import preset_task
 
-    assert preset_task("paper") == cmdp.TaskConfig()  # the literal reward
+    assert preset_task("paper") == cmdp.TaskConfig(success="capture")  # the literal reward
     assert preset_task("default").early_end_penalty
     from mjx_grasp.train import preset_reset
 
