@@ -13,7 +13,9 @@ in [0, 1) that the backend draws with its own generator:
   * latency: the action applied at control step t is the one computed at t - k, k drawn per
     episode from 0..max_latency; an episode's first k steps apply the zero action.
 
-and, every control step, Gaussian noise of std obs_noise_joints (entries 0-5) and
+and, per episode, an error in the observed target x and y (Gaussian, std obs_bias_target metres,
+as perturb.py's target_bias family), and, every control step, Gaussian noise of std
+obs_noise_joints (entries 0-5) and
 obs_noise_target (entries 9-11) on the observation, in the observation's normalised units (as
 perturb.py's families of the same names). The same definitions as perturb.py's families, so a
 policy trained over a range is evaluated on the same quantities. Every function works on NumPy
@@ -27,10 +29,10 @@ import dataclasses
 import numpy as np
 
 from mjx_grasp import scene
-from mjx_grasp.task import _xp
+from mjx_grasp.task import WORKSPACE_HIGH, WORKSPACE_LOW, _xp
 
 SCALES = ("servo_gain", "joint_damping", "friction", "target_mass")
-N_DOMAIN_UNIFORMS = len(SCALES) + 2  # the scales, then standoff and latency
+N_DOMAIN_UNIFORMS = len(SCALES) + 4  # the scales, then standoff, latency, two for target_bias
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +48,7 @@ class RandomizeConfig:
     max_latency: int = 0  # control steps
     obs_noise_joints: float = 0.0  # std in observation units
     obs_noise_target: float = 0.0
+    obs_bias_target: float = 0.0  # m: std in x and in y of a per-episode error of the target
 
     @property
     def physics(self) -> bool:
@@ -57,9 +60,13 @@ class RandomizeConfig:
         return self.obs_noise_joints > 0 or self.obs_noise_target > 0
 
     @property
+    def observation_bias(self) -> bool:
+        return self.obs_bias_target > 0
+
+    @property
     def enabled(self) -> bool:
-        return (self.physics or self.observation_noise or self.max_latency > 0
-                or tuple(self.standoff) != (0.0, 0.0))
+        return (self.physics or self.observation_noise or self.observation_bias
+                or self.max_latency > 0 or tuple(self.standoff) != (0.0, 0.0))
 
     def validate(self) -> None:
         for k in SCALES + ("standoff",):
@@ -71,15 +78,16 @@ class RandomizeConfig:
         if not isinstance(self.max_latency, (int, np.integer)) or not 0 <= self.max_latency <= 10:
             raise ValueError(f"randomize.max_latency must be an integer in 0..10 control steps, "
                              f"got {self.max_latency!r}")
-        if self.obs_noise_joints < 0 or self.obs_noise_target < 0:
-            raise ValueError("randomize.obs_noise_joints and obs_noise_target are stds, >= 0")
+        if self.obs_noise_joints < 0 or self.obs_noise_target < 0 or self.obs_bias_target < 0:
+            raise ValueError("randomize.obs_noise_joints, obs_noise_target and obs_bias_target "
+                             "are stds, >= 0")
 
 
 #: What `train.py --randomize` draws from: every range covers its family's moderate
 #: perturbation (docs/robustness.md).
 ROBUST = RandomizeConfig(servo_gain=(0.6, 1.4), joint_damping=(0.6, 1.4), friction=(0.5, 2.0),
                          target_mass=(0.5, 3.0), standoff=(0.0, 0.006), max_latency=2,
-                         obs_noise_joints=0.01, obs_noise_target=0.01)
+                         obs_noise_joints=0.01, obs_noise_target=0.01, obs_bias_target=0.005)
 
 
 def domain_from_uniforms(u, cfg: RandomizeConfig) -> dict:
@@ -90,8 +98,15 @@ def domain_from_uniforms(u, cfg: RandomizeConfig) -> dict:
     for i, k in enumerate(SCALES + ("standoff",)):
         low, high = getattr(cfg, k)
         out[k] = low + u[..., i] * (high - low)
-    latency = xp.floor(u[..., -1] * (cfg.max_latency + 1))
+    k = len(SCALES) + 1
+    latency = xp.floor(u[..., k] * (cfg.max_latency + 1))
     out["latency"] = xp.clip(latency, 0, cfg.max_latency).astype(xp.int32)
+    # Box-Muller: two uniforms -> two independent standard normals
+    radius = xp.sqrt(-2.0 * xp.log(1.0 - u[..., k + 1]))
+    angle = 2.0 * np.pi * u[..., k + 2]
+    normal = xp.stack([radius * xp.cos(angle), radius * xp.sin(angle)], axis=-1)
+    box = (WORKSPACE_HIGH - WORKSPACE_LOW)[:2]
+    out["target_bias"] = normal * (cfg.obs_bias_target / box)  # observation units
     return out
 
 
@@ -173,6 +188,20 @@ def noise_std(cfg: RandomizeConfig) -> np.ndarray:
     for family, columns in NOISE_COLUMNS.items():
         std[columns] = getattr(cfg, family)
     return std
+
+
+TARGET_XY_COLUMNS = slice(9, 11)  # Eq. 1's target x and y
+
+
+def biased_observation(obs, target_bias):
+    """obs (..., 12) with the per-episode target error target_bias (..., 2, observation units)
+    added to the target's x and y."""
+    xp = _xp(obs, target_bias)
+    bias = xp.asarray(target_bias, dtype=obs.dtype)
+    zero = xp.zeros(obs.shape[:-1] + (1,), dtype=obs.dtype)
+    pad = [xp.broadcast_to(zero, obs.shape[:-1] + (9,)), bias,
+           xp.broadcast_to(zero, obs.shape[:-1] + (obs.shape[-1] - 11,))]
+    return obs + xp.concatenate(pad, axis=-1)
 
 
 def noisy_observation(obs, normal, cfg: RandomizeConfig):

@@ -149,6 +149,8 @@ class GraspEnv:
         if cfg.randomize.observation_noise:
             normal = jax.random.normal(jax.random.fold_in(key, 3), obs.shape)
             obs = domain.noisy_observation(obs, normal, cfg.randomize)
+        if cfg.randomize.observation_bias:
+            obs = domain.biased_observation(obs, scene_domain["target_bias"])
         obstacle = cmdp.obstacle_features(obstacle_xy, target_pos)
         obs = cmdp.policy_observation(obs, obstacle, cfg.task, scene_domain.get("past_actions"))
         book = cmdp.initial_bookkeeping(tcp, tcp_rot, target_pos, arm_q, cfg.task)
@@ -240,6 +242,8 @@ class GraspEnv:
             rng, key = jax.random.split(info.rng)
             obs = domain.noisy_observation(obs, jax.random.normal(key, obs.shape), cfg.randomize)
             info = info.replace(rng=rng)
+        if cfg.randomize.observation_bias:
+            obs = domain.biased_observation(obs, info.domain["target_bias"])
         obstacle = cmdp.obstacle_features(data.mocap_pos[ids.obstacle_mocap, :2],
                                           readout["target_pos"])
         obs = cmdp.policy_observation(obs, obstacle, cfg.task, past_actions)

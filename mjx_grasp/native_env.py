@@ -286,6 +286,9 @@ class NativeGraspEnv:
         if noisy:
             normal = self.rng.standard_normal(obs.shape)
             obs = domain.noisy_observation(obs, normal, self.config.randomize)
+        if self.config.randomize.observation_bias:
+            bias = domain.domain_from_uniforms(self._domain_u[ids], self.config.randomize)
+            obs = domain.biased_observation(obs, bias["target_bias"])
         i = self.ids
         obstacle = cmdp.obstacle_features(self._mocap_pos[ids, i.obstacle_mocap, :2],
                                           self._qpos[ids, i.target_qpos:i.target_qpos + 3])

@@ -200,8 +200,7 @@ def noise_units(model: mujoco.MjModel | None = None) -> np.ndarray:
     return np.concatenate([joint_range, box, box])
 
 
-#: Eq. 1's target x and y entries, and their scale (observation units per metre).
-TARGET_XY_COLUMNS = slice(9, 11)
+TARGET_XY_COLUMNS = domain.TARGET_XY_COLUMNS
 
 
 def target_bias(rng: np.random.Generator, n: int, std: float) -> np.ndarray:

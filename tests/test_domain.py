@@ -252,3 +252,20 @@ def test_randomised_mjx_scenes_differ_with_static_shapes():
     assert step._cache_size() == 1
     again = reset(jax.random.PRNGKey(1))
     assert not np.allclose(np.asarray(again.info.domain["friction"]), np.asarray(draws["friction"]))
+
+
+def test_target_bias_is_one_gaussian_error_per_episode_of_the_stated_std():
+    cfg = domain.RandomizeConfig(obs_bias_target=0.005)
+    rng = np.random.default_rng(0)
+    draw = domain.domain_from_uniforms(rng.random((20_000, domain.N_DOMAIN_UNIFORMS)), cfg)
+    metres = draw["target_bias"] * (cmdp.WORKSPACE_HIGH - cmdp.WORKSPACE_LOW)[:2]
+    np.testing.assert_allclose(metres.std(axis=0), 0.005, rtol=0.03)
+    assert abs(np.corrcoef(metres.T)[0, 1]) < 0.03
+    env = native(cfg)
+    clean = native(domain.RandomizeConfig(standoff=(0.0, 0.0), max_latency=1))
+    obs, ref = env.observations(), clean.observations()
+    bias = env.domain_draws()["target_bias"]
+    np.testing.assert_allclose(obs[:, 9:11] - ref[:, 9:11], bias, atol=1e-6)
+    np.testing.assert_allclose(np.delete(obs - ref, [9, 10], axis=1), 0.0, atol=1e-6)
+    with pytest.raises(ValueError, match="obs_bias_target"):
+        domain.RandomizeConfig(obs_bias_target=-1.0).validate()
