@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import os
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
-MODEL_PATH = Path(__file__).resolve().parent.parent / "models" / "fr5.xml"
+#: The scene, shipped inside the package (models/fr5.xml at the top level is the same file,
+#: tests/test_model.py keeps the two equal).
+MODEL_PATH = Path(str(importlib.resources.files("mjx_grasp").joinpath("assets", "fr5.xml")))
 
 ARM_JOINTS = ("j1", "j2", "j3", "j4", "j5", "j6")
 FINGER_JOINTS = ("finger_left", "finger_right")

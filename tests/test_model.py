@@ -130,3 +130,11 @@ def test_resets_are_collision_free(model, ids, range_margin):
         gap = np.linalg.norm(np.asarray(target_xy) - np.asarray(obstacle_xy))
         assert gap == pytest.approx(ids.target_radius + ids.obstacle_radius, abs=1e-9)
         assert target_xy[0] < obstacle_xy[0]
+
+
+def test_the_packaged_scene_is_the_top_level_models_fr5_xml():
+    from pathlib import Path
+
+    top = Path(__file__).resolve().parent.parent / "models" / "fr5.xml"
+    assert scene.MODEL_PATH.read_bytes() == top.read_bytes(), (
+        "models/fr5.xml and mjx_grasp/assets/fr5.xml differ: edit one, copy it over the other")
