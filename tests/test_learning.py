@@ -1,9 +1,7 @@
 """A fixed-seed learning regression test: the default learner on the native backend, 2,048
-scenes, 2 M env steps (under half the default budget), seed 320. On the project's 2-core AMD EPYC
-machine this run, before the default stopped the arm at the grasp, evaluated at 97.5 % success
-with 2.5 % collisions on 200 held-out resets; with it, it passes on a 2-core Intel Xeon
-(native runs repeat exactly for a seed on one machine; other CPUs may round differently, hence
-the margin)."""
+scenes, 3 M env steps (two thirds of the default budget), seed 320, on the lift-and-hold task
+(on the capture task before it, 2 M steps sufficed). Native runs repeat exactly for a seed on
+one machine; other CPUs may round differently, hence the margin."""
 
 import json
 import sys
@@ -18,8 +16,8 @@ import train as train_cli  # noqa: E402
 
 
 @pytest.mark.slow
-def test_default_learner_grasps_after_two_million_steps(tmp_path):
-    train_cli.main(["--seed", "320", "--total-steps", "2000000", "--eval-episodes", "200",
+def test_default_learner_lifts_and_holds_after_three_million_steps(tmp_path):
+    train_cli.main(["--seed", "320", "--total-steps", "3000000", "--eval-episodes", "200",
                     "--boundary-episodes", "0", "--eval-every", "0", "--backend", "native",
                     "--num-envs", "2048", "--out", str(tmp_path / "run"), "--no-progress"])
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
