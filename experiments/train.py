@@ -316,6 +316,12 @@ def main(argv=None) -> dict:
         outs = [Path(template.format(seed=seed)) for seed in seeds]
     else:
         outs = [Path(args.out or f"runs/{args.algorithm}_s{cfg.seed}")]
+    if primary:
+        try:
+            for out in outs:
+                run_files.lock_run_dir(out)
+        except run_files.RunDirError as e:
+            usage_error(str(e))
     taken = [str(o) for o in outs if run_files.existing_run(o)]
     if taken and not (args.resume or args.overwrite):
         usage_error(f"{', '.join(taken)} already holds a run: --resume continues it, --overwrite "

@@ -122,6 +122,46 @@ def clear_run(out: Path) -> None:
         (out / name).unlink(missing_ok=True)
 
 
+class RunDirError(ValueError):
+    """A run folder that cannot be used: a file, unwritable, or held by another live run."""
+
+
+_HELD_LOCKS: dict = {}  # run folder -> its open lock file, held for the life of the process
+
+
+def lock_run_dir(out: Path) -> None:
+    """Creates `out` and holds an exclusive OS file lock on out/.lock until the process ends
+    (a crash releases it: no stale lock). Raises RunDirError in one line, naming the holder's
+    pid, where another live run holds it, and where `out` is a file or cannot be written."""
+    import fcntl
+    import os
+
+    out = Path(out)
+    if out.resolve() in _HELD_LOCKS:  # this process holds it already (a run after a run)
+        return
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"--out {out} is a file, not a folder: choose another --out")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        handle = open(out / ".lock", "a+")
+    except OSError as e:
+        raise RunDirError(f"--out {out} cannot be written ({e.strerror}): choose a folder you "
+                          "can write to") from None
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "unknown"
+        handle.close()
+        raise RunDirError(f"--out {out} is in use by a live run (pid {holder}): wait for it to "
+                          "end, or choose another --out") from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"{os.getpid()}\n")
+    handle.flush()
+    _HELD_LOCKS[out.resolve()] = handle
+
+
 def existing_run(out: Path) -> bool:
     """Whether `out` holds another run's checkpoints or metrics."""
     return (out / "metrics.jsonl").exists() or checkpoint.has_checkpoints(out / "ckpt")

@@ -409,3 +409,51 @@ def test_evaluate_writes_under_runs_not_beside_the_policy():
     out = evaluate.default_out(ROOT / "policies" / "dwl_ppo.npz")
     assert out == ROOT / "runs" / "eval" / "dwl_ppo"
     assert evaluate.default_out(ROOT / "runs" / "x" / "policy.npz") == ROOT / "runs" / "eval" / "x"
+
+
+def test_a_second_run_on_a_live_run_folder_is_refused_naming_the_holder(tmp_path):
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    out = tmp_path / "run"
+    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+        import sys, time
+        from mjx_grasp import run_files
+        run_files.lock_run_dir(__import__("pathlib").Path({str(out)!r}))
+        print("locked", flush=True)
+        time.sleep(60)
+    """)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        second = subprocess.run([sys.executable, str(ROOT / "experiments" / "train.py"),
+                                 "--backend", "native", "--num-envs", "8", "--num-steps", "64",
+                                 "--total-steps", "512", "--out", str(out)],
+                                capture_output=True, text=True, timeout=300)
+        assert second.returncode == 2
+        lines = second.stderr.strip().splitlines()
+        assert len(lines) == 1 and f"pid {holder.pid}" in lines[0], second.stderr
+    finally:
+        holder.kill()
+        holder.wait()
+    # the holder gone, its lock went with it
+    from mjx_grasp import run_files
+    run_files.lock_run_dir(out)
+    assert (out / ".lock").read_text().strip() == str(os.getpid())
+
+
+@pytest.mark.parametrize("kind", ["file", "unwritable"])
+def test_an_out_that_is_a_file_or_unwritable_is_one_line_before_any_work(tmp_path, kind):
+    import subprocess
+    import sys
+
+    blocker = tmp_path / "taken"
+    blocker.write_text("not a folder")
+    # a file itself, or a folder that cannot be made (below a file: unwritable even for root)
+    out = blocker if kind == "file" else blocker / "run"
+    r = subprocess.run([sys.executable, str(ROOT / "experiments" / "train.py"), "--backend",
+                        "native", "--num-envs", "8", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert str(out) in r.stderr
