@@ -104,6 +104,11 @@ class GraspVectorEnv(_VectorBase):
 
     def step_with_cost(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                                np.ndarray, dict[str, Any]]:
+        actions = np.asarray(actions, np.float64)
+        if actions.ndim == 2 and not np.all(np.isfinite(actions)):
+            bad = np.flatnonzero(~np.all(np.isfinite(actions), axis=1))
+            raise ValueError(f"actions of scene(s) {bad.tolist()} are NaN or infinite; the env "
+                             "takes finite actions in [-1, 1] (clipped beyond)")
         obs, reward, cost, terminated, truncated, info = self._live().step(actions)
         out: dict[str, Any] = dict(info["metrics"])
         out["final_obs"] = info["final_obs"]

@@ -124,3 +124,13 @@ def test_closed_env_says_so():
     env.close()  # twice is fine
     with pytest.raises(RuntimeError, match="closed"):
         env.step(np.zeros((2, 6), np.float32))
+
+
+def test_non_finite_actions_are_refused_naming_the_scenes(venv):
+    venv.reset(seed=0)
+    actions = np.zeros((N, 6))
+    actions[2, 1] = np.nan
+    actions[3, 0] = np.inf
+    with pytest.raises(ValueError, match=r"scene\(s\) \[2, 3\]"):
+        venv.step(actions)
+    venv.step(np.zeros((N, 6)))  # the env is still usable
