@@ -62,8 +62,11 @@ def actor_from_checkpoint(flat: dict) -> tuple[dict, dict]:
 
 
 def export_from_run(run_dir: str | os.PathLike, out: str | os.PathLike | None = None,
-                    step: int | None = None):
-    """A run's newest intact checkpoint (or `step`) -> policy.npz; returns the path written."""
+                    step: int | None = None, replace: bool = False):
+    """A run's newest intact checkpoint (or `step`) -> an .npz policy; returns (the path
+    written, the step). By default it goes beside the run's own policies, as
+    RUN_DIR/policy_ckpt<step>.npz; the run's policy.npz (the policy its summary describes) is
+    written only with replace, and then records that it is the checkpoint's."""
     from pathlib import Path
     from types import SimpleNamespace
 
@@ -77,9 +80,14 @@ def export_from_run(run_dir: str | os.PathLike, out: str | os.PathLike | None = 
     meta = checkpoint.read_meta(ckpt)
     step, flat = checkpoint.restore_raw(ckpt, step)
     actor, norm = actor_from_checkpoint(flat)
-    out = Path(out) if out is not None else run_dir / "policy.npz"
+    out = Path(out) if out is not None else run_dir / f"policy_ckpt{step}.npz"
+    kept = run_dir / "policy.npz"
+    if out.resolve() == kept.resolve() and kept.exists() and not replace:
+        raise ValueError(f"{kept} is the policy the run kept (its summary.json describes it); "
+                         "export beside it (the default), or pass --replace to overwrite it")
+    selection = {"rule": "checkpoint", "checkpoint_step": step, "last_iterate": None}
     export_policy(out, actor, SimpleNamespace(**norm), bool(meta["train_config"]["normalize_obs"]),
-                  {**meta, "checkpoint_step": step})
+                  {**meta, "checkpoint_step": step, "policy_selection": selection})
     return out, step
 
 

@@ -457,3 +457,22 @@ def test_an_out_that_is_a_file_or_unwritable_is_one_line_before_any_work(tmp_pat
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert str(out) in r.stderr
+
+
+def test_export_writes_beside_the_kept_policy_and_replaces_it_only_when_asked(straight, tmp_path):
+    kept = (straight / "policy.npz").read_bytes()
+    path, step = export_from_run(straight)
+    assert path == straight / f"policy_ckpt{step}.npz"
+    assert (straight / "policy.npz").read_bytes() == kept
+    meta = json.loads(str(np.load(path)["config_json"]))
+    assert meta["policy_selection"]["rule"] == "checkpoint"
+    with pytest.raises(ValueError, match="--replace"):
+        export_from_run(straight, straight / "policy.npz")
+    copy = tmp_path / "copy"
+    import shutil
+
+    shutil.copytree(straight, copy)
+    export_from_run(copy, copy / "policy.npz", replace=True)
+    assert json.loads(str(np.load(copy / "policy.npz")["config_json"]))["policy_selection"][
+        "checkpoint_step"] == step
+    path.unlink()
