@@ -334,7 +334,10 @@ def main(argv=None) -> dict:
     if primary:
         where = "no GPU found: training on the CPU" if not gpu else f"training on {jax.devices()[0].device_kind}"
         print(f"[mjx_grasp] {where}: preset '{args.preset}', {cfg.algorithm}, {cfg.num_envs} envs, "
-              f"{cfg.total_env_steps:,} env steps, backend {args.backend}"
+              f"{cfg.num_iterations * cfg.batch_size:,} env steps"
+              + (f" (--total-steps {cfg.total_env_steps:,} rounded up to whole batches)"
+                 if cfg.num_iterations * cfg.batch_size != cfg.total_env_steps else "")
+              + f", backend {args.backend}"
               + (f" (impl {args.impl})" if args.backend == "mjx" else "")
               + f"; {cfg.update_epochs} epochs of {cfg.minibatches} minibatches of {cfg.sgd_batch} per "
               f"{cfg.batch_size:,}-step batch ({1 / cfg.sgd_steps_per_env_step:.0f} env steps per SGD step)"
