@@ -54,7 +54,7 @@ def reset_states(layer, n: int, rng):
 
 def contact_states(layer, n: int, rng, gap: float = 0.025):
     """Obstacle (lifted mocap cylinder) `gap` m beside the left pad; action straight at it."""
-    k = layer.obstacle_capsules.names.index("pad_left")
+    k = layer.obstacle_capsules.names.index("finger_left")
     q = scene.HOME_QPOS + rng.uniform(-0.15, 0.15, (n, 6))
     axes = jax.jit(jax.vmap(lambda x: optlayer.capsule_axes(x, layer.obstacle_capsules, layer.chain)))
     start, end = map(np.asarray, axes(jnp.asarray(q, jnp.float32)))

@@ -36,8 +36,8 @@ from mjx_grasp import (assembly, distributed, domain, evaluation, export, lagran
 from mjx_grasp.backends import make_env  # noqa: E402
 from mjx_grasp.config import ACTION_PROJECTIONS, BACKENDS, IMPLS, EnvConfig  # noqa: E402
 from mjx_grasp.train import (ALGORITHMS, COST_ADVANTAGES, LOG_STD_CAP_BY,  # noqa: E402
-                             LR_SCHEDULES, PRESETS, make_train, preset, preset_reset,
-                             preset_task)
+                             LR_SCHEDULES, PRESETS, make_train, preset, preset_randomize,
+                             preset_reset, preset_task)
 
 LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "constraint_violation_rate",
             "collision_table_rate", "collision_obstacle_rate", "collision_self_rate",
@@ -153,12 +153,16 @@ def parse_args(argv=None):
     p.add_argument("--reset-margin", type=float, default=None,
                    help="training resets: widen every reset range by this fraction of its width "
                         "on each side (evaluation uses the ranges as they are)")
-    p.add_argument("--randomize", action="store_true",
-                   help="domain randomisation of the training scenes (domain.ROBUST: servo gain, "
-                        "damping, friction, target mass, stand-off, latency, observation noise; "
-                        "evaluation stays on the nominal scene)")
+    rand = p.add_mutually_exclusive_group()
+    rand.add_argument("--randomize", action="store_true",
+                      help="wide domain randomisation of the training scenes (domain.ROBUST: servo "
+                           "gain, damping, friction, target mass, stand-off, latency, observation "
+                           "noise and bias) instead of the preset's (the default's: one control "
+                           "step of latency and target-position noise); evaluation stays nominal")
+    rand.add_argument("--no-randomize", action="store_true",
+                      help="train on the nominal scene only, whatever the preset randomises")
     p.add_argument("--randomize-set", action="append", default=[], metavar="NAME=VALUE",
-                   help="with --randomize, override one of its ranges, e.g. "
+                   help="override one range of the randomisation in use, e.g. "
                         "--randomize-set servo_gain=0.5,1.5 or max_latency=3; repeatable")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--seeds", type=_seeds, default=None,
@@ -224,8 +228,8 @@ def parse_args(argv=None):
                                                    "--randomize-set")
     except ValueError as e:
         p.error(str(e))
-    if args.randomize_set and not args.randomize:
-        p.error("--randomize-set changes the ranges of --randomize; add --randomize")
+    if args.randomize_set and args.no_randomize:
+        p.error("--randomize-set changes the randomisation that --no-randomize turns off; drop one")
     if args.no_log_std_cap and (args.log_std_final is not None or args.log_std_cap_by):
         p.error("--no-log-std-cap leaves no cap for --log-std-final or --log-std-cap-by to set")
     return args, gpu
@@ -280,8 +284,10 @@ def run_configs(args, gpu: bool, seeds) -> tuple[list, EnvConfig]:
                            reset=preset_reset(args.preset, edge_fraction=args.edge_fraction,
                                               corner_fraction=args.corner_fraction,
                                               range_margin=args.reset_margin),
-                           randomize=(dataclasses.replace(domain.ROBUST, **args.randomize_overrides)
-                                      if args.randomize else domain.RandomizeConfig()))
+                           randomize=dataclasses.replace(
+                               domain.ROBUST if args.randomize else domain.RandomizeConfig()
+                               if args.no_randomize else preset_randomize(args.preset),
+                               **args.randomize_overrides))
     env_config.validate()
     return cfgs, env_config
 

@@ -307,7 +307,7 @@ TASK_PRESETS: dict[str, dict[str, Any]] = {
     # where the grasp triggered while the gripper closes; the policy also sees where the
     # obstacle stands relative to the target.
     "default": dict(early_end_penalty=True, k_orientation=(2e-3, 2e-3, 2e-3), hold_at_grasp=True,
-                    observe_obstacle=True),
+                    observe_obstacle=True, observe_actions=1),
     # The paper's success: both pads on the target once the gripper has closed.
     "paper": dict(success="capture"), "gpu": {}, "cpu": {},
 }
@@ -339,6 +339,24 @@ def preset_reset(name: str, **overrides):
                                **{k: v for k, v in overrides.items() if v is not None}})
 
 
+# Domain randomisation of each preset's training scenes (evaluation is always nominal). The
+# default trains with each episode's actions reaching the arm 0 or 1 control steps late (the
+# policy observes its last action, task.observe_actions) and per-step noise on the observed
+# target position: a real arm answers a command a step late, and without it the default policy
+# collided in about half of its episodes under one step of latency.
+RANDOMIZE_PRESETS: dict[str, dict[str, Any]] = {
+    "default": dict(max_latency=1, obs_noise_target=0.005), "paper": {}, "gpu": {}, "cpu": {}}
+
+
+def preset_randomize(name: str, **overrides):
+    """The domain.RandomizeConfig of a preset's training scenes."""
+    from mjx_grasp import domain
+
+    if name not in RANDOMIZE_PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {tuple(RANDOMIZE_PRESETS)}")
+    return domain.RandomizeConfig(**{**RANDOMIZE_PRESETS[name], **overrides})
+
+
 def preset_env(name: str = "default", task: dict | None = None, reset: dict | None = None,
                **fields):
     """The EnvConfig of a preset's task and training resets (with the TaskConfig fields `task`
@@ -346,6 +364,7 @@ def preset_env(name: str = "default", task: dict | None = None, reset: dict | No
     every learner of the comparison trains on."""
     from mjx_grasp.config import EnvConfig
 
+    fields.setdefault("randomize", preset_randomize(name))
     return EnvConfig(task=preset_task(name, **(task or {})),
                      reset=preset_reset(name, **(reset or {})), **fields)
 

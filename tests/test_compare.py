@@ -299,15 +299,15 @@ def test_the_arms_records_keep_the_observation_and_resets_they_ran_with():
     import train as train_cli  # noqa: PLC0415
     import train_offpolicy  # noqa: PLC0415
 
-    assert preset_task("default").observation_size == cmdp.STATE_SIZE + 2
+    assert preset_task("default").observe_obstacle
     for arm, method, margin in (("default", "dwl_ppo", 0.1), ("frontier", "ppo_lag_d5", 0.1),
                                 ("before_hold", "ppo", 0.1), ("previous_default", "pid_lag", 0.0)):
         args, _ = train_cli.parse_args(["--no-progress", *rerun.method_flags(arm, method)])
-        assert preset_task("default", **args.task_overrides).observation_size == cmdp.STATE_SIZE
+        assert not preset_task("default", **args.task_overrides).observe_obstacle
         assert args.reset_margin == margin
     args, _ = train_offpolicy.parse_args(["--no-progress", *rerun.method_flags("default", "td3")])
     env = preset_env(args.preset, task=args.task_overrides, reset={"range_margin": args.reset_margin})
-    assert env.task.observation_size == cmdp.STATE_SIZE and env.reset.range_margin == 0.1
+    assert not env.task.observe_obstacle and env.reset.range_margin == 0.1
     args, _ = train_offpolicy.parse_args(["--no-progress"])
     assert preset_env(args.preset, reset={"range_margin": args.reset_margin}).reset.range_margin == 0.2
     args, _ = train_cli.parse_args(["--no-progress", *rerun.method_flags("paper", "dwl_ppo")])

@@ -290,7 +290,7 @@ BAD_FLAGS = [
     (["--total-steps", "0"], "total-steps"),
     (["--task", "eta=abc"], "--task eta"),
     (["--task", "nothing=1"], "NAME=VALUE"),
-    (["--randomize-set", "servo_gain=0.5,1.5"], "add --randomize"),
+    (["--no-randomize", "--randomize-set", "servo_gain=0.5,1.5"], "--no-randomize"),
     (["--randomize", "--randomize-set", "wind=1"], "NAME=VALUE"),
     (["--randomize", "--randomize-set", "servo_gain=0.5"], "2 comma-separated numbers"),
     (["--randomize", "--randomize-set", "servo_gain=1.5,0.5"], "randomize.servo_gain"),

@@ -45,8 +45,8 @@ def constraints_fn(layer):
 
 @pytest.fixture(scope="module")
 def geometry_fn(layer):
-    """(arm angles, obstacle centre) -> (middle of the left pad's axis, clearances), jitted."""
-    k = layer.obstacle_capsules.names.index("pad_left")
+    """(arm angles, obstacle centre) -> (middle of the left finger's axis, clearances), jitted."""
+    k = layer.obstacle_capsules.names.index("finger_left")
 
     def fn(q, centre):
         start, end = optlayer.capsule_axes(q, layer.obstacle_capsules, layer.chain)
@@ -57,9 +57,9 @@ def geometry_fn(layer):
 
 def near_obstacle_state(geometry_fn, layer, rng, gap=0.03):
     """Arm angles near HOME and an obstacle centre (the mocap cylinder lifted off the table)
-    whose side is `gap` m from the left pad's middle, on a random side, with every capsule
+    whose side is `gap` m from the left finger's middle, on a random side, with every capsule
     clear of the margins (so the QP is feasible)."""
-    k = layer.obstacle_capsules.names.index("pad_left")
+    k = layer.obstacle_capsules.names.index("finger_left")
     reach = layer.obstacle_radius + layer.obstacle_capsules.radius[k] + gap
     n = len(layer.obstacle_capsules.names)
     while True:
