@@ -73,7 +73,40 @@ def run_seed(name: str, seed: int, train_args: list[str], runs: Path, skip_exist
         summary["command_wall_s"] = None if resumed else time.perf_counter() - t0
         summary["resumed"] = bool(resumed)
         run_files.write_json(out / "summary.json", summary)
+    summary = json.loads((out / "summary.json").read_text())
+    if "robustness" not in summary and (out / "policy.npz").is_file():
+        summary["robustness"] = robustness_of(out / "policy.npz", seed)
+        run_files.write_json(out / "summary.json", summary)
     return seed_record(seed, out)
+
+
+#: The perturbations every seed's kept policy is evaluated under (perturb.py's families): one
+#: control step of action latency, and a 5 mm (std, x and y) per-episode error in the observed
+#: target position.
+ROBUSTNESS = (("latency", 1), ("target_bias", 0.005))
+ROBUSTNESS_EPISODES = 1000
+
+
+def robustness_of(policy_path: Path, seed: int) -> dict:
+    """Success and collision rate of a policy under each ROBUSTNESS perturbation, on
+    ROBUSTNESS_EPISODES held-out resets of its own (generator 30,000 + seed), plain MuJoCo."""
+    import numpy as np
+
+    from mjx_grasp import evaluation, perturb, task
+    from mjx_grasp.config import env_config_from_dict, evaluation_config
+    from mjx_grasp.numpy_policy import NumpyPolicy
+
+    policy = NumpyPolicy.load(policy_path)
+    cfg = evaluation_config(env_config_from_dict(policy.config["env_config"]), ROBUSTNESS_EPISODES)
+    u = np.random.default_rng(30_000 + seed).random((ROBUSTNESS_EPISODES, task.N_RESET_UNIFORMS))
+    out = {}
+    for family, magnitude in ROBUSTNESS:
+        s = evaluation.summarize(perturb.evaluate(policy, cfg, perturb.Perturbation(family, magnitude),
+                                                  u, seed=seed, lift=None))
+        out[f"{family}_{magnitude:g}"] = {"success_rate": s["success_rate"],
+                                          "collision_rate": s["collision_rate"],
+                                          "episodes": s["episodes"]}
+    return out
 
 
 def seed_record(seed: int, out: Path) -> dict:
@@ -91,6 +124,10 @@ def seed_record(seed: int, out: Path) -> dict:
             "training_violation_rate_last20": v.get("rate_last"),
             "env_steps": s["env_steps"], "wall_clock_s": s.get("command_wall_s"),
             "train_s": s["wall_clock_s"], "num_envs": s["num_envs"], "backend": s["backend"],
+            "latency_success": ((s.get("robustness") or {}).get("latency_1") or {}).get("success_rate"),
+            "latency_collisions": ((s.get("robustness") or {}).get("latency_1") or {}).get("collision_rate"),
+            "bias_success": ((s.get("robustness") or {}).get("target_bias_0.005") or {}).get("success_rate"),
+            "bias_collisions": ((s.get("robustness") or {}).get("target_bias_0.005") or {}).get("collision_rate"),
             "git_commit": (s.get("provenance") or {}).get("git_commit"),
             "host": (s.get("provenance") or {}).get("host")}
 
@@ -123,9 +160,10 @@ def mean_ci(values: list[float]) -> tuple[float, float, float] | None:
 def aggregate(records: list[dict], targets: dict) -> dict:
     agg = {}
     for key in ("success", "collisions", "boundary_success", "boundary_collisions",
+                "latency_success", "bias_success",
                 "time_to_95_env_steps", "time_to_95_train_s", "training_violation_rate_last20",
                 "wall_clock_s"):
-        r = mean_ci([rec[key] for rec in records])
+        r = mean_ci([rec.get(key) for rec in records])
         agg[key] = None if r is None else {"mean": r[0], "std": r[1], "ci95": r[2]}
     agg["pooled_collisions"] = (sum(r["collisions"] * r["episodes"] for r in records)
                                 / sum(r["episodes"] for r in records))
@@ -169,13 +207,17 @@ def markdown(name: str, records: list[dict], agg: dict, meta: dict) -> str:
              f"per seed and <= {pct(meta['targets']['pooled_collisions'])} pooled"
              + (f", within {meta['targets']['wall_s']:.0f} s" if meta['targets']['wall_s'] else "") + ".", "",
              "| seed | success | collisions | boundary success | boundary collisions | time to 95 % "
-             "(env steps) | time to 95 % (train s) | training violations, last 20 % | wall-clock |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "(env steps) | time to 95 % (train s) | training violations, last 20 % | wall-clock "
+             "| 1-step latency: success / collisions | 5 mm target bias: success / collisions |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    both = lambda a, b: "-" if a is None else f"{pct(a)} / {pct(b)}"
     for r in records:
         lines.append(f"| {r['seed']} | {pct(r['success'])} | {pct(r['collisions'])} | "
                      f"{pct(r['boundary_success'])} | {pct(r['boundary_collisions'])} | "
                      f"{steps(r['time_to_95_env_steps'])} | {secs(r['time_to_95_train_s'])} | "
-                     f"{pct(r['training_violation_rate_last20'])} | {secs(r['wall_clock_s'])} |")
+                     f"{pct(r['training_violation_rate_last20'])} | {secs(r['wall_clock_s'])} | "
+                     f"{both(r.get('latency_success'), r.get('latency_collisions'))} | "
+                     f"{both(r.get('bias_success'), r.get('bias_collisions'))} |")
 
     def cell(key, fmt):
         return mean_cell(agg[key], fmt)
@@ -183,7 +225,8 @@ def markdown(name: str, records: list[dict], agg: dict, meta: dict) -> str:
     lines.append(f"| mean +- 95 % CI | {cell('success', pct)} | {cell('collisions', pct)} | "
                  f"{cell('boundary_success', pct)} | {cell('boundary_collisions', pct)} | "
                  f"{cell('time_to_95_env_steps', steps)} | {cell('time_to_95_train_s', secs)} | "
-                 f"{cell('training_violation_rate_last20', pct)} | {cell('wall_clock_s', secs)} |")
+                 f"{cell('training_violation_rate_last20', pct)} | {cell('wall_clock_s', secs)} | "
+                 f"{cell('latency_success', pct)} | {cell('bias_success', pct)} |")
     lines += ["", f"Pooled collisions {pct(agg['pooled_collisions'])}; {agg['seeds_reaching_95']} of "
               f"{len(records)} seeds reached 95 % success with <= 1 % collisions in a periodic "
               f"evaluation (the others are censored at their budget); {agg['seeds_meeting_target']} of "
