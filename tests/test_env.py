@@ -153,22 +153,24 @@ def test_collision_done_scene_is_reset(env, step_fn, edit_scene, initial_state):
 
 
 def test_grasp_from_target_pose_succeeds(env, step_fn, edit_scene, initial_state):
-    """TCP at the target centre in the grasp orientation: the grasp triggers with reward eta,
-    the gripper closes, and grasp_steps later both pads hold the target: success."""
+    """TCP at the target centre in the grasp orientation: the grasp triggers, the gripper
+    closes, the env lifts and holds the target, and at the end of the hold the grasp succeeds
+    with reward eta."""
     tcfg = env.config.task
     state = edit_scene(initial_state, 0, arm_q=GRASP_Q, target_pos=GRASP_TARGET, obstacle_pos=OBSTACLE_POS)
     state = step_fn(state, ZERO)
     assert host(state.metrics["grasp_triggered"])[0] == 1.0
-    assert host(state.reward)[0] == pytest.approx(tcfg.eta + host(state.metrics["reward_orientation"])[0])
     assert host(state.cost)[0] == 0.0
-    for _ in range(tcfg.grasp_steps):
+    for _ in range(tcfg.post_grasp_steps - 1):
         assert not host(state.done)[0]
         state = step_fn(state, ZERO)
         assert host(state.cost)[0] == 0.0
     assert host(state.metrics["success"])[0] == 1.0
+    assert host(state.metrics["reward_position"])[0] == pytest.approx(tcfg.eta)
+    assert host(state.metrics["target_rise"])[0] >= tcfg.min_rise
     assert host(state.terminated)[0] and not host(state.truncated)[0]
-    assert host(state.metrics["grasp_failed"])[0] == 0.0
-    assert host(state.metrics["episode_return"])[0] >= tcfg.eta - 1.0
+    assert host(state.metrics["grasp_failed"])[0] == 0.0 and host(state.metrics["dropped"])[0] == 0.0
+    assert host(state.metrics["episode_return"])[0] >= tcfg.eta - 100.0
 
 
 def test_same_seed_same_batch_different_seed_different_batch(reset_fn):

@@ -213,14 +213,18 @@ def _rollout(state, native, step_fn, actions, log):
     return state
 
 
+PHASE_A = cmdp.TaskConfig().post_grasp_steps + 2
+
+
 @pytest.fixture(scope="module")
 def parity_log(env, reset_fn, step_fn):
     """Two phases of 10 control steps on the conftest env's 2 scenes.
 
-    A: scene 0 from reset with random actions; scene 1 at a grasp pose (TCP 4 mm above the
-       target centre, grasp orientation): the grasp triggers, the fingers close, success.
-    B: scene 0 just above the table and servoing into it; scene 1 beside the obstacle and
-       servoing into it: collisions, costs, termination, auto-reset.
+    A (PHASE_A steps): scene 0 from reset with random actions; scene 1 at a grasp pose (TCP
+       4 mm above the target centre, grasp orientation): the grasp triggers, the fingers close,
+       the env lifts and holds, success.
+    B (10 steps): scene 0 just above the table and servoing into it; scene 1 beside the
+       obstacle and servoing into it: collisions, costs, termination, auto-reset.
     """
     import jax
 
@@ -233,8 +237,8 @@ def parity_log(env, reset_fn, step_fn):
     state = _pose(state, ids, 1, q, q)
     _sync(native, state)
     rng = np.random.default_rng(0)
-    actions = np.zeros((10, 2, 6))
-    actions[:, 0] = rng.uniform(-1, 1, (10, 6))
+    actions = np.zeros((PHASE_A, 2, 6))
+    actions[:, 0] = rng.uniform(-1, 1, (PHASE_A, 6))
     log = []
     state = _rollout(state, native, step_fn, actions, log)
 
@@ -295,8 +299,8 @@ def test_parity_every_reward_and_cost_term(parity_log):
 def test_parity_rollout_covers_the_events(parity_log):
     """The scenarios above really exercise the grasp, both cost groups and auto-reset."""
     m = {key: np.stack([np.asarray(e["mjx"].metrics[key]) for e in parity_log]) for key in METRIC_KEYS}
-    assert m["grasp_triggered"][:10, 1].any() and m["success"][:10, 1].any()
-    assert m["collision_table"][10:, 0].any() and m["collision_obstacle"][10:, 1].any()
+    assert m["grasp_triggered"][:PHASE_A, 1].any() and m["success"][:PHASE_A, 1].any()
+    assert m["collision_table"][PHASE_A:, 0].any() and m["collision_obstacle"][PHASE_A:, 1].any()
     assert m["episode_done"][:, 0].any() and m["episode_done"][:, 1].any()
 
 
