@@ -96,6 +96,10 @@ class TaskConfig:
     # success. "capture": the paper's, both pads on the target once the gripper has closed,
     # eta paid when the grasp triggers.
     success: str = "lift"
+    # > 0: the grasp also waits until the target's axis is within this (m) of the TCP along the
+    # pads' width (the TCP frame's x axis), so the gripper closes only with the target between
+    # the flat of the pads (0: the paper's trigger, distance and orientation alone).
+    centre_tolerance: float = 0.0
     lift_height: float = 0.08  # m
     lift_steps: int = 20
     hold_steps: int = 25
@@ -132,6 +136,9 @@ class TaskConfig:
         if self.lift_steps < 1 or self.hold_steps < 0:
             raise ValueError(f"lift_steps must be >= 1 and hold_steps >= 0, got "
                              f"{self.lift_steps} and {self.hold_steps}")
+        if self.centre_tolerance < 0:
+            raise ValueError(f"centre_tolerance must be >= 0 (m; 0 turns it off), got "
+                             f"{self.centre_tolerance}")
         if not 0 < self.min_rise <= self.lift_height or self.slip_limit <= 0:
             raise ValueError(f"min_rise must be in (0, lift_height = {self.lift_height}] and "
                              f"slip_limit positive, got {self.min_rise} and {self.slip_limit}")
@@ -260,14 +267,24 @@ def orientation_error_deg(tcp_rot):
     return xp.arccos(xp.clip(cos, -1.0, 1.0)) * (180.0 / math.pi)
 
 
-def grasp_triggered(distance, orientation_error, cfg: TaskConfig):
-    """The gripper closes when the TCP is at the target in the grasp orientation."""
-    return (distance < cfg.d_threshold) & (orientation_error < cfg.orientation_tolerance_deg)
+def grasp_triggered(distance, orientation_error, cfg: TaskConfig, lateral=None):
+    """The gripper closes when the TCP is at the target in the grasp orientation (and, with
+    cfg.centre_tolerance, the target's axis is within it along the pads' width: `lateral`)."""
+    ready = (distance < cfg.d_threshold) & (orientation_error < cfg.orientation_tolerance_deg)
+    if cfg.centre_tolerance > 0:
+        ready = ready & (lateral <= cfg.centre_tolerance)
+    return ready
+
+
+def lateral_offset(offset, tcp_rot):
+    """|the target's offset from the TCP along the TCP frame's x axis| (the pads' width)."""
+    xp = _xp(offset, tcp_rot)
+    return xp.abs(xp.sum(tcp_rot[..., :, 0] * offset, axis=-1))
 
 
 def episode_events(distance, orientation_error, approaching, grasp_timer, hit_table, hit_obstacle,
                    hit_self, hit_target, knocked, holding, slip, rise, diverged,
-                   cfg: TaskConfig) -> dict:
+                   cfg: TaskConfig, lateral=None) -> dict:
     """The step's events: grasp trigger and timer, constraint violations, success or failure.
 
     The gripper closes on the trigger; after grasp_steps control steps the grasp fails unless
@@ -279,7 +296,7 @@ def episode_events(distance, orientation_error, approaching, grasp_timer, hit_ta
     constraint violation, whatever the phase.
     """
     xp = _xp(distance, grasp_timer)
-    reached = approaching & grasp_triggered(distance, orientation_error, cfg)
+    reached = approaching & grasp_triggered(distance, orientation_error, cfg, lateral)
     grasp_timer = xp.where(reached | ~approaching, grasp_timer + 1, 0)
     closed = grasp_timer == cfg.grasp_steps + 1
     target_violation = (hit_target | knocked) & ~diverged
@@ -534,7 +551,8 @@ def post_physics_step(readout: dict, book: dict, cfg: TaskConfig, joint_range):
     rpy = tait_bryan_deg(r["tcp_rot"])
     ev = episode_events(distance, orient_err, approaching, book["grasp_timer"], hits["hit_table"],
                         hits["hit_obstacle"], hits["hit_self"], hits["hit_target"], knocked,
-                        r["holding"], slip, rise, diverged, cfg)
+                        r["holding"], slip, rise, diverged, cfg,
+                        lateral_offset(offset, r["tcp_rot"]))
     step = book["step"] + 1
     rewarded = ev["reached"] if cfg.success == "capture" else ev["success"]
     r_terms, potential = reward_terms(distance, rpy, rewarded, ev["collided"], approaching,

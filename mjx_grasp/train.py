@@ -307,7 +307,7 @@ TASK_PRESETS: dict[str, dict[str, Any]] = {
     # where the grasp triggered while the gripper closes; the policy also sees where the
     # obstacle stands relative to the target.
     "default": dict(early_end_penalty=True, k_orientation=(2e-3, 2e-3, 2e-3), hold_at_grasp=True,
-                    observe_obstacle=True, observe_actions=1),
+                    observe_obstacle=True, observe_actions=1, centre_tolerance=0.009),
     # The paper's success: both pads on the target once the gripper has closed.
     "paper": dict(success="capture"), "gpu": {}, "cpu": {},
 }

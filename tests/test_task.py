@@ -453,3 +453,20 @@ def dataclasses_replace(cfg, **kw):
     import dataclasses
 
     return dataclasses.replace(cfg, **kw)
+
+
+def test_centre_tolerance_waits_for_the_target_between_the_flat_of_the_pads():
+    cfg = dataclasses_replace(CFG, centre_tolerance=0.009)
+    book = cmdp.initial_bookkeeping(TARGET0, cmdp.GRASP_ROTATION, TARGET0, np.zeros(6), cfg)
+    # 12 mm off along the pads' width (the TCP x axis is world -x here): inside d_threshold,
+    # outside the tolerance; the same offset along the closing axis (world y) is fine
+    off_width = _readout(TARGET0 + [0.012, 0.0, 0.0], TARGET0, approaching=True)
+    off_closing = _readout(TARGET0 + [0.0, 0.012, 0.0], TARGET0, approaching=True)
+    out, _ = cmdp.post_physics_step(off_width, book, cfg, JOINT_RANGE)
+    assert not out["metrics"]["grasp_triggered"]
+    out, _ = cmdp.post_physics_step(off_width, book, CFG, JOINT_RANGE)  # the paper's trigger
+    assert out["metrics"]["grasp_triggered"]
+    out, _ = cmdp.post_physics_step(off_closing, book, cfg, JOINT_RANGE)
+    assert out["metrics"]["grasp_triggered"]
+    with pytest.raises(ValueError, match="centre_tolerance"):
+        dataclasses_replace(CFG, centre_tolerance=-0.01).validate()
