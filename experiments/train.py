@@ -31,8 +31,8 @@ sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
 
-from mjx_grasp import (assembly, distributed, domain, evaluation, export, lagrange, plots,  # noqa: E402
-                       run_files)
+from mjx_grasp import (assembly, checkpoint, distributed, domain, evaluation, export, lagrange,  # noqa: E402
+                       plots, run_files)
 from mjx_grasp.backends import make_env  # noqa: E402
 from mjx_grasp.config import ACTION_PROJECTIONS, BACKENDS, IMPLS, EnvConfig  # noqa: E402
 from mjx_grasp.train import (ALGORITHMS, COST_ADVANTAGES, LOG_STD_CAP_BY,  # noqa: E402
@@ -348,6 +348,20 @@ def main(argv=None) -> dict:
               + f"; {cfg.update_epochs} epochs of {cfg.minibatches} minibatches of {cfg.sgd_batch} per "
               f"{cfg.batch_size:,}-step batch ({1 / cfg.sgd_steps_per_env_step:.0f} env steps per SGD step)"
               + ("" if gpu else ". On a GPU: python experiments/train.py --num-envs 2048"), flush=True)
+
+    if args.resume and primary:
+        for c, out in zip(cfgs, outs):
+            if not checkpoint.has_checkpoints(out / "ckpt"):
+                continue
+            try:
+                saved = checkpoint.read_meta(out / "ckpt")
+            except checkpoint.CheckpointError as e:
+                usage_error(str(e))
+            changed = run_files.config_changes(saved, {"train_config": dataclasses.asdict(c),
+                                                       "env_config": dataclasses.asdict(env_config)})
+            if changed:
+                usage_error(f"--resume: {out} was trained with other settings: "
+                            + "; ".join(changed) + ". Pass the original flags, or a new --out")
 
     env = make_env(args.backend, env_config, seed=cfg.seed, action_projection=args.action_projection)
     trainer = make_train(env, cfg)

@@ -58,6 +58,40 @@ def trim_metrics(metrics_path: Path, iteration: int) -> None:
     tmp.replace(metrics_path)
 
 
+#: Fields a resumed run may change: where and how it runs, not what it trains.
+RESUME_FREE_FIELDS = {"env_config.impl", "env_config.contacts_per_env", "env_config.njmax",
+                      "env_config.model_path"}
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flat(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def config_changes(saved: dict, new: dict, sections=("train_config", "env_config")) -> list[str]:
+    """Each field of `sections` on which a run's checkpoint meta `saved` and the new run's meta
+    `new` differ, as "field old -> new" (RESUME_FREE_FIELDS aside); a section the checkpoint
+    predates is not compared."""
+    changes = []
+    for section in sections:
+        if section not in saved:
+            continue
+        old = _flat(json.loads(json.dumps(saved[section])), section + ".")
+        cur = _flat(json.loads(json.dumps(new.get(section, {}))), section + ".")
+        for key in sorted(set(old) | set(cur)):
+            if key in RESUME_FREE_FIELDS or old.get(key) == cur.get(key):
+                continue
+            changes.append(f"{key.split('.', 1)[1]} {old.get(key, 'unset')!r} -> "
+                           f"{cur.get(key, 'unset')!r}")
+    return changes
+
+
 def resume_or_start(ckpt_dir: Path, metrics_path: Path, state, meta: dict, resume: bool,
                     match: dict, primary: bool = True, step: int | None = None, host_env=None):
     """The restored state when `resume` and an intact checkpoint exist, else `state` (and a

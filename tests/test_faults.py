@@ -171,8 +171,30 @@ def test_corrupt_meta_json_is_one_clear_error(tmp_path, monkeypatch, capsys):
         tiny_run(out)
     monkeypatch.undo()
     (out / "ckpt" / "meta.json").write_text("{not json")
-    with pytest.raises(checkpoint.CheckpointError, match="meta.json is corrupt"):
+    with pytest.raises(SystemExit) as e:
         tiny_run(out, "--resume")
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "meta.json is corrupt" in err
+
+
+@pytest.mark.parametrize("flags, named", [
+    (("--task", "shaping=progress"), "task.shaping 'paper' -> 'progress'"),
+    (("--reset-margin", "0.5"), "reset.range_margin 0.2 -> 0.5"),
+    (("--seed", "5"), "seed 0 -> 5")])
+def test_resume_with_changed_settings_is_refused_naming_each_field(tmp_path, monkeypatch, capsys,
+                                                                  flags, named):
+    out = tmp_path / "run"
+    kill_after_collects(monkeypatch, 1)
+    with pytest.raises(Killed):
+        tiny_run(out)
+    monkeypatch.undo()
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        tiny_run(out, "--resume", *flags)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and named in err, err
 
 
 def test_an_existing_run_is_never_overwritten_silently(straight, tmp_path, capsys):
