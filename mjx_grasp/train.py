@@ -279,12 +279,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     # longer below 2,048 scenes so that a batch holds at least 32,768 samples (default_rollout);
     # 4 epochs of 128-sample minibatches: 32 env steps per SGD step), the multiplier steps
     # once per 20,000 env steps on J_c averaged over the last ~20,000 env steps of episodes,
-    # and d_max tightens from the paper's 25 to 2 (about 2 % colliding episodes) over a
+    # and d_max tightens from the paper's 25 to 4 (about 4 % colliding episodes; 2 on the capture task) over a
     # quarter of the budget once 20 % of the training episodes succeed, against standardised
     # cost advantages; the multiplier itself waits for that gate. Beyond 2,048 scenes the
     # budget and the multiplier's cadence scale with the batch (scaled_to_batch).
     "default": dict(num_steps=16, update_epochs=4, minibatch_size=128, cost_window=20_000,
-                    stagger_episodes=True, cost_limit=25.0, cost_limit_final=2.0,
+                    stagger_episodes=True, cost_limit=25.0, cost_limit_final=4.0,
                     cost_limit_gate=0.2, cost_limit_anneal=0.25, lambda_waits_for_gate=True,
                     cost_advantage="standardize", total_env_steps=4_500_000),
     # Table 1 of the paper: 20,000 steps per update, minibatch 64, 40 update iterations.
