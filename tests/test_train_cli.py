@@ -32,9 +32,10 @@ def test_native_run_resumes_and_refuses_another_configuration(tmp_path):
         assert (tmp_path / name).exists(), name
     assert NumpyPolicy.load(tmp_path / "policy.npz").action_size == 6
 
-    with pytest.raises(CheckpointError, match="different training configuration"):
+    with pytest.raises(SystemExit) as refused:  # one line naming each changed field
         main(FLAGS + ["--total-steps", "128", "--learning-rate", "1e-3", "--out", str(tmp_path),
                       "--resume"])
+    assert refused.value.code == 2
     with pytest.raises(CheckpointError, match="action_projection"):
         main(FLAGS + ["--total-steps", "64", "--action-projection", "optlayer",
                       "--out", str(tmp_path), "--resume"])
