@@ -35,7 +35,8 @@ PPO_LAG = TrainConfig(algorithm="ppo_lag", **BASE)
 
 METRIC_KEYS = {
     "episodes", "episode_return", "episode_cost", "episode_length", "success_rate",
-    "grasp_failed_rate", "collision_table_rate", "collision_obstacle_rate", "collision_self_rate",
+    "grasp_failed_rate", "dropped_rate", "collision_table_rate", "collision_obstacle_rate",
+    "collision_self_rate",
     "collision_target_rate", "target_knocked_rate", "constraint_violation_rate", "diverged",
     "policy_loss", "value_loss", "cost_value_loss", "surrogate_reward", "surrogate_cost",
     "entropy", "approx_kl", "clip_fraction", "lambda", "weight", "cost_estimate", "step_reward",
