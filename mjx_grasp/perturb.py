@@ -451,7 +451,8 @@ def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.
         # the obstacle's (observe_obstacle) are kept as observed
         nonlocal past
         seen = obs
-        if noisy or past is not None or bias is not None:
+        # without latency the env's own record of past actions is the policy's: obs as it is
+        if noisy or bias is not None or (past is not None and delay.k > 0):
             parts = cmdp.observation_parts(obs, config.task)
             state = add_noise(parts["state"], rng, columns, std) if noisy else parts["state"]
             if bias is not None:

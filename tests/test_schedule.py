@@ -199,7 +199,7 @@ def test_log_std_cap_tightens_on_the_cost_limit_schedule():
     assert float(gated.log_std_cap_at(0.6, -1.0)) == pytest.approx(-0.5)  # gate still shut
     assert float(gated.log_std_cap_at(0.4, 0.3)) == pytest.approx(-0.5 - 1.5 * 0.1 / 0.25)
     assert float(gated.log_std_cap_at(0.9, 0.3)) == pytest.approx(-2.0)
-    assert float(gated.cost_limit_at(0.9, 0.3)) == pytest.approx(2.0)
+    assert float(gated.cost_limit_at(0.9, 0.3)) == pytest.approx(gated.cost_limit_final) == 4.0
 
 
 def test_log_std_cap_by_success_follows_the_training_success_rate_not_the_clock():
