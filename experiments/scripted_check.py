@@ -3,6 +3,11 @@ how often it succeeds: evidence that the task is solvable under the env's action
 reset ranges.
 
     python experiments/scripted_check.py --num-envs 8 --episodes 1 --out scripted.json
+    python experiments/scripted_check.py --backend native --num-envs 1000 --seed 123
+    python experiments/scripted_check.py --backend native --boundary --seed 123
+
+--backend native runs the controller on plain MuJoCo (one episode per scene, held-out resets,
+or with --boundary the 1,000-episode boundary set).
 """
 
 from __future__ import annotations
@@ -35,12 +40,38 @@ def parse_args(argv=None):
     p.add_argument("--pregrasp-height", type=float, default=d.pregrasp_height)
     p.add_argument("--max-linear-step", type=float, default=d.max_linear_step)
     p.add_argument("--descent-step", type=float, default=d.descent_step)
+    p.add_argument("--backend", choices=("mjx", "native"), default="mjx")
+    p.add_argument("--boundary", action="store_true", help="native: the boundary set's resets")
     p.add_argument("--out", type=Path, default=None, help="JSON file for the results")
     return p.parse_args(argv)
 
 
+def native_main(args, cfg) -> dict:
+    from mjx_grasp import evaluation
+    from mjx_grasp.native_env import NativeGraspEnv
+
+    u = evaluation.boundary_uniforms(125) if args.boundary else None
+    n = len(u) if u is not None else args.num_envs
+    env = NativeGraspEnv(EnvConfig(num_envs=n, dtheta_max=args.dtheta_max), seed=args.seed)
+    summary = evaluation.summarize(evaluation.evaluate_native(
+        env, scripted.native_policy(env, cfg), seed=args.seed, uniforms=u))
+    where = "boundary set" if args.boundary else "held-out resets"
+    print(f"scripted grasp, native, {summary['episodes']} episodes ({where}): success "
+          f"{summary['success_rate']:.3f}, collisions {summary['collision_rate']:.3f}, dropped "
+          f"{summary.get('dropped_rate', 0.0):.3f}")
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps({"backend": "native", "boundary": args.boundary,
+                                        "seed": args.seed, **summary}, indent=2))
+    return summary
+
+
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    if args.backend == "native":
+        return native_main(args, scripted.ScriptedConfig(pregrasp_height=args.pregrasp_height,
+                                                         max_linear_step=args.max_linear_step,
+                                                         descent_step=args.descent_step))
     config = EnvConfig(num_envs=args.num_envs, impl=args.impl, dtheta_max=args.dtheta_max)
     cfg = scripted.ScriptedConfig(pregrasp_height=args.pregrasp_height,
                                   max_linear_step=args.max_linear_step,
