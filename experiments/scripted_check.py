@@ -68,14 +68,12 @@ def native_main(args, cfg) -> dict:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
-    if args.backend == "native":
-        return native_main(args, scripted.ScriptedConfig(pregrasp_height=args.pregrasp_height,
-                                                         max_linear_step=args.max_linear_step,
-                                                         descent_step=args.descent_step))
-    config = EnvConfig(num_envs=args.num_envs, impl=args.impl, dtheta_max=args.dtheta_max)
     cfg = scripted.ScriptedConfig(pregrasp_height=args.pregrasp_height,
                                   max_linear_step=args.max_linear_step,
                                   descent_step=args.descent_step)
+    if args.backend == "native":
+        return native_main(args, cfg)
+    config = EnvConfig(num_envs=args.num_envs, impl=args.impl, dtheta_max=args.dtheta_max)
     env = GraspEnv(config)
     num_steps = args.episodes * config.task.max_episode_steps  # every episode ends by then
 

@@ -105,9 +105,14 @@ def domain_from_uniforms(u, cfg: RandomizeConfig) -> dict:
     radius = xp.sqrt(-2.0 * xp.log(1.0 - u[..., k + 1]))
     angle = 2.0 * np.pi * u[..., k + 2]
     normal = xp.stack([radius * xp.cos(angle), radius * xp.sin(angle)], axis=-1)
-    box = (WORKSPACE_HIGH - WORKSPACE_LOW)[:2]
-    out["target_bias"] = normal * (cfg.obs_bias_target / box)  # observation units
+    out["target_bias"] = target_bias_units(normal, cfg.obs_bias_target)
     return out
+
+
+def target_bias_units(normal, std_m: float):
+    """Standard normals (..., 2) -> a target x, y error of std std_m metres, in observation
+    units (Eq. 1 scales positions by the workspace box)."""
+    return normal * (std_m / (WORKSPACE_HIGH - WORKSPACE_LOW)[:2])
 
 
 def field_masks(model) -> dict:

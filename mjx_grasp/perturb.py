@@ -200,16 +200,10 @@ def noise_units(model: mujoco.MjModel | None = None) -> np.ndarray:
     return np.concatenate([joint_range, box, box])
 
 
-TARGET_XY_COLUMNS = domain.TARGET_XY_COLUMNS
-
-
 def target_bias(rng: np.random.Generator, n: int, std: float) -> np.ndarray:
     """Per-scene errors (n, 2) of the observed target x and y, in observation units, for a
     std of `std` metres."""
-    from mjx_grasp import task
-
-    box = (task.WORKSPACE_HIGH - task.WORKSPACE_LOW)[:2]
-    return rng.standard_normal((n, 2)) * std / box
+    return domain.target_bias_units(rng.standard_normal((n, 2)), std)
 
 
 def add_noise(obs: np.ndarray, rng: np.random.Generator, columns: slice,
@@ -456,8 +450,7 @@ def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.
             parts = cmdp.observation_parts(obs, config.task)
             state = add_noise(parts["state"], rng, columns, std) if noisy else parts["state"]
             if bias is not None:
-                state = np.array(state, np.float64)
-                state[:, TARGET_XY_COLUMNS] += bias
+                state = domain.biased_observation(np.asarray(state, np.float64), bias)
             seen = cmdp.policy_observation(state, parts.get("obstacle_offset"), config.task, past)
         action = np.asarray(policy(seen))
         if past is not None:
