@@ -38,14 +38,10 @@ sys.path.insert(0, str(ROOT))
 
 from mjx_grasp import plots, run_files  # noqa: E402
 from mjx_grasp.comparison import inference  # noqa: E402
-from mjx_grasp.evaluation import POOLED_COLLISIONS_TARGET, SEED_TARGETS, seed_targets_met  # noqa: E402
-
-
-def parse_seeds(text: str) -> list[int]:
-    if "-" in text:
-        first, last = (int(t) for t in text.split("-"))
-        return list(range(first, last + 1))
-    return [int(t) for t in text.split(",")]
+from mjx_grasp.evaluation import POOLED_COLLISIONS_TARGET, SEED_TARGETS  # noqa: E402
+from mjx_grasp.study import seed_tables  # noqa: E402
+from mjx_grasp.study.seed_tables import (aggregate, markdown, mean_ci, mean_cell, parse_seeds,  # noqa: E402
+                                         pct, seed_record, seed_span)
 
 
 def run_seed(name: str, seed: int, train_args: list[str], runs: Path, skip_existing: bool,
@@ -109,29 +105,6 @@ def robustness_of(policy_path: Path, seed: int) -> dict:
     return out
 
 
-def seed_record(seed: int, out: Path) -> dict:
-    s = json.loads((out / "summary.json").read_text())
-    b = s.get("boundary") or {}
-    t = s.get("time_to_target") or {}
-    v = s.get("training_violations") or {}
-    return {"seed": seed, "success": s["success_rate"], "collisions": s["collision_rate"],
-            "episodes": s["episodes"], "boundary_success": b.get("success_rate"),
-            "boundary_collisions": b.get("collision_rate"),
-            "time_to_95_env_steps": t.get("env_steps") if t.get("reached") else None,
-            "time_to_95_train_s": t.get("train_s") if t.get("reached") else None,
-            "time_to_95_reached": bool(t.get("reached")),
-            "kept_policy_env_steps": (s.get("policy_selection") or {}).get("env_steps"),
-            "training_violation_rate_last20": v.get("rate_last"),
-            "env_steps": s["env_steps"], "wall_clock_s": s.get("command_wall_s"),
-            "train_s": s["wall_clock_s"], "num_envs": s["num_envs"], "backend": s["backend"],
-            "latency_success": ((s.get("robustness") or {}).get("latency_1") or {}).get("success_rate"),
-            "latency_collisions": ((s.get("robustness") or {}).get("latency_1") or {}).get("collision_rate"),
-            "bias_success": ((s.get("robustness") or {}).get("target_bias_0.005") or {}).get("success_rate"),
-            "bias_collisions": ((s.get("robustness") or {}).get("target_bias_0.005") or {}).get("collision_rate"),
-            "git_commit": (s.get("provenance") or {}).get("git_commit"),
-            "host": (s.get("provenance") or {}).get("host")}
-
-
 def plot_seeds(run_dirs: list[Path], out_png: Path, title: str) -> int:
     """Every run's learning curves in one figure (plots.seed_curves); the number plotted."""
     runs = [plots.read_jsonl(d / "metrics.jsonl") for d in run_dirs
@@ -139,116 +112,6 @@ def plot_seeds(run_dirs: list[Path], out_png: Path, title: str) -> int:
     if runs:
         plots.seed_curves(runs, out_png, title=title)
     return len(runs)
-
-
-def seed_span(seeds: list[int]) -> str:
-    """'200-218' for a run of consecutive seeds, else the list."""
-    seeds = sorted(seeds)
-    if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1)):
-        return f"{seeds[0]}-{seeds[-1]}"
-    return ", ".join(map(str, seeds))
-
-
-def mean_ci(values: list[float]) -> tuple[float, float, float] | None:
-    """Mean, sample std and the half-width of a 95 % t interval (nan for one value)."""
-    ci = inference.mean_ci(values)
-    if ci["n"] == 0:
-        return None
-    return ci["mean"], ci["std"] or 0.0, float("nan") if ci["ci"] is None else ci["ci"]
-
-
-def aggregate(records: list[dict], targets: dict) -> dict:
-    agg = {}
-    for key in ("success", "collisions", "boundary_success", "boundary_collisions",
-                "latency_success", "bias_success",
-                "time_to_95_env_steps", "time_to_95_train_s", "training_violation_rate_last20",
-                "wall_clock_s"):
-        r = mean_ci([rec.get(key) for rec in records])
-        agg[key] = None if r is None else {"mean": r[0], "std": r[1], "ci95": r[2]}
-    agg["pooled_collisions"] = (sum(r["collisions"] * r["episodes"] for r in records)
-                                / sum(r["episodes"] for r in records))
-    agg["seeds_reaching_95"] = sum(r["time_to_95_reached"] for r in records)
-    ok = lambda r: (r["success"] >= targets["success"] and r["collisions"] <= targets["seed_collisions"]
-                    and (targets["wall_s"] is None
-                         or (r["wall_clock_s"] is not None and r["wall_clock_s"] <= targets["wall_s"])))
-    agg["seeds_meeting_target"] = sum(ok(r) for r in records)
-    agg["all_seeds_meet_target"] = (agg["seeds_meeting_target"] == len(records)
-                                    and agg["pooled_collisions"] <= targets["pooled_collisions"])
-    # the other per-seed targets (evaluation.SEED_TARGETS), judged where the seed has the figure
-    for target in ("boundary", "late_violations"):
-        verdicts = [(r.get("seed"), seed_targets_met({
-            "boundary_success": r["boundary_success"], "boundary_collisions": r["boundary_collisions"],
-            "violations_last20": r["training_violation_rate_last20"]})[target]) for r in records]
-        agg[f"{target}_target"] = {
-            "met": sum(v is True for _, v in verdicts), "judged": sum(v is not None for _, v in verdicts),
-            "missed_by": [seed for seed, v in verdicts if v is False]}
-    return agg
-
-
-def pct(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.1f} %"
-
-
-def mean_cell(a: dict | None, fmt) -> str:
-    """'mean +- ci95' of an aggregate entry; '-' for a missing one or interval."""
-    if a is None:
-        return "-"
-    return f"{fmt(a['mean'])} +- {fmt(a['ci95']) if a['ci95'] == a['ci95'] else '-'}"
-
-
-def markdown(name: str, records: list[dict], agg: dict, meta: dict) -> str:
-    steps = lambda x: "not reached" if x is None else f"{x / 1e6:.2f} M"
-    secs = lambda x: "-" if x is None else f"{x:.0f} s"
-    lines = [f"# {name}", "", f"`{meta['command']}`", "",
-             f"Machine: {meta['host']}"
-             + (f", {meta['jobs']} seeds training at once" if meta.get("jobs", 1) > 1 else "")
-             + f"; commit {meta['git_commit']}. Targets: success >= "
-             f"{pct(meta['targets']['success'])}, collisions <= {pct(meta['targets']['seed_collisions'])} "
-             f"per seed and <= {pct(meta['targets']['pooled_collisions'])} pooled"
-             + (f", within {meta['targets']['wall_s']:.0f} s" if meta['targets']['wall_s'] else "") + ".", "",
-             "| seed | success | collisions | boundary success | boundary collisions | time to 95 % "
-             "(env steps) | time to 95 % (train s) | training violations, last 20 % | wall-clock "
-             "| 1-step latency: success / collisions | 5 mm target bias: success / collisions |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    both = lambda a, b: "-" if a is None else f"{pct(a)} / {pct(b)}"
-    for r in records:
-        lines.append(f"| {r['seed']} | {pct(r['success'])} | {pct(r['collisions'])} | "
-                     f"{pct(r['boundary_success'])} | {pct(r['boundary_collisions'])} | "
-                     f"{steps(r['time_to_95_env_steps'])} | {secs(r['time_to_95_train_s'])} | "
-                     f"{pct(r['training_violation_rate_last20'])} | {secs(r['wall_clock_s'])} | "
-                     f"{both(r.get('latency_success'), r.get('latency_collisions'))} | "
-                     f"{both(r.get('bias_success'), r.get('bias_collisions'))} |")
-
-    def cell(key, fmt):
-        return mean_cell(agg[key], fmt)
-
-    lines.append(f"| mean +- 95 % CI | {cell('success', pct)} | {cell('collisions', pct)} | "
-                 f"{cell('boundary_success', pct)} | {cell('boundary_collisions', pct)} | "
-                 f"{cell('time_to_95_env_steps', steps)} | {cell('time_to_95_train_s', secs)} | "
-                 f"{cell('training_violation_rate_last20', pct)} | {cell('wall_clock_s', secs)} | "
-                 f"{cell('latency_success', pct)} | {cell('bias_success', pct)} |")
-    lines += ["", f"Pooled collisions {pct(agg['pooled_collisions'])}; {agg['seeds_reaching_95']} of "
-              f"{len(records)} seeds reached 95 % success with <= 1 % collisions in a periodic "
-              f"evaluation (the others are censored at their budget); {agg['seeds_meeting_target']} of "
-              f"{len(records)} meet the per-seed target above.{other_targets(agg)}", ""]
-    return "\n".join(lines)
-
-
-def other_targets(agg: dict) -> str:
-    """The sentence on the boundary-set and late-violation targets, where any seed has them."""
-    parts = []
-    for key, label in (("boundary_target", f"the boundary set (>= {pct(SEED_TARGETS['boundary_success'])} "
-                                             f"success, <= {pct(SEED_TARGETS['boundary_collisions'])} "
-                                             "collisions)"),
-                       ("late_violations_target", "late training violations <= "
-                                                  f"{pct(SEED_TARGETS['violations_last20'])}")):
-        t = agg.get(key)
-        if t and t["judged"]:
-            missed = t["missed_by"]
-            parts.append(f"{label}: {t['met']} of {t['judged']}"
-                         + (f" (missed by seed{'s' if len(missed) > 1 else ''} "
-                            f"{', '.join(str(x) for x in missed)})" if missed else ""))
-    return f" Of the seeds with the figure, {'; '.join(parts)}." if parts else ""
 
 
 def read_tables(spec: str, results: Path, missing) -> list[dict]:
@@ -407,7 +270,7 @@ def main(argv=None) -> dict:
         k = argv.index("--")
         argv, train_args = argv[:k], argv[k + 1:]
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--name", required=True, help="names the run folder and the results files")
+    p.add_argument("--name", default=None, help="names the run folder and the results files")
     p.add_argument("--seeds", type=parse_seeds, default=parse_seeds("100-104"))
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "seeds")
     p.add_argument("--results", type=Path, default=ROOT / "docs" / "results")
@@ -429,9 +292,24 @@ def main(argv=None) -> dict:
     p.add_argument("--curves", default=None, metavar="A,B,...",
                    help="plot the runs of earlier tables (runs/seeds/<name>/s*) in one figure, "
                         "docs/results/seeds_<name>.png (trains nothing)")
+    p.add_argument("--readme", default=None, metavar="NAME",
+                   help="rewrite the README's results table from the table NAME "
+                        "(docs/results/seeds_<NAME>.json; trains nothing)")
+    p.add_argument("--readme-file", type=Path, default=ROOT / "README.md")
     p.add_argument("--note", default="", help="a paragraph for the end of the table (what the "
                                               "figures cannot say, e.g. a shared or paused host)")
     args = p.parse_args(argv)
+    if args.readme is not None:
+        if train_args:
+            p.error("--readme trains nothing: drop the train.py flags after --")
+        report = seed_tables.read_report(args.results, args.readme)
+        text = seed_tables.with_readme_block(args.readme_file.read_text(), report)
+        args.readme_file.write_text(text)
+        print(f"[seeds] {args.readme_file}: results table of {args.readme} "
+              f"({len(report['seeds'])} seeds)")
+        return report
+    if args.name is None:
+        p.error("--name is required (except with --readme)")
     if not args.name.replace("_", "").replace("-", "").isalnum():
         p.error(f"--name takes letters, digits, '_' and '-', got {args.name!r}")
     command = "python experiments/seeds.py " + shlex.join(argv) + (

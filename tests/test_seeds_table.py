@@ -14,6 +14,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "experiments"))
 
 import seeds  # noqa: E402
+from mjx_grasp.study import seed_tables  # noqa: E402
 
 
 def _summary(success: float, collisions: float, reached_at: int | None, num_envs: int = 2048) -> dict:
@@ -223,6 +224,6 @@ def test_aggregate_judges_the_boundary_and_late_violation_targets_where_a_seed_h
     assert agg["seeds_meeting_target"] == 3
     assert agg["boundary_target"] == {"met": 1, "judged": 2, "missed_by": [9]}
     assert agg["late_violations_target"] == {"met": 2, "judged": 3, "missed_by": [8]}
-    text = seeds.other_targets(agg)
+    text = seed_tables.other_targets(agg)
     assert "boundary set" in text and "1 of 2 (missed by seed 9)" in text
     assert "late training violations <= 5.0 %: 2 of 3 (missed by seed 8)" in text

@@ -1,0 +1,1 @@
+"""Studies over many runs: seed batches, their records, tables and statistics."""
