@@ -30,11 +30,24 @@ def read_jsonl(path) -> list[dict]:
     return rows
 
 
-def training_curves(rows: list[dict], out_png, cost_limit: float | None = None, title: str = "",
-                    kept_env_steps: int | None = None):
-    """Reward, cost, success (with the periodic evaluations' held-out and boundary-set success,
-    and where the kept policy was evaluated) and the multiplier, over env steps."""
+def cost_limit_series(rows: list[dict], constant: float | None = None):
+    """(env steps, d_max) as each iteration used it (metrics' `cost_limit`); a log without the
+    column (an older run, a learner without a limit) gets `constant` throughout, or None."""
     steps = np.array([r["env_steps"] for r in rows], dtype=float)
+    if rows and all("cost_limit" in r for r in rows):
+        return steps, np.array([r["cost_limit"] for r in rows], dtype=float)
+    if constant is None:
+        return None
+    return steps, np.full(len(rows), float(constant))
+
+
+def training_curves(rows: list[dict], out_png, cost_limit: float | None = None, title: str = "",
+                    kept_env_steps: int | None = None) -> dict:
+    """Reward, cost (with the cost limit of each iteration), success (with the periodic
+    evaluations' held-out and boundary-set success, and where the kept policy was evaluated) and
+    the multiplier, over env steps. Returns the cost-limit series it drew (None for none)."""
+    steps = np.array([r["env_steps"] for r in rows], dtype=float)
+    limit = cost_limit_series(rows, cost_limit)
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     panels = [("episode_return", "episode reward"), ("episode_cost", "episode cost"),
               ("success_rate", "success rate"), ("lambda", "lambda and m(t)")]
@@ -45,8 +58,8 @@ def training_curves(rows: list[dict], out_png, cost_limit: float | None = None, 
 
     for ax, (key, label) in zip(axes.ravel(), panels):
         ax.plot(steps, series(key), label="training episodes" if key == "success_rate" else key)
-        if key == "episode_cost" and cost_limit is not None:
-            ax.axhline(cost_limit, color="r", ls="--", lw=1, label="cost limit")
+        if key == "episode_cost" and limit is not None:
+            ax.plot(*limit, color="r", ls="--", lw=1, label="cost limit d_max")
         if key == "lambda":
             ax.plot(steps, [r.get("weight", np.nan) for r in rows], label="m(t)")
         if key == "success_rate":
@@ -67,6 +80,7 @@ def training_curves(rows: list[dict], out_png, cost_limit: float | None = None, 
     fig.tight_layout()
     fig.savefig(out_png, dpi=110)
     plt.close(fig)
+    return {"cost_limit": limit}
 
 
 def violation_trace(rows: list[dict], window_env_steps: float = 160_000
