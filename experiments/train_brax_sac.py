@@ -2,15 +2,14 @@
 mjx_grasp.brax_env: the paper's SAC baseline as its users would run it. Needs MJX (a GPU for
 anything beyond a smoke run).
 
-    python experiments/train_brax_sac.py --out runs/reproduce/brax_sac_s0 --seed 0
-    python experiments/reproduce.py --methods brax_sac --seeds 3      # on a GPU
+    python experiments/train_brax_sac.py --out runs/brax_sac_s0 --seed 0
 
 Like every baseline here it learns from the reward alone (which holds R_danger); the cost is
 only recorded. Logging, the final evaluation and summary.json: mjx_grasp.brax_runs. The
 final evaluation is this repository's protocol (evaluation.evaluate_mjx, --eval-episodes
 held-out resets). Writes to --out: metrics.jsonl, brax_sac_params.npz, curves.png,
-evaluation.json and summary.json (the files reproduce.py reads). brax's trainer cannot resume
-a replay buffer, so a killed run starts again from scratch (reproduce.py reruns it).
+evaluation.json and summary.json (the files the comparison reads). brax's trainer cannot resume
+a replay buffer, so a killed run starts again from scratch.
 """
 
 from __future__ import annotations
@@ -51,7 +50,7 @@ def parse_args(argv=None):
                    help="held-out resets of the final evaluation")
     p.add_argument("--boundary-episodes", type=run_files.non_negative(int), default=1000,
                    help="final evaluation on the boundary set (0: none)")
-    p.add_argument("--no-progress", action="store_true", help="accepted for reproduce.py; brax logs per evaluation")
+    p.add_argument("--no-progress", action="store_true", help="accepted for the study runners; brax logs per evaluation")
     p.add_argument("--compile-cache", default=str(Path.home() / ".cache" / "mjx_grasp" / "jax"),
                    help="JAX persistent compilation cache directory ('' turns it off)")
     p.add_argument("--backend", choices=("mjx",), default="mjx", help="brax's trainers need MJX")

@@ -47,7 +47,7 @@ def choose_mode(backend: str, num_seeds: int = 1, impl: str | None = None, num_d
         if backend != "mjx":
             raise ValueError("--seeds vmaps the seeds inside one compiled iteration, which needs "
                              "--backend mjx (with plain MuJoCo run one process per seed, as "
-                             "experiments/reproduce.py does)")
+                             "experiments/seeds.py does)")
         if impl not in (None, "jax"):
             raise ValueError("--seeds needs --impl jax (MuJoCo Warp's kernels are not vmapped "
                              "over seeds here); run one process per seed with --impl warp")

@@ -543,7 +543,7 @@ def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_st
 def write_summary(out: Path, summary: dict, *, train_s: float, first_iteration_s, steady_steps_per_s,
                   env_steps: int, num_envs: int, backend: str, impl: str, algorithm: str,
                   command: str, **extra) -> dict:
-    """summary.json: the evaluation summary plus how the run went (the keys reproduce.py reads).
+    """summary.json: the evaluation summary plus how the run went (the keys the study runners read).
     first_iteration_s times the first iteration's call; first_iteration_end_s, read from the
     first row of out/metrics.jsonl, is how far into the run that iteration ended, so it also
     holds what compiled before it (the env's reset, warp's kernels)."""

@@ -98,7 +98,7 @@ def test_brax_ppo_trains_on_adapter(env):
 
 def test_brax_sac_script_trains_and_evaluates(tmp_path):
     """experiments/train_brax_sac.py: brax's SAC, unchanged, end to end on the adapter, with the
-    files reproduce.py reads."""
+    files the study runners read."""
     import json
     import sys
     from pathlib import Path

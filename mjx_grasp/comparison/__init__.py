@@ -1,12 +1,11 @@
-"""The paper's comparison (Table 2, Fig. 3-4) as a method x seed grid, in four parts:
+"""The paper's comparison (Table 2, Fig. 3-4), arm by arm:
 
-    grid       the methods (flags, labels, colours), the sweep points and the paper's values
-    schedule   training the grid: one subprocess per run (or per method with vmapped seeds),
-               several at a time, reusing or resuming finished runs
-    stats      reading runs (or an earlier report's records of them) and their statistics:
-               final reward / cost, convergence, sample efficiency, seed means, Welch's tests
-    report     docs/results/old_learner_grid.md, docs/results/reproduce.json; figures draws the curves
+    grid       the methods (flags, labels, colours) and the paper's values
+    records    one JSON record per run (docs/results/records/<arm>/<method>/s<seed>.json)
+    rerun      training an arm's runs into records, and the report (docs/results.md) from them
+    inference  the statistics: mean and t interval, Welch's test, TOST, Kaplan-Meier, log-rank
 
-experiments/reproduce.py is the command line over them. The definitions the report uses are
-in stats' docstring; each run's cost limit is the one its recorded train_config states.
+experiments/compare.py is the command line over them. The grid of the earlier learner
+(docs/results/old_learner_grid.md, docs/results/reproduce.json) was written by
+experiments/reproduce.py, retired after commit 605f828, which can still regenerate it.
 """

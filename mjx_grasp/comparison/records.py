@@ -34,7 +34,6 @@ def resolved_config(meta: dict) -> dict:
     """A run's ckpt/meta.json configuration, read through the current config classes (the PPO
     family's TrainConfig, or OffPolicyConfig for TD3, DDPG and SAC; missing fields take their
     defaults) and written back as plain JSON values."""
-    from mjx_grasp.comparison.stats import as_train_config
     from mjx_grasp.config import env_config_from_dict
     from mjx_grasp.offpolicy import ALGORITHMS as OFF_POLICY, OffPolicyConfig
     from mjx_grasp.train import TrainConfig
@@ -46,6 +45,14 @@ def resolved_config(meta: dict) -> dict:
     return json.loads(json.dumps({"train_config": train, "env_config": env,
                                   "backend": meta.get("backend"),
                                   "action_projection": meta.get("action_projection", "none")}))
+
+
+def as_train_config(recorded: dict, config_class):
+    """A run's recorded train_config as `config_class`; keys older configs lack take the class's
+    defaults, keys it no longer has are dropped."""
+    known = {f.name for f in dataclasses.fields(config_class)}
+    return config_class(**{k: tuple(v) if isinstance(v, list) else v
+                           for k, v in recorded.items() if k in known})
 
 
 def config_hash(config: dict) -> str:
