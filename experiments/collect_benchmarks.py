@@ -86,9 +86,11 @@ def collect(results: Path) -> dict:
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--results", default=str(ROOT / "docs" / "results"))
-    p.add_argument("--out", default=str(ROOT / "docs" / "benchmarks.json"))
+    p.add_argument("--out", default=str(ROOT / "runs" / "benchmarks.json"),
+                   help="the summary JSON (the repository's own: docs/benchmarks.json)")
     args = p.parse_args(argv)
     report = collect(Path(args.results))
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=2) + "\n")
     print(f"wrote {args.out}: " + ", ".join(
         f"{k} {len(v) if isinstance(v, list) else ('measured' if v.get('measured', True) else 'not measured')}"

@@ -5,12 +5,14 @@ report from the records.
     python experiments/compare.py --arm paper --methods dwl_ppo,ppo_lag,ppo --seeds 0-9 --jobs 2
     python experiments/compare.py --arm frontier --methods dwl_ppo_d0,ppo_lag_d0 --seeds 0-4
     python experiments/compare.py --adopt dwl_ppo=runs/seeds/default_cpu --arm default
-    python experiments/compare.py --report-only
+    python experiments/compare.py --docs --report-only
 
 Each (method, seed) without a record trains into runs/compare/<arm>/<method>/s<seed> (an
 interrupted run resumes from its checkpoint), and its record goes to
-docs/results/records/<arm>/<method>/s<seed>.json, which is committed: the report
-(docs/results.md, docs/results/comparison.json, docs/figures/comparison_*.png) reads the records only.
+runs/comparison/records/<arm>/<method>/s<seed>.json; the report (results.md, comparison.json,
+figures/comparison_*.png beside them) reads the records only. With --docs the records and the
+report are the repository's own: docs/results/records/ (committed), docs/results.md,
+docs/results/comparison.json and docs/figures/.
 --adopt METHOD=DIR records finished runs of the same arm trained elsewhere (DIR/s<seed>).
 The arms, the per-run measures and the tests: mjx_grasp/comparison/rerun.py.
 """
@@ -59,15 +61,28 @@ def parse_args(argv=None):
     p.add_argument("--seeds", default="200-209", help="e.g. 200-229 or 1,2,5")
     p.add_argument("--jobs", type=int, default=2, help="training processes at a time")
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "compare")
-    p.add_argument("--records", type=Path, default=ROOT / "docs" / "results" / "records")
-    p.add_argument("--report", type=Path, default=ROOT / "docs" / "results.md")
-    p.add_argument("--report-json", type=Path, default=ROOT / "docs" / "results" / "comparison.json")
-    p.add_argument("--figures", type=Path, default=ROOT / "docs" / "figures")
+    p.add_argument("--docs", action="store_true",
+                   help="read and write the repository's own records and report (docs/results/"
+                        "records, docs/results.md, docs/results/comparison.json, docs/figures); "
+                        "without it everything goes under runs/comparison/")
+    p.add_argument("--records", type=Path, default=None)
+    p.add_argument("--report", type=Path, default=None)
+    p.add_argument("--report-json", type=Path, default=None)
+    p.add_argument("--figures", type=Path, default=None)
     p.add_argument("--adopt", action="append", default=[], metavar="METHOD=DIR",
                    help="record the finished runs DIR/s<seed> as METHOD of --arm")
     p.add_argument("--report-only", action="store_true", help="train nothing; report the records")
     p.add_argument("--no-report", action="store_true", help="train and record only")
     args = p.parse_args(argv)
+    docs, mine = ROOT / "docs", ROOT / "runs" / "comparison"
+    where = ({"records": docs / "results" / "records", "report": docs / "results.md",
+              "report_json": docs / "results" / "comparison.json", "figures": docs / "figures"}
+             if args.docs else
+             {"records": mine / "records", "report": mine / "results.md",
+              "report_json": mine / "comparison.json", "figures": mine / "figures"})
+    for key, path in where.items():
+        if getattr(args, key) is None:
+            setattr(args, key, path)
     try:
         args.seed_list = parse_seeds(args.seeds)
     except ValueError:
@@ -128,13 +143,14 @@ def adopt(arm: str, method: str, folder: Path, records_dir: Path) -> int:
     return n
 
 
-def arm_commands(arm: str, by_method: dict) -> str:
+def arm_commands(arm: str, by_method: dict, docs: bool = False) -> str:
     """The commands that train an arm's records: one per set of seeds shared by its methods."""
     by_seeds: dict[str, list[str]] = {}
     for method in sorted(by_method):
         seeds = rerun.seed_text(sorted({r["seed"] for r in by_method[method]}))
         by_seeds.setdefault(seeds, []).append(method)
-    return "`; `".join(f"python experiments/compare.py --arm {arm} --methods {','.join(methods)} "
+    where = "--docs " if docs else ""
+    return "`; `".join(f"python experiments/compare.py {where}--arm {arm} --methods {','.join(methods)} "
                        f"--seeds {seeds}" for seeds, methods in by_seeds.items())
 
 
@@ -142,7 +158,7 @@ def report(args) -> None:
     by_arm = {arm: records.load_records(args.records, arm) for arm in rerun.ARMS}
     if not any(by_arm.values()):
         raise SystemExit(f"no records under {args.records}: train some first")
-    commands = {arm: arm_commands(arm, by_arm[arm]) for arm in by_arm if by_arm[arm]}
+    commands = {arm: arm_commands(arm, by_arm[arm], args.docs) for arm in by_arm if by_arm[arm]}
     rerun.write_report(by_arm, args.report, args.report_json, args.figures, commands)
     say(f"report: {args.report}")
 

@@ -11,7 +11,7 @@ MuJoCo and the exported NumPy policy, as in training), applies both rules, and g
 evaluation of each choice as train.py makes it (1,000 held-out resets from 10,000 + seed, the
 1,000-episode boundary set from 30,000 + seed), evaluating the choice the run did not keep.
 The choice leaves training untouched, so a run's two rows are the same seed trained once.
-Writes docs/results/reselect_NAME.json and .md (or --results DIR); the runs are not changed.
+Writes runs/results/reselect_NAME.json and .md (or --results DIR, docs/results for the repository's own); the runs are not changed.
 """
 
 from __future__ import annotations
@@ -138,7 +138,8 @@ def main(argv=None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", type=Path, help="run directories of experiments/train.py")
     p.add_argument("--name", required=True, help="names the results: reselect_NAME.json and .md")
-    p.add_argument("--results", type=Path, default=ROOT / "docs" / "results")
+    p.add_argument("--results", type=Path, default=ROOT / "runs" / "results",
+                   help="where the tables go (the repository's own: --results docs/results)")
     p.add_argument("--episodes", type=int, default=run_files.BOUNDARY_VALIDATION_EPISODES,
                    help="boundary-set episodes per snapshot (default %(default)s, as in training)")
     args = p.parse_args(argv)

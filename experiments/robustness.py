@@ -12,10 +12,11 @@ policies evaluated with the same seed see the same scenes, and observation noise
 lift-and-hold check are defined in mjx_grasp/perturb.py. Noise magnitudes are the std in the
 observation's own normalised units (Eq. 1's [0, 1] scaling), independent of any policy.
 
-Writes docs/results/robustness_<policy>.json (per family and magnitude: success_rate,
+Writes runs/robustness/robustness_<policy>.json (per family and magnitude: success_rate,
 lift_success_rate, lift_flat_success_rate, collision_rate, episodes, and the rest of the
 evaluation summary; the nominal row; seed, command, provenance) and
-docs/figures/robustness_<policy>_<family>.png. With --update, the families run replace theirs
+runs/robustness/figures/robustness_<policy>_<family>.png (--out-json and --figures put them
+elsewhere: docs/results/... and docs/figures for the repository's own). With --update, the families run replace theirs
 in the existing JSON (same seed, episodes and policies; the nominal row must come out the
 same), the other families' rows are kept, and the run is recorded under "updates".
 """
@@ -286,8 +287,8 @@ def parse_args(argv):
             p.exit(2, f"robustness.py: error: both policies are named {name!r}\n")
         args.loaded[name] = policy
     stem = next(iter(args.loaded))
-    args.out_json = args.out_json or ROOT / "docs" / "results" / f"robustness_{stem}.json"
-    args.figures = args.figures or ROOT / "docs" / "figures"
+    args.out_json = args.out_json or ROOT / "runs" / "robustness" / f"robustness_{stem}.json"
+    args.figures = args.figures or ROOT / "runs" / "robustness" / "figures"
     args.existing = None
     if args.update:
         try:

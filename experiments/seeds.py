@@ -8,7 +8,7 @@
 Everything after `--` goes to experiments/train.py unchanged. Each seed trains into
 runs/seeds/<name>/s<seed> (with --skip-existing, finished seeds are reused and killed ones
 resume) and the table goes
-to docs/results/seeds_<name>.json and .md: per seed, final success and collision rate on 1,000
+to runs/results/seeds_<name>.json and .md (--results docs/results for the repository's own): per seed, final success and collision rate on 1,000
 held-out resets and on the 1,000-episode boundary set (exported NumPy policy, plain MuJoCo, for
 the native backend), time-to-95 % (evaluation.time_to_target), the training episodes' violation
 rate over the last 20 % of training, and the wall-clock of the whole command (compile and
@@ -273,7 +273,9 @@ def main(argv=None) -> dict:
     p.add_argument("--name", default=None, help="names the run folder and the results files")
     p.add_argument("--seeds", type=parse_seeds, default=parse_seeds("100-104"))
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "seeds")
-    p.add_argument("--results", type=Path, default=ROOT / "docs" / "results")
+    p.add_argument("--results", type=Path, default=ROOT / "runs" / "results",
+                   help="where the tables go and earlier ones are read from (the repository's "
+                        "own: --results docs/results)")
     p.add_argument("--skip-existing", action="store_true",
                    help="reuse seeds that finished before; continue killed ones from their checkpoints")
     p.add_argument("--jobs", type=int, default=1,
@@ -378,6 +380,7 @@ def main(argv=None) -> dict:
         report["note"] = args.note
     args.results.mkdir(parents=True, exist_ok=True)
     (args.results / f"seeds_{args.name}.json").write_text(json.dumps(report, indent=2) + "\n")
+    print(f"[seeds] table: {args.results / f'seeds_{args.name}.md'}")
     text = markdown(args.name, records, agg, meta) + (f"\n{args.note}\n" if args.note else "")
     (args.results / f"seeds_{args.name}.md").write_text(text)
     plot_seeds([args.runs / args.name / f"s{s}" for s in args.seeds],

@@ -150,7 +150,7 @@ def other_targets(agg: dict) -> str:
     return f" Of the seeds with the figure, {'; '.join(parts)}." if parts else ""
 
 
-README_BEGIN = "<!-- results table: python experiments/seeds.py --readme {name} -->"
+README_BEGIN = "<!-- results table: python experiments/seeds.py --results docs/results --readme {name} -->"
 README_END = "<!-- end of results table -->"
 
 
