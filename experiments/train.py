@@ -5,6 +5,7 @@
     python experiments/train.py --preset paper --num-envs 64    # Table 1 and the literal reward
     python experiments/train.py --algorithm ppo_lag --seed 3 --out runs/lag3
     python experiments/train.py --out runs/x --resume           # continue a killed run
+    python experiments/train.py --out runs/x --resume --total-steps 9000000   # train it on for longer
     python experiments/train.py --algorithm ppo --action-projection optlayer   # OptLayer baseline
     python experiments/train.py --seeds 0-9 --num-envs 256 --out runs/dwl_s{seed}  # 10 seeds, one vmapped run
 
@@ -84,7 +85,8 @@ def parse_args(argv=None):
                    help="'paper': Table 1's hyperparameters and the paper's literal reward")
     p.add_argument("--total-steps", type=int, default=None,
                    help="env steps to train for (default 4.5 M; beyond 2,048 scenes x 16 steps, "
-                        "scaled with the batch to keep 138 updates)")
+                        "scaled with the batch to keep 138 updates). With --resume: train the "
+                        "run on to this budget, its schedules kept on the original one")
     p.add_argument("--num-steps", type=int, default=None,
                    help="rollout length per env per iteration (default 16 from 2,048 scenes on; "
                         "below, long enough for 32,768 samples an update, e.g. 512 at 64)")
@@ -332,6 +334,14 @@ def main(argv=None) -> dict:
     if taken and not (args.resume or args.overwrite):
         usage_error(f"{', '.join(taken)} already holds a run: --resume continues it, --overwrite "
                     "starts over there, or choose another --out")
+    if args.resume:
+        try:
+            cfgs = [run_files.continued_config(c, out / "ckpt", args.total_steps,
+                                               say=print if primary else (lambda *a, **k: None))
+                    for c, out in zip(cfgs, outs)]
+        except (run_files.RunDirError, checkpoint.CheckpointError) as e:
+            usage_error(str(e))
+        cfg = cfgs[0]
     if primary:
         for out in outs:
             if args.overwrite and not args.resume:
@@ -358,7 +368,8 @@ def main(argv=None) -> dict:
             except checkpoint.CheckpointError as e:
                 usage_error(str(e))
             changed = run_files.config_changes(saved, {"train_config": dataclasses.asdict(c),
-                                                       "env_config": dataclasses.asdict(env_config)})
+                                                       "env_config": dataclasses.asdict(env_config)},
+                                               free=run_files.BUDGET_FIELDS)
             if changed:
                 usage_error(f"--resume: {out} was trained with other settings: "
                             + "; ".join(changed) + ". Pass the original flags, or a new --out")
@@ -376,9 +387,8 @@ def main(argv=None) -> dict:
     run = assembly.assemble(mode, trainer, env, seeds=seeds, run_dirs=outs, metas=metas,
                             resume=args.resume, match=match, primary=primary)
 
-    from tensorboardX import SummaryWriter
-
-    writers = [SummaryWriter(str(o / "tb")) for o in outs] if primary else None
+    writers = ([run_files.tensorboard_writer(o / "tb", o / "metrics.jsonl", LOG_KEYS) for o in outs]
+               if primary else None)
     eval_every = args.eval_every if args.eval_every is not None else (0 if mjx_on_cpu else 320_000)
     evaluate = None
     if eval_every:
@@ -400,6 +410,13 @@ def main(argv=None) -> dict:
     except run_files.TrainingDiverged as e:
         print(f"train.py: {e}", file=sys.stderr)
         raise SystemExit(1)
+    except KeyboardInterrupt:
+        usage_error(f"interrupted; {run_files.resume_hint(outs)}")
+    except Exception as e:  # noqa: BLE001  (a full disk reaches here wrapped by orbax)
+        if not run_files.disk_full(e):
+            raise
+        usage_error(f"no space left on the device ({getattr(e, 'filename', None) or outs[0]}); "
+                    f"{run_files.resume_hint(outs)} once there is room")
     # OptLayer's projection statistics over the training steps (kept by the host env's wrapper)
     projection_train = env.summary() if mode == "native" and args.action_projection != "none" \
         else None

@@ -158,9 +158,7 @@ def main(argv=None) -> dict:
                             resume=args.resume, match={"train_config": None})
     metrics_path = out / "metrics.jsonl"
 
-    from tensorboardX import SummaryWriter
-
-    writer = SummaryWriter(str(out / "tb"))
+    writer = run_files.tensorboard_writer(out / "tb", metrics_path, LOG_KEYS)
     mjx_on_cpu = args.backend == "mjx" and not gpu
     eval_every = args.eval_every if args.eval_every is not None else (0 if mjx_on_cpu else 320_000)
     evaluate = None

@@ -127,8 +127,8 @@ def check_intact(directory: str | os.PathLike, step: int) -> str | None:
         return "it was not completed (no digest: the run stopped while saving it)"
     try:
         want = json.loads(digest.read_text())["files"]
-    except (json.JSONDecodeError, KeyError, TypeError):
-        return "its digest file is corrupt"
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError):
+        return f"its digest file {digest} is corrupt"
     have = _file_digests(directory / str(step))
     missing = sorted(set(want) - set(have))
     if missing:
@@ -163,6 +163,19 @@ def delete_after(directory: str | os.PathLike, step: int) -> None:
         for newer in [s for s in mgr.all_steps() if s > step]:
             mgr.delete(newer)
             _digest_path(directory, newer).unlink(missing_ok=True)
+
+
+def move_after(directory: str | os.PathLike, step: int, dest: str | os.PathLike) -> list[int]:
+    """Moves the checkpoints newer than `step` (and their digests) into `dest`, out of the run's
+    way; the steps moved."""
+    directory, dest = Path(directory), Path(dest)
+    newer = [s for s in _orbax_steps(directory) if s > step]
+    for s in newer:
+        dest.mkdir(parents=True, exist_ok=True)
+        (directory / str(s)).rename(dest / str(s))
+        if _digest_path(directory, s).exists():
+            _digest_path(directory, s).rename(dest / _digest_path(directory, s).name)
+    return newer
 
 
 def _restore_step(directory: Path, step: int, like: Any) -> Any:
@@ -203,8 +216,9 @@ def read_meta(directory: str | os.PathLike) -> dict:
                               "(or its first save did not finish)")
     try:
         return json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise CheckpointError(f"{path} is corrupt: {e}") from e
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"{path} is corrupt ({type(e).__name__}): start a new --out, or "
+                              "restore the file") from None
 
 
 def restore_raw(directory: str | os.PathLike, step: int | None = None) -> tuple[int, dict]:

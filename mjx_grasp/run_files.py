@@ -61,6 +61,9 @@ def trim_metrics(metrics_path: Path, iteration: int) -> None:
 #: Fields a resumed run may change: where and how it runs, not what it trains.
 RESUME_FREE_FIELDS = {"env_config.impl", "env_config.contacts_per_env", "env_config.njmax",
                       "env_config.model_path"}
+#: The budget, which a resumed run may raise on purpose (train.py --resume --total-steps N:
+#: continued_config keeps the schedules on the original budget).
+BUDGET_FIELDS = {"train_config.total_env_steps", "train_config.schedule_env_steps"}
 
 
 def _flat(d: dict, prefix: str = "") -> dict:
@@ -74,10 +77,11 @@ def _flat(d: dict, prefix: str = "") -> dict:
     return out
 
 
-def config_changes(saved: dict, new: dict, sections=("train_config", "env_config")) -> list[str]:
+def config_changes(saved: dict, new: dict, sections=("train_config", "env_config"),
+                   free=frozenset()) -> list[str]:
     """Each field of `sections` on which a run's checkpoint meta `saved` and the new run's meta
-    `new` differ, as "field old -> new" (RESUME_FREE_FIELDS aside); a section the checkpoint
-    predates is not compared."""
+    `new` differ, as "field old -> new" (RESUME_FREE_FIELDS and `free` aside); a section the
+    checkpoint predates is not compared."""
     changes = []
     for section in sections:
         if section not in saved:
@@ -85,7 +89,7 @@ def config_changes(saved: dict, new: dict, sections=("train_config", "env_config
         old = _flat(json.loads(json.dumps(saved[section])), section + ".")
         cur = _flat(json.loads(json.dumps(new.get(section, {}))), section + ".")
         for key in sorted(set(old) | set(cur)):
-            if key in RESUME_FREE_FIELDS or old.get(key) == cur.get(key):
+            if key in RESUME_FREE_FIELDS or key in free or old.get(key) == cur.get(key):
                 continue
             changes.append(f"{key.split('.', 1)[1]} {old.get(key, 'unset')!r} -> "
                            f"{cur.get(key, 'unset')!r}")
@@ -106,7 +110,13 @@ def resume_or_start(ckpt_dir: Path, metrics_path: Path, state, meta: dict, resum
     if resume and checkpoint.has_checkpoints(ckpt_dir):
         saved = checkpoint.read_meta(ckpt_dir)
         for key, default in match.items():
-            if saved.get(key, default) != json.loads(json.dumps(meta.get(key))):
+            if key in ("train_config", "env_config") and key in saved:
+                # a config that can keep its schedules on the old budget may raise the budget
+                free = BUDGET_FIELDS if "schedule_env_steps" in meta.get("train_config", {}) else ()
+                differs = bool(config_changes(saved, meta, (key,), frozenset(free)))
+            else:
+                differs = saved.get(key, default) != json.loads(json.dumps(meta.get(key)))
+            if differs:
                 raise checkpoint.CheckpointError(
                     f"{ckpt_dir} was written by a different training configuration ({key}); "
                     "pass the same flags as the original run or a new --out")
@@ -116,17 +126,24 @@ def resume_or_start(ckpt_dir: Path, metrics_path: Path, state, meta: dict, resum
         except checkpoint.CheckpointError as e:
             if step is not None or checkpoint.latest_step(ckpt_dir) is not None:
                 raise
-            say(f"[mjx_grasp] --resume: no intact checkpoint in {ckpt_dir} ({e}); starting fresh",
+            kept = []
+            if primary:  # nothing is deleted: the run's files so far go aside, it starts over
+                kept = [set_aside(p) for p in (ckpt_dir, metrics_path, ckpt_dir.parent / "tb")
+                        if p.exists()]
+            say(f"[mjx_grasp] --resume: no intact checkpoint in {ckpt_dir} ({e}); starting fresh"
+                + (f"; the earlier files are kept as {', '.join(p.name for p in kept)}" if kept else ""),
                 flush=True)
-            if primary:
-                checkpoint.delete_after(ckpt_dir, -1)
         else:
             if host_env is not None:
                 host_env.load_packed_state(jax_to_numpy(restored.env_state))
                 restored = restored.replace(env_state=state.env_state)
             state = restored
             if primary:  # newer steps are broken ones passed over; the run writes them again
-                checkpoint.delete_after(ckpt_dir, step)
+                dest = aside_name(ckpt_dir)
+                moved = checkpoint.move_after(ckpt_dir, step, dest)
+                if moved:
+                    say(f"[mjx_grasp] the broken checkpoints {', '.join(map(str, moved))} are kept "
+                        f"in {dest}", flush=True)
             say(f"[mjx_grasp] resumed from {ckpt_dir}/{step} (iteration {int(state.iteration)})",
                 flush=True)
     elif resume:
@@ -136,6 +153,77 @@ def resume_or_start(ckpt_dir: Path, metrics_path: Path, state, meta: dict, resum
 
         trim_metrics(metrics_path, int(np.ravel(np.asarray(state.iteration))[0]))
     return state
+
+
+def aside_name(path: Path) -> Path:
+    """A free name beside `path` for setting it aside: <name>.unreadable-<UTC time>[-k]."""
+    import time
+
+    base = f"{path.name}.unreadable-{time.strftime('%Y%m%dT%H%M%S', time.gmtime())}"
+    dest, k = path.with_name(base), 1
+    while dest.exists():
+        k += 1
+        dest = path.with_name(f"{base}-{k}")
+    return dest
+
+
+def set_aside(path: Path) -> Path:
+    """Renames `path` to aside_name(path) (never deletes); the new path."""
+    dest = aside_name(path)
+    path.rename(dest)
+    return dest
+
+
+def disk_full(e: BaseException) -> bool:
+    """Whether `e`, or an exception it was raised from, is 'no space left on device'."""
+    import errno
+
+    seen = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def resume_hint(outs: list[Path]) -> str:
+    """Where an interrupted run stands: its newest intact checkpoint and how to go on."""
+    steps = [checkpoint.latest_step(o / "ckpt") for o in outs]
+    if all(s is None for s in steps):
+        return f"no checkpoint was written in {outs[0]}: run the same command again"
+    kept = ", ".join(f"{o / 'ckpt'}/{s}" for o, s in zip(outs, steps) if s is not None)
+    return f"the newest intact checkpoint is {kept}: the same command with --resume continues it"
+
+
+def continued_config(cfg, ckpt_dir: Path, total_steps: int | None, say=print):
+    """The TrainConfig with which `--resume` continues the run in ckpt_dir: its recorded budget
+    when no --total-steps is given; with one, that budget and the schedules kept on the
+    original budget (the continuation trains the steps after it with each schedule at its end).
+    Raises RunDirError where the new budget ends at or before the checkpoint."""
+    import dataclasses
+    import math
+
+    if not checkpoint.has_checkpoints(ckpt_dir):
+        return cfg
+    recorded = checkpoint.read_meta(ckpt_dir).get("train_config", {})
+    if "total_env_steps" not in recorded:
+        return cfg
+    old_total = recorded["total_env_steps"]
+    old_schedule = recorded.get("schedule_env_steps") or old_total
+    if total_steps is None or total_steps == old_total:
+        return dataclasses.replace(cfg, total_env_steps=old_total,
+                                   schedule_env_steps=recorded.get("schedule_env_steps"))
+    cfg = dataclasses.replace(cfg, total_env_steps=total_steps, schedule_env_steps=old_schedule)
+    done = checkpoint.latest_step(ckpt_dir) or 0
+    if cfg.num_iterations <= done:
+        raise RunDirError(f"--total-steps {total_steps:,} ends at or before the checkpoint's "
+                          f"{done * cfg.batch_size:,} env steps in {ckpt_dir}: give a larger budget")
+    say(f"[mjx_grasp] --resume --total-steps: continuing to {cfg.num_iterations * cfg.batch_size:,} "
+        f"env steps (was {math.ceil(old_total / cfg.batch_size) * cfg.batch_size:,}); the schedules "
+        f"(d_max, m(t), learning rate, log-std cap) keep the original budget of "
+        f"{old_schedule:,} env steps and stay at their end values after it", flush=True)
+    return cfg
 
 
 def jax_to_numpy(tree):
@@ -429,6 +517,30 @@ def _finite_or_none(row: dict) -> dict:
     return {k: (None if isinstance(v, float) and v != v else v) for k, v in row.items()}
 
 
+def write_scalars(writer, row: dict, log_keys) -> None:
+    """One iteration's TensorBoard scalars (log_keys, steps/s and the evaluation's), at its
+    env steps; missing and non-finite values are left out."""
+    for k in tuple(log_keys) + ("steps_per_s",) + tuple(k for k in row if k.startswith("eval_")):
+        if row.get(k) is not None and row[k] == row[k]:
+            writer.add_scalar(k, row[k], int(row["env_steps"]))
+
+
+def tensorboard_writer(tb_dir: Path, metrics_path: Path, log_keys):
+    """The run's TensorBoard writer, its events rebuilt from metrics.jsonl (the log of record,
+    already trimmed to the checkpoint on a resume): every kept iteration once, none of those a
+    killed run logged after its last checkpoint."""
+    from tensorboardX import SummaryWriter
+
+    tb_dir = Path(tb_dir)
+    for old in tb_dir.glob("events.out.tfevents.*") if tb_dir.is_dir() else []:
+        old.unlink()
+    writer = SummaryWriter(str(tb_dir))
+    for row in plots.read_jsonl(metrics_path) if Path(metrics_path).exists() else []:
+        write_scalars(writer, row, log_keys)
+    writer.flush()
+    return writer
+
+
 def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_start: float,
                   metrics_path, writer, log_keys, line_tail, save, checkpoint_every: int,
                   progress: bool = True, print_every: int = 1, primary: bool = True,
@@ -516,10 +628,7 @@ def training_loop(iterate, state, *, num_iterations: int, batch_steps: int, t_st
                 for row, log, w in zip(rows, logs, writers):
                     log.write(json.dumps(_finite_or_none(row)) + "\n")
                     log.flush()
-                    for k in tuple(log_keys) + ("steps_per_s",) + tuple(
-                            k for k in row if k.startswith("eval_")):
-                        if row.get(k) is not None and row[k] == row[k]:
-                            w.add_scalar(k, row[k], int(row["env_steps"]))
+                    write_scalars(w, row, log_keys)
                 shown = {k: float(np.nanmean([r.get(k, np.nan) for r in rows]))
                          if any(r.get(k) is not None and r.get(k) == r.get(k) for r in rows)
                          else float("nan") for k in rows[0]}

@@ -42,6 +42,10 @@ class TrainConfig:
     num_envs: int = 2048
     num_steps: int = 32  # rollout length per env and iteration
     total_env_steps: int = 20_000_000
+    # The budget every schedule (d_max's anneal, m(t), learning-rate decay, the log-std cap)
+    # runs over; None: total_env_steps. A run continued for longer (train.py --resume
+    # --total-steps N) keeps its original one, and past it each schedule stays at its end.
+    schedule_env_steps: int | None = None
     update_epochs: int = 4
     # Samples per SGD step. With it fixed, SGD steps per env step (update_epochs /
     # minibatch_size) do not depend on num_envs. 0: batch_size / num_minibatches instead.
@@ -160,6 +164,11 @@ class TrainConfig:
         return max(1, math.ceil(self.total_env_steps / self.batch_size))
 
     @property
+    def schedule_iterations(self) -> int:
+        steps = self.total_env_steps if self.schedule_env_steps is None else self.schedule_env_steps
+        return max(1, math.ceil(steps / self.batch_size))
+
+    @property
     def lambda_steps_per_iteration(self) -> float:
         """Multiplier steps per iteration on average (exact per env step, see lambda_steps)."""
         return self.batch_size / self.lambda_update_every
@@ -184,6 +193,10 @@ class TrainConfig:
         if len(self.pid_gains) != 3 or min(self.pid_gains) < 0:
             raise ValueError(f"pid_gains must be three non-negative numbers (Kp, Ki, Kd), got "
                              f"{self.pid_gains!r}")
+        if self.schedule_env_steps is not None and (not isinstance(self.schedule_env_steps, int)
+                                                    or self.schedule_env_steps <= 0):
+            raise ValueError(f"schedule_env_steps must be a positive integer or None, got "
+                             f"{self.schedule_env_steps!r}")
         for name in ("num_envs", "num_steps", "total_env_steps", "update_epochs",
                      "lambda_update_every"):
             v = getattr(self, name)
@@ -561,7 +574,7 @@ def make_train(env, config: TrainConfig) -> Trainer:
                        + jnp.nan_to_num(judged["success_rate"]) * judged["episodes"])
         success_estimate = success_sum / jnp.maximum(cost_count, 1e-8)
         lam_state = state.lagrange
-        progress = state.iteration.astype(jnp.float32) / cfg.num_iterations
+        progress = jnp.minimum(state.iteration.astype(jnp.float32) / cfg.schedule_iterations, 1.0)
         opens = (success_estimate >= cfg.cost_limit_gate) & (cost_count > 0)
         if cfg.gate_deadline is not None:
             opens = opens | (progress >= cfg.gate_deadline)
@@ -614,7 +627,8 @@ def make_train(env, config: TrainConfig) -> Trainer:
             epoch, (params, state.opt_state, lr_scale), jax.random.split(key, cfg.update_epochs))
 
         if cfg.log_std_final is not None:
-            cap = cfg.log_std_cap_at((state.iteration + 1).astype(jnp.float32) / cfg.num_iterations,
+            cap = cfg.log_std_cap_at(jnp.minimum((state.iteration + 1).astype(jnp.float32)
+                                                 / cfg.schedule_iterations, 1.0),
                                      gated_at, success_estimate)
             actor = dict(params["actor"])
             actor["log_std"] = jnp.minimum(actor["log_std"], cap).astype(actor["log_std"].dtype)

@@ -498,3 +498,172 @@ def test_export_writes_beside_the_kept_policy_and_replaces_it_only_when_asked(st
     assert json.loads(str(np.load(copy / "policy.npz")["config_json"]))["policy_selection"][
         "checkpoint_step"] == step
     path.unlink()
+
+
+# ---- nothing destructive, continuing on purpose, one-line interruptions ----------------------
+
+def test_resume_with_every_checkpoint_unreadable_sets_them_aside_and_starts_fresh(
+        straight, tmp_path, monkeypatch, capsys):
+    out = tmp_path / "run"
+    kill_after_collects(monkeypatch, 2)
+    with pytest.raises(Killed):
+        tiny_run(out)
+    monkeypatch.undo()
+    for digest in (out / "ckpt").glob("*.intact.json"):
+        digest.write_bytes(b"\xd2\xff not text")
+    old_rows = (out / "metrics.jsonl").read_text()
+    capsys.readouterr()
+    tiny_run(out, "--resume")
+    printed = capsys.readouterr().out
+    assert "starting fresh" in printed and "kept as ckpt.unreadable-" in printed
+    assert "intact.json is corrupt" in printed  # the digest named, no decode traceback
+    (ckpt_aside,) = out.glob("ckpt.unreadable-*")
+    (metrics_aside,) = out.glob("metrics.jsonl.unreadable-*")
+    assert sorted(p.name for p in ckpt_aside.iterdir() if p.name.isdigit()) == ["1", "2"]
+    assert metrics_aside.read_text() == old_rows
+    assert_same_run(straight, out)
+
+
+def test_a_broken_newest_checkpoint_is_moved_aside_not_deleted(straight, tmp_path, monkeypatch,
+                                                              capsys):
+    out = tmp_path / "run"
+    kill_after_collects(monkeypatch, 3)
+    with pytest.raises(Killed):
+        tiny_run(out)
+    monkeypatch.undo()
+    (out / "ckpt" / "3.intact.json").write_text("{}")
+    tiny_run(out, "--resume")
+    assert "broken checkpoints 3 are kept" in capsys.readouterr().out
+    (aside,) = out.glob("ckpt.unreadable-*")
+    assert (aside / "3").is_dir() and (aside / "3.intact.json").is_file()
+    assert_same_run(straight, out)
+
+
+def test_a_finished_run_continues_for_longer_on_purpose(straight, tmp_path, capsys):
+    out = tmp_path / "run"
+    tiny_run(out)
+    capsys.readouterr()
+    tiny_run(out, "--resume", "--total-steps", "1024")
+    assert "continuing to 1,024 env steps (was 512)" in capsys.readouterr().out
+    rows = rows_without_timing(out)
+    assert [r["iteration"] for r in rows] == list(range(8))
+    assert rows[:4] == rows_without_timing(straight)  # the first budget's iterations unchanged
+    final = rows[3]["cost_limit"]
+    assert all(r["cost_limit"] == final for r in rows[4:])  # schedules stay at their end
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["env_steps"] == 1024
+    meta = checkpoint.read_meta(out / "ckpt")["train_config"]
+    assert (meta["total_env_steps"], meta["schedule_env_steps"]) == (1024, 512)
+    # resumed again at that budget: nothing left to train, nothing logged twice
+    tiny_run(out, "--resume", "--total-steps", "1024")
+    assert len(rows_without_timing(out)) == 8
+
+
+def test_a_budget_that_ends_before_the_checkpoint_is_one_line(straight, tmp_path, capsys):
+    import shutil
+
+    out = tmp_path / "run"
+    shutil.copytree(straight, out)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        tiny_run(out, "--resume", "--total-steps", "256")
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "ends at or before the checkpoint" in err
+
+
+def test_ctrl_c_is_one_line_saying_where_to_resume(straight, tmp_path, monkeypatch, capsys):
+    from mjx_grasp import host_rollout
+
+    out = tmp_path / "run"
+    real = host_rollout.HostCollector.collect
+    calls = {"n": 0}
+
+    def collect(self, state):
+        calls["n"] += 1
+        if calls["n"] > 2:
+            raise KeyboardInterrupt
+        return real(self, state)
+
+    monkeypatch.setattr(host_rollout.HostCollector, "collect", collect)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        tiny_run(out)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "interrupted" in err and "ckpt/2" in err
+    assert "--resume" in err
+    monkeypatch.undo()
+    tiny_run(out, "--resume")
+    assert_same_run(straight, out)
+
+
+def test_a_full_disk_at_a_save_is_one_line_and_the_older_checkpoints_stay(straight, tmp_path,
+                                                                          monkeypatch, capsys):
+    import errno
+
+    out = tmp_path / "run"
+    real_save = checkpoint.save
+
+    def save(directory, step, state, meta=None):
+        if step == 3:
+            raise RuntimeError("orbax save failed") from OSError(errno.ENOSPC, "No space left on device")
+        return real_save(directory, step, state, meta)
+
+    monkeypatch.setattr(checkpoint, "save", save)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        tiny_run(out)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no space left" in err and "ckpt/2" in err
+    monkeypatch.undo()
+    assert checkpoint.latest_step(out / "ckpt") == 2
+    tiny_run(out, "--resume")
+    assert_same_run(straight, out)
+
+
+def _tensorboard_steps(tb: Path, tag: str) -> list[int]:
+    """The steps of `tag` in every event file of tb/ (TFRecord framing, tensorboardX's protos)."""
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    steps = []
+    for path in sorted(tb.glob("events.out.tfevents.*")):
+        data = path.read_bytes()
+        at = 0
+        while at < len(data):
+            (length,) = struct.unpack("<Q", data[at:at + 8])
+            event = event_pb2.Event.FromString(data[at + 12:at + 12 + length])
+            at += 12 + length + 4
+            steps += [event.step for v in event.summary.value if v.tag == tag]
+    return steps
+
+
+def test_tensorboard_holds_each_iteration_once_after_a_kill_and_resume(straight, tmp_path,
+                                                                       monkeypatch):
+    out = tmp_path / "run"
+    real_save = checkpoint.save
+
+    def save(directory, step, state, meta=None):  # checkpoints at 2 only: 3 is logged, not saved
+        if step != 3:
+            real_save(directory, step, state, meta)
+
+    monkeypatch.setattr(checkpoint, "save", save)
+    kill_after_collects(monkeypatch, 3)
+    with pytest.raises(Killed):
+        tiny_run(out)
+    monkeypatch.undo()
+    assert _tensorboard_steps(out / "tb", "episode_return") == [128, 256, 384]
+    tiny_run(out, "--resume")
+    assert _tensorboard_steps(out / "tb", "episode_return") == [128, 256, 384, 512]
+    assert _tensorboard_steps(straight / "tb", "episode_return") == [128, 256, 384, 512]
+
+
+def test_resume_without_a_budget_takes_the_recorded_one(straight):
+    from mjx_grasp import run_files
+    from mjx_grasp.train import TrainConfig
+
+    cfg = run_files.continued_config(TrainConfig(total_env_steps=4_500_000), straight / "ckpt", None)
+    assert (cfg.total_env_steps, cfg.schedule_env_steps) == (512, None)
