@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -85,7 +86,7 @@ def test_fallback_box():
 
 
 def test_gymnasium_spaces_when_installed(venv):
-    gymnasium = pytest.importorskip("gymnasium")
+    import gymnasium
     assert isinstance(venv.observation_space, gymnasium.spaces.Box)
     assert isinstance(venv.single_action_space, gymnasium.spaces.Box)
 
@@ -98,8 +99,31 @@ def test_gymnasium_five_tuple_carries_the_cost_in_info(venv):
     assert info["cost"].shape == (N,) and np.all(info["cost"] >= 0)
 
 
+#: gymnasium's vector wrappers that take a SAME_STEP env (the README names them); its
+#: observation wrappers (NormalizeObservation, TransformObservation, ...) want NEXT_STEP.
+SAME_STEP_WRAPPERS = ("ClipAction", "RescaleAction", "TransformAction", "RecordEpisodeStatistics",
+                      "NormalizeReward", "ClipReward", "TransformReward", "DictInfoToList")
+
+
+def test_the_wrappers_the_readme_names_take_it_and_observation_wrappers_say_why_not():
+    import gymnasium.wrappers.vector as wrappers
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    args = {"RescaleAction": (-2.0, 2.0), "ClipReward": (-1.0, 1.0),
+            "TransformAction": (lambda a: a,), "TransformReward": (lambda r: r,)}
+    for name in SAME_STEP_WRAPPERS:
+        assert f"`{name}`" in readme, name
+        env = getattr(wrappers, name)(gym_env.GraspVectorEnv(EnvConfig(num_envs=2), nthread=1),
+                                      *args.get(name, ()))
+        env.reset(seed=0)
+        env.step(env.action_space.sample())
+        env.close()
+    with pytest.raises(ValueError, match="NEXT_STEP"):
+        wrappers.NormalizeObservation(gym_env.GraspVectorEnv(EnvConfig(num_envs=2), nthread=1))
+
+
 def test_gymnasium_vector_wrappers_take_it():
-    gymnasium = pytest.importorskip("gymnasium")
+    import gymnasium
     from gymnasium.wrappers.vector import ClipAction, RecordEpisodeStatistics
 
     cfg = dataclasses.replace(EnvConfig(num_envs=N), task=cmdp.TaskConfig(episode_length=EPISODE))
