@@ -28,8 +28,7 @@ if {"--video", "--frames"} & set(sys.argv):
 import numpy as np  # noqa: E402
 
 from mjx_grasp import evaluation, plots  # noqa: E402
-from mjx_grasp.config import (BACKENDS, IMPLS, EnvConfig, env_config_from_dict,  # noqa: E402
-                              evaluation_config)
+from mjx_grasp.config import (BACKENDS, IMPLS, EnvConfig)
 from mjx_grasp.errors import CheckpointError  # noqa: E402
 from mjx_grasp.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
 
@@ -54,16 +53,7 @@ def default_out(policy_path: Path) -> Path:
 
 
 def env_config_for(policy: NumpyPolicy, num_envs: int) -> EnvConfig:
-    """The evaluation env: the task the policy was trained on (as its file records), else the
-    default task."""
-    recorded = policy.config.get("env_config") if isinstance(policy.config, dict) else None
-    if recorded:
-        try:
-            return evaluation_config(env_config_from_dict(recorded), num_envs)
-        except (TypeError, ValueError):
-            print("[evaluate] the policy's recorded env config is of another version: using the "
-                  "default task")
-    return EnvConfig(num_envs=num_envs)
+    return evaluation.policy_env_config(policy, num_envs)
 
 
 def first_success(result: dict):
@@ -172,6 +162,9 @@ def main(argv=None) -> dict:
     out = args.out or default_out(policy_path)
     out.mkdir(parents=True, exist_ok=True)
     cfg = env_config_for(policy, args.episodes)
+    misfit = evaluation.policy_fit_error(policy, policy_path, cfg)
+    if misfit:
+        p.exit(2, f"evaluate.py: error: {misfit}\n")
     report = {"policy": str(policy_path), "episodes": args.episodes}
     if args.hold_at_grasp is not None:
         cfg = dataclasses.replace(cfg, task=dataclasses.replace(cfg.task,

@@ -38,8 +38,7 @@ sys.path.insert(0, str(ROOT / "experiments"))
 
 import numpy as np  # noqa: E402
 
-from evaluate import env_config_for  # noqa: E402
-from mjx_grasp import perturb  # noqa: E402
+from mjx_grasp import evaluation, perturb  # noqa: E402
 from mjx_grasp import task as cmdp  # noqa: E402
 from mjx_grasp.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
 
@@ -124,7 +123,7 @@ def evaluate_all(policies: dict, families: list[str], episodes: int, seed: int,
     cases = [(None, perturb.IDENTITY["noise"])] + [
         (f, m) for f in families for m in perturb.FAMILIES[f].magnitudes]
     for name, policy in policies.items():
-        config = env_config_for(policy, episodes)
+        config = evaluation.policy_env_config(policy, episodes)
         for family, m in cases:
             t = time.perf_counter()
             p = perturb.Perturbation(family, m)
@@ -278,10 +277,9 @@ def parse_args(argv):
             policy = NumpyPolicy.load(path)
         except PolicyFileError as e:
             p.exit(2, f"robustness.py: error: {e}\n")
-        task_obs = env_config_for(policy, 1).task.observation_size
-        if (policy.observation_size, policy.action_size) != (task_obs, 6):
-            p.exit(2, f"robustness.py: error: {path} maps {policy.observation_size} inputs to "
-                      f"{policy.action_size} actions; its task has {task_obs} and 6\n")
+        misfit = evaluation.policy_fit_error(policy, path, evaluation.policy_env_config(policy, 1))
+        if misfit:
+            p.exit(2, f"robustness.py: error: {misfit}\n")
         name = path.stem if path.name != "policy.npz" else path.parent.name
         if name in args.loaded:
             p.exit(2, f"robustness.py: error: both policies are named {name!r}\n")

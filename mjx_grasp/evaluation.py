@@ -284,3 +284,32 @@ def format_summary(summary: dict, title: str = "") -> str:
     for k, v in summary.items():
         lines.append(f"  {k:28s} {v:.4g}" if isinstance(v, float) else f"  {k:28s} {v}")
     return "\n".join(lines)
+
+
+def policy_env_config(policy, num_envs: int):
+    """The evaluation env of an exported policy: the task it was trained on (as its file
+    records), else the default task."""
+    from mjx_grasp.config import EnvConfig, env_config_from_dict, evaluation_config
+
+    recorded = policy.config.get("env_config") if isinstance(policy.config, dict) else None
+    if recorded:
+        try:
+            return evaluation_config(env_config_from_dict(recorded), num_envs)
+        except (TypeError, ValueError):
+            print("[evaluate] the policy's recorded env config is of another version: using the "
+                  "default task")
+    return EnvConfig(num_envs=num_envs)
+
+
+def policy_fit_error(policy, path, env_config) -> str | None:
+    """Why an exported policy cannot act in env_config's task (inputs or outputs of another
+    size), in one line; None when it fits."""
+    from mjx_grasp.task import ACTION_SIZE
+
+    want = (env_config.task.observation_size, ACTION_SIZE)
+    if (policy.observation_size, policy.action_size) == want:
+        return None
+    recorded = isinstance(policy.config, dict) and policy.config.get("env_config")
+    return (f"{path} maps {policy.observation_size} inputs to {policy.action_size} actions, and "
+            f"{'its recorded' if recorded else 'the default (it records none)'} task has "
+            f"{want[0]} and {want[1]}: a policy of another task version")

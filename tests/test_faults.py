@@ -667,3 +667,29 @@ def test_resume_without_a_budget_takes_the_recorded_one(straight):
 
     cfg = run_files.continued_config(TrainConfig(total_env_steps=4_500_000), straight / "ckpt", None)
     assert (cfg.total_env_steps, cfg.schedule_env_steps) == (512, None)
+
+
+@pytest.mark.parametrize("records_task", [True, False])
+def test_a_policy_that_does_not_fit_its_task_is_one_line(straight, tmp_path, records_task):
+    """evaluate.py and robustness.py on a policy of another task version (13 inputs: neither
+    its recorded task nor the default one), with and without a recorded task."""
+    src = np.load(straight / "policy.npz")
+    arrays = {k: src[k] for k in src.files}
+    arrays["hidden_0_kernel"] = arrays["hidden_0_kernel"][:13]
+    for k in ("obs_mean", "obs_var"):
+        if k in arrays:
+            arrays[k] = arrays[k][:13]
+    if not records_task:
+        meta = json.loads(str(arrays["config_json"]))
+        meta.pop("env_config", None)
+        arrays["config_json"] = np.array(json.dumps(meta))
+    path = tmp_path / "other_task.npz"
+    np.savez(path, **arrays)
+    for script in ("evaluate.py", "robustness.py"):
+        r = subprocess.run([sys.executable, str(ROOT / "experiments" / script), str(path),
+                            "--episodes", "8", *(["--families", "latency"] if script == "robustness.py"
+                                                 else [])],
+                           capture_output=True, text=True, timeout=300, cwd=tmp_path)
+        assert r.returncode == 2, (script, r.stderr[-1500:])
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and "maps 13 inputs" in lines[0], (script, r.stderr[-1500:])
