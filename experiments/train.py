@@ -31,6 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
+import numpy as np  # noqa: E402
 
 from mjx_grasp import (assembly, checkpoint, distributed, domain, evaluation, export, lagrange,  # noqa: E402
                        plots, run_files)
@@ -398,6 +399,7 @@ def main(argv=None) -> dict:
                                                 seeds=len(seeds), run_dirs=outs if primary else None,
                                                 boundary_episodes=args.eval_boundary_during)
     paths = [o / "metrics.jsonl" for o in outs]
+    resumed_from = int(np.ravel(jax.device_get(run.state.iteration))[0])
     try:
         state, compile_s, steady_steps_per_s, train_s = run_files.training_loop(
             run.iterate, run.state, num_iterations=cfg.num_iterations, batch_steps=cfg.batch_size,
@@ -429,7 +431,7 @@ def main(argv=None) -> dict:
     for k, (out, c, meta) in enumerate(zip(outs, cfgs, metas)):
         one = jax.tree.map(lambda x: x[k], state) if len(seeds) > 1 else state
         reports.append(finish_run(out, c, meta, trainer, one, args, mjx_on_cpu, projection_train,
-                                  train_s=train_s, compile_s=compile_s,
+                                  resumed_from=resumed_from, train_s=train_s, compile_s=compile_s,
                                   steady_steps_per_s=steady_steps_per_s, provenance=started))
     return reports[0] if len(seeds) == 1 else reports
 
@@ -443,8 +445,8 @@ def env_config_of(meta: dict) -> EnvConfig:
 
 
 def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: bool,
-               projection_train, *, train_s: float, compile_s, steady_steps_per_s,
-               provenance: dict) -> dict:
+               projection_train, *, resumed_from: int, train_s: float, compile_s,
+               steady_steps_per_s, provenance: dict) -> dict:
     """Export, curves, the held-out evaluation and summary.json of one trained seed."""
     # Host copies (replicated across processes): the evaluation below runs in process 0 alone.
     params, normalizer = jax.device_get((state.params, state.normalizer))
@@ -467,7 +469,7 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: boo
     extra = {"action_projection": args.action_projection, "policy_selection": selection,
              "time_to_target": evaluation.time_to_target(rows),
              "training_violations": evaluation.training_violations(rows),
-             "provenance": provenance}
+             "provenance": provenance, "resumed_from_iteration": resumed_from}
     if projection_train is not None:  # per scene step, training and evaluation
         extra.update(projection_train=projection_train, projection_eval=eval_env.summary())
     if args.seeds is not None and len(args.seeds) > 1:

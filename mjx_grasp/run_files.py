@@ -659,7 +659,9 @@ def write_summary(out: Path, summary: dict, *, train_s: float, first_iteration_s
     import jax
 
     metrics = out / "metrics.jsonl"
-    first_row = next(iter(plots.read_jsonl(metrics)), {}) if metrics.is_file() else {}
+    start = extra.get("resumed_from_iteration") or 0  # a resumed run: this process's first one
+    first_row = next((r for r in (plots.read_jsonl(metrics) if metrics.is_file() else [])
+                      if r.get("iteration", 0) >= start), {})
     report = {
         **summary, "wall_clock_s": train_s, "first_iteration_s": first_iteration_s,
         "first_iteration_end_s": first_row.get("wall_s"),
@@ -669,8 +671,9 @@ def write_summary(out: Path, summary: dict, *, train_s: float, first_iteration_s
         "command": command,
     }
     write_json(out / "summary.json", report)
+    first = f"first iteration after the resume at iteration {start}" if start else "first iteration"
     print(f"[mjx_grasp] trained {report['env_steps']:,} env steps in {train_s:.1f} s "
-          f"(first iteration, compile included: {first_iteration_s or 0:.1f} s, ending "
+          f"({first}, compile included: {first_iteration_s or 0:.1f} s, ending "
           f"{report['first_iteration_end_s'] or 0:.1f} s into the run); outputs in {out}",
           flush=True)
     return report

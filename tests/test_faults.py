@@ -619,7 +619,12 @@ def test_a_full_disk_at_a_save_is_one_line_and_the_older_checkpoints_stay(straig
     assert len(err.splitlines()) == 1 and "no space left" in err and "ckpt/2" in err
     monkeypatch.undo()
     assert checkpoint.latest_step(out / "ckpt") == 2
+    capsys.readouterr()
     tiny_run(out, "--resume")
+    assert "first iteration after the resume at iteration 2" in capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["resumed_from_iteration"] == 2
+    assert summary["first_iteration_end_s"] == plots.read_jsonl(out / "metrics.jsonl")[2]["wall_s"]
     assert_same_run(straight, out)
 
 
