@@ -22,7 +22,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-if {"--video", "--frames"} & set(sys.argv):
+if {"--video", "--frames", "--gif"} & set(sys.argv):
     os.environ.setdefault("MUJOCO_GL", "egl")  # read once, when mujoco is first imported
 
 import numpy as np  # noqa: E402
@@ -101,6 +101,14 @@ def render_outputs(res: dict, grasp_index, args, out: Path, report: dict):
             path = render.write_video(frames, out / "episodes", fps)
             report["video"] = str(path)
             print(f"[evaluate] wrote {path} ({len(frames)} frames, {fps} fps)")
+        if args.gif and grasp_index is not None:
+            fps = round(1.0 / res["control_dt"]) if "control_dt" in res else 50
+            clip = render.episode_clip(renderer, res["qpos_trace"], res["mocap_pos_initial"],
+                                       grasp_index, int(res["length"][grasp_index]),
+                                       f"episode {grasp_index + 1}: success", hold=25)
+            path = render.write_gif(clip, out / "grasp", fps)
+            report["gif"] = str(path)
+            print(f"[evaluate] wrote {path} (the first successful episode, half size)")
     finally:
         renderer.close()
 
@@ -127,6 +135,9 @@ def main(argv=None) -> dict:
                    help="write episodes.mp4 (with the `video` extra; else episodes.gif) of the first "
                         "--video-episodes evaluation episodes, rendered offscreen (native backend)")
     p.add_argument("--video-episodes", type=int, default=4)
+    p.add_argument("--gif", action="store_true",
+                   help="write grasp.gif: the first successful episode, half size, every second "
+                        "frame (the README's picture)")
     p.add_argument("--action-noise", type=float, default=0.0, metavar="SCALE",
                    help="sample actions as in training, with the policy's log-std times SCALE "
                         "(1: the training policy's own noise; native backend)")
@@ -188,7 +199,7 @@ def main(argv=None) -> dict:
                 p.exit(2, f"evaluate.py: error: {e}\n")
             report["action_noise"] = args.action_noise
         res = evaluation.evaluate_native(env, actor, seed=args.seed,
-                                         record_qpos=args.frames or args.video, uniforms=uniforms)
+                                         record_qpos=args.frames or args.video or args.gif, uniforms=uniforms)
         i = report_backend("native", res, f"plain MuJoCo (NumPy policy, no JAX), {args.episodes} "
                            "episodes:", out, report)
         if uniforms is not None:
@@ -205,7 +216,7 @@ def main(argv=None) -> dict:
                 v = report["variants"][name]
                 print(f"  {name}: success {v['success_rate']:.3f}, collisions "
                       f"{v['collision_rate']:.3f}; per corner:\n" + evaluation.format_corners(v["corners"]))
-        if args.frames or args.video:
+        if args.frames or args.video or args.gif:
             res["control_dt"] = float(env.mj_model.opt.timestep) * cfg.n_substeps
             args.model_path = cfg.model_path
             render_outputs(res, i, args, out, report)

@@ -140,3 +140,15 @@ def save_frames(renderer: EpisodeRenderer, qpos_trace, mocap_pos, scene_index: i
                                        camera)).save(path)
         paths.append(str(path))
     return paths
+
+
+def write_gif(frames: list[np.ndarray], path: Path, fps: int, shrink: int = 2, every: int = 2) -> Path:
+    """A small looping GIF (each `every`-th frame, 1/`shrink` the size) for a README."""
+    from PIL import Image
+
+    path = Path(path).with_suffix(".gif")
+    images = [Image.fromarray(f[::shrink, ::shrink]).convert("P", palette=Image.ADAPTIVE, colors=64)
+              for f in frames[::every]]
+    images[0].save(path, save_all=True, append_images=images[1:], loop=0,
+                   duration=round(1000 * every / fps), optimize=True)
+    return path

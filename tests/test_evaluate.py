@@ -40,7 +40,7 @@ def test_video_of_the_first_episodes_without_jax(tmp_path):
     """--video replays the first episodes offscreen; where no GL context exists it says so."""
     proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "evaluate.py"),
                            str(ROOT / "policies" / "dwl_ppo.npz"), "--episodes", "2", "--video",
-                           "--video-episodes", "1", "--frames", "--out", str(tmp_path)],
+                           "--video-episodes", "1", "--frames", "--gif", "--out", str(tmp_path)],
                           capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-2000:]
     if "no frames or video" in proc.stdout:
@@ -51,6 +51,10 @@ def test_video_of_the_first_episodes_without_jax(tmp_path):
     video = Path(report["video"])
     assert video.suffix in (".mp4", ".gif") and video.stat().st_size > 10_000
     assert report["frames"] and all(Path(f).is_file() for f in report["frames"])
+    from PIL import Image
+
+    with Image.open(report["gif"]) as gif:  # half size, every second frame
+        assert gif.size == (320, 240) and gif.n_frames > 10
 
 
 def test_video_falls_back_to_gif_without_ffmpeg(tmp_path, monkeypatch):
