@@ -20,19 +20,16 @@ The arms, the per-run measures and the tests: mjx_grasp/comparison/rerun.py.
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
 import sys
 import threading
-import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mjx_grasp import run_files  # noqa: E402
 from mjx_grasp.comparison import records, rerun  # noqa: E402
+from mjx_grasp.study.seeds import parse_seeds, seed_text, train_seed  # noqa: E402
 
 _PRINT = threading.Lock()
 
@@ -40,18 +37,6 @@ _PRINT = threading.Lock()
 def say(msg: str) -> None:
     with _PRINT:
         print(f"[compare] {msg}", flush=True)
-
-
-def parse_seeds(text: str) -> list[int]:
-    seeds = []
-    for part in text.split(","):
-        part = part.strip()
-        if "-" in part:
-            first, last = (int(t) for t in part.split("-"))
-            seeds += range(first, last + 1)
-        elif part:
-            seeds.append(int(part))
-    return seeds
 
 
 def parse_args(argv=None):
@@ -85,8 +70,8 @@ def parse_args(argv=None):
             setattr(args, key, path)
     try:
         args.seed_list = parse_seeds(args.seeds)
-    except ValueError:
-        p.error(f"--seeds: expected numbers, ranges (200-229) or lists (1,2,5), got {args.seeds!r}")
+    except ValueError as e:
+        p.error(f"--seeds: {e}")
     args.method_list = [m.strip() for m in args.methods.split(",") if m.strip()]
     for m in args.method_list:
         try:
@@ -109,23 +94,13 @@ def train_one(arm: str, method: str, seed: int, args) -> str:
     if path.is_file():
         return "recorded"
     out = args.runs / arm / method / f"s{seed}"
-    if not (out / "summary.json").is_file():
-        cmd = [sys.executable, str(ROOT / rerun.method_script(method)), "--seed", str(seed),
-               "--out", str(out), "--no-progress", *rerun.method_flags(arm, method)]
-        if run_files.existing_run(out):  # killed before: continue from its newest intact checkpoint
-            cmd.append("--resume")
-        out.mkdir(parents=True, exist_ok=True)
-        env = run_files.shared_host_env(args.jobs) if args.jobs > 1 else None
-        say(f"{arm}/{method} seed {seed}: training ({' '.join(cmd[2:])})")
-        t0 = time.perf_counter()
-        with open(out / "train.log", "a") as log:
-            rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, env=env).returncode
-        if rc != 0 or not (out / "summary.json").is_file():
-            say(f"{arm}/{method} seed {seed}: FAILED (exit {rc}); see {out / 'train.log'}")
+    if not (out / "summary.json").is_file():  # a run killed before continues from its checkpoints
+        try:
+            train_seed(ROOT / rerun.method_script(method), seed, out, rerun.method_flags(arm, method),
+                       jobs=args.jobs, cwd=ROOT, say=lambda msg: say(f"{arm}/{method} {msg}"))
+        except RuntimeError as e:
+            say(f"{arm}/{method} FAILED: {e}")
             return "failed"
-        summary = json.loads((out / "summary.json").read_text())
-        summary["command_wall_s"] = time.perf_counter() - t0
-        run_files.write_json(out / "summary.json", summary)
     records.write_record(records.build_record(out, method, arm, seed), args.records)
     say(f"{arm}/{method} seed {seed}: recorded")
     return "trained"
@@ -147,7 +122,7 @@ def arm_commands(arm: str, by_method: dict, docs: bool = False) -> str:
     """The commands that train an arm's records: one per set of seeds shared by its methods."""
     by_seeds: dict[str, list[str]] = {}
     for method in sorted(by_method):
-        seeds = rerun.seed_text(sorted({r["seed"] for r in by_method[method]}))
+        seeds = seed_text(sorted({r["seed"] for r in by_method[method]}))
         by_seeds.setdefault(seeds, []).append(method)
     where = "--docs " if docs else ""
     return "`; `".join(f"python experiments/compare.py {where}--arm {arm} --methods {','.join(methods)} "

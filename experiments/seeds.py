@@ -28,9 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import shlex
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -40,8 +38,8 @@ from mjx_grasp import plots, run_files  # noqa: E402
 from mjx_grasp.comparison import inference  # noqa: E402
 from mjx_grasp.evaluation import POOLED_COLLISIONS_TARGET, SEED_TARGETS  # noqa: E402
 from mjx_grasp.study import seed_tables  # noqa: E402
-from mjx_grasp.study.seed_tables import (aggregate, markdown, mean_ci, mean_cell, parse_seeds,  # noqa: E402
-                                         pct, seed_record, seed_span)
+from mjx_grasp.study.seed_tables import aggregate, markdown, mean_ci, mean_cell, pct, seed_record  # noqa: E402
+from mjx_grasp.study.seeds import parse_seeds, seed_text, train_seed  # noqa: E402
 
 
 def run_seed(name: str, seed: int, train_args: list[str], runs: Path, skip_existing: bool,
@@ -49,26 +47,15 @@ def run_seed(name: str, seed: int, train_args: list[str], runs: Path, skip_exist
     out = runs / name / f"s{seed}"
     if skip_existing and (out / "summary.json").is_file():
         print(f"[seeds] {name} seed {seed}: reusing {out}", flush=True)
-    else:
-        cmd = [sys.executable, str(ROOT / "experiments" / "train.py"), "--seed", str(seed),
-               "--out", str(out), "--no-progress", *train_args]
-        # a run killed before: continued from its newest intact checkpoint (with --skip-existing)
-        resumed = skip_existing and run_files.existing_run(out)
-        if resumed:
-            cmd.append("--resume")
-        print(f"[seeds] {name} seed {seed}: {' '.join(cmd[1:])}", flush=True)
-        out.mkdir(parents=True, exist_ok=True)
-        t0 = time.perf_counter()
-        env = run_files.shared_host_env(jobs) if jobs > 1 else None
-        with open(out / "train.log", "a" if resumed else "w") as log:
-            done = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
-        if done.returncode != 0:
-            raise SystemExit(f"[seeds] seed {seed} failed (exit {done.returncode}); see {out / 'train.log'}")
-        summary = json.loads((out / "summary.json").read_text())
-        # a resumed run's command timed its last part only: no whole-run wall-clock
-        summary["command_wall_s"] = None if resumed else time.perf_counter() - t0
-        summary["resumed"] = bool(resumed)
-        run_files.write_json(out / "summary.json", summary)
+    elif run_files.existing_run(out) and not skip_existing:
+        raise SystemExit(f"[seeds] {out} already holds a run: --skip-existing reuses it (or "
+                         "continues it from its checkpoints), or choose another --name")
+    else:  # with --skip-existing a run killed before continues from its checkpoints
+        try:
+            train_seed(ROOT / "experiments" / "train.py", seed, out, train_args, jobs=jobs, cwd=ROOT,
+                       say=lambda msg: print(f"[seeds] {name} {msg}", flush=True))
+        except RuntimeError as e:
+            raise SystemExit(f"[seeds] {e}") from None
     summary = json.loads((out / "summary.json").read_text())
     if "robustness" not in summary and (out / "policy.npz").is_file():
         summary["robustness"] = robustness_of(out / "policy.npz", seed)
@@ -112,6 +99,13 @@ def plot_seeds(run_dirs: list[Path], out_png: Path, title: str) -> int:
     if runs:
         plots.seed_curves(runs, out_png, title=title)
     return len(runs)
+
+
+def seeds_arg(text: str) -> list[int]:
+    try:
+        return parse_seeds(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def read_tables(spec: str, results: Path, missing) -> list[dict]:
@@ -271,7 +265,8 @@ def main(argv=None) -> dict:
         argv, train_args = argv[:k], argv[k + 1:]
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--name", default=None, help="names the run folder and the results files")
-    p.add_argument("--seeds", type=parse_seeds, default=parse_seeds("100-104"))
+    p.add_argument("--seeds", type=seeds_arg, default=parse_seeds("100-104"),
+                   help="e.g. 100-109 or 1,2,5 or 320-329,340")
     p.add_argument("--runs", type=Path, default=ROOT / "runs" / "seeds")
     p.add_argument("--results", type=Path, default=ROOT / "runs" / "results",
                    help="where the tables go and earlier ones are read from (the repository's "
@@ -326,8 +321,8 @@ def main(argv=None) -> dict:
                  **versus(a, b)}
         args.results.mkdir(parents=True, exist_ok=True)
         (args.results / f"seeds_{args.name}.json").write_text(json.dumps(table, indent=2) + "\n")
-        text = versus_markdown(args.name, a_name, b_name, table, seed_span(table["seeds_a"]),
-                               seed_span(table["seeds_b"]), command)
+        text = versus_markdown(args.name, a_name, b_name, table, seed_text(table["seeds_a"]),
+                               seed_text(table["seeds_b"]), command)
         (args.results / f"seeds_{args.name}.md").write_text(text + (f"\n{args.note}\n" if args.note else ""))
         print(text)
         return table

@@ -36,6 +36,7 @@ import numpy as np  # noqa: E402
 from mjx_grasp import (assembly, checkpoint, distributed, domain, evaluation, export, lagrange,  # noqa: E402
                        plots, run_files)
 from mjx_grasp.backends import make_env  # noqa: E402
+from mjx_grasp.study.seeds import parse_seeds  # noqa: E402
 from mjx_grasp.config import ACTION_PROJECTIONS, BACKENDS, IMPLS, EnvConfig  # noqa: E402
 from mjx_grasp.train import (ALGORITHMS, COST_ADVANTAGES, LOG_STD_CAP_BY,  # noqa: E402
                              LR_SCHEDULES, PRESETS, make_train, preset, preset_randomize,
@@ -60,16 +61,9 @@ def _gains(text):
 
 def _seeds(text):
     try:
-        if "-" in text.strip("-"):
-            first, last = (int(t) for t in text.split("-"))
-            seeds = tuple(range(first, last + 1))
-        else:
-            seeds = tuple(int(t) for t in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seeds as FIRST-LAST or a,b,c, got {text!r}")
-    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
-        raise argparse.ArgumentTypeError(f"expected distinct non-negative seeds, got {text!r}")
-    return seeds
+        return tuple(parse_seeds(text))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 CPU_NUM_ENVS = 2048  # the default scene count without a GPU (the native backend)

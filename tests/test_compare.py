@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from mjx_grasp.comparison import inference, records, rerun
+from mjx_grasp.study.seeds import parse_seeds, seed_text
 from mjx_grasp.config import EnvConfig
 from mjx_grasp.train import preset
 
@@ -330,7 +331,7 @@ def test_the_default_and_frontier_arms_keep_the_budget_their_records_ran_at():
 
 @pytest.mark.parametrize("argv, message", [
     (["--methods", "dwl_ppo,nope"], "unknown method 'nope'"),
-    (["--seeds", "a-b"], "--seeds: expected numbers"),
+    (["--seeds", "a-b"], "--seeds: expected seeds as numbers"),
     (["--adopt", "dwl_ppo"], "--adopt expects METHOD=DIR"),
 ])
 def test_compare_refuses_bad_input_in_one_line(argv, message):
@@ -365,8 +366,8 @@ def test_seed_text_is_read_back_by_compare_and_commands_follow_each_methods_seed
     import compare
 
     seeds = [320, 321, 322, 340, 341, 342, 343, 350, 352]
-    assert rerun.seed_text(seeds) == "320-322,340-343,350,352"
-    assert compare.parse_seeds(rerun.seed_text(seeds)) == seeds
+    assert seed_text(seeds) == "320-322,340-343,350,352"
+    assert parse_seeds(seed_text(seeds)) == seeds
     by_method = {"dwl_ppo": [{"seed": s} for s in (1, 2, 3, 7)], "ppo_lag": [{"seed": s} for s in (1, 2, 3, 7)],
                  "ppo": [{"seed": s} for s in (1, 2, 3)]}
     assert compare.arm_commands("default", by_method).split("`; `") == [

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shlex
+import subprocess
 import sys
 from pathlib import Path
 
@@ -146,7 +147,7 @@ def test_a_killed_seed_resumes_and_claims_no_whole_run_wall_clock(tmp_path, monk
         (out / "summary.json").write_text(json.dumps(_summary(0.99, 0.0, 1_000_000)))
         return type("Done", (), {"returncode": 0})()
 
-    monkeypatch.setattr(seeds.subprocess, "run", fake_run)
+    monkeypatch.setattr(subprocess, "run", fake_run)
     killed = tmp_path / "n" / "s1"
     killed.mkdir(parents=True)
     (killed / "metrics.jsonl").write_text('{"iteration": 0}\n')
@@ -159,7 +160,7 @@ def test_a_killed_seed_resumes_and_claims_no_whole_run_wall_clock(tmp_path, monk
 
 
 def test_a_seeds_table_ends_with_its_note(tmp_path, monkeypatch):
-    real_run = seeds.subprocess.run
+    real_run = subprocess.run
 
     def fake_run(cmd, **kwargs):
         if "--out" not in cmd:  # git, for the table's provenance
@@ -168,7 +169,7 @@ def test_a_seeds_table_ends_with_its_note(tmp_path, monkeypatch):
         (out / "summary.json").write_text(json.dumps(_summary(0.99, 0.0, 1_000_000)))
         return type("Done", (), {"returncode": 0})()
 
-    monkeypatch.setattr(seeds.subprocess, "run", fake_run)
+    monkeypatch.setattr(subprocess, "run", fake_run)
     monkeypatch.setattr(seeds, "plot_seeds", lambda *a, **k: 0)
     note = "Paused for 18 minutes: the wall-clock is not a timing."
     report = seeds.main(["--name", "noted", "--seeds", "1", "--runs", str(tmp_path / "runs"),
@@ -227,3 +228,34 @@ def test_aggregate_judges_the_boundary_and_late_violation_targets_where_a_seed_h
     text = seed_tables.other_targets(agg)
     assert "boundary set" in text and "1 of 2 (missed by seed 9)" in text
     assert "late training violations <= 5.0 %: 2 of 3 (missed by seed 8)" in text
+
+
+@pytest.mark.parametrize("text, seeds", [("200-203", [200, 201, 202, 203]), ("1,2,5", [1, 2, 5]),
+                                         ("320-322,340,350-351", [320, 321, 322, 340, 350, 351])])
+def test_one_seed_grammar_reads_what_seed_text_writes(text, seeds):
+    from mjx_grasp.study.seeds import parse_seeds, seed_text
+
+    assert parse_seeds(text) == seeds and parse_seeds(seed_text(seeds)) == sorted(seeds)
+
+
+@pytest.mark.parametrize("text, named", [("5-3", "backwards"), ("1,1", "twice"), ("a", "numbers"),
+                                         ("-1", "numbers"), ("", "no seeds")])
+def test_bad_seeds_are_refused_by_every_command_alike(text, named, capsys):
+    import train as train_cli  # noqa: PLC0415
+
+    from mjx_grasp.study.seeds import parse_seeds
+
+    with pytest.raises(ValueError, match=named):
+        parse_seeds(text)
+    for parse in (lambda: seeds.main(["--name", "x", "--seeds", text]),
+                  lambda: train_cli.parse_args(["--seeds", text])):
+        with pytest.raises(SystemExit):
+            parse()
+        assert named in capsys.readouterr().err
+
+
+def test_a_seed_folder_holding_a_run_is_not_trained_over_without_skip_existing(tmp_path):
+    (tmp_path / "n" / "s1").mkdir(parents=True)
+    (tmp_path / "n" / "s1" / "metrics.jsonl").write_text('{"iteration": 0}\n')
+    with pytest.raises(SystemExit, match="--skip-existing"):
+        seeds.run_seed("n", 1, [], tmp_path, skip_existing=False)

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from mjx_grasp.comparison import inference, records
+from mjx_grasp.study.seeds import seed_text
 from mjx_grasp.comparison.grid import COLORS, METHODS, PAPER_UPDATE, TRAIN
 from mjx_grasp.evaluation import SEED_TARGETS, seed_targets_met
 
@@ -413,19 +414,6 @@ def late_correlates_markdown(label_: str, rho: dict) -> str:
             f"seeds (Spearman's rank correlation): " + "; ".join(parts) + ". A positive "
             "correlation with the time to 95 % means the seeds that converge later are the ones "
             "that still collide late.")
-
-
-def seed_text(seeds: list[int]) -> str:
-    """Sorted seeds as compare.py's --seeds reads them, runs of three or more as ranges."""
-    parts, run = [], []
-    for seed in sorted(seeds):
-        if run and seed != run[-1] + 1:
-            parts.append(run)
-            run = []
-        run.append(seed)
-    if run:
-        parts.append(run)
-    return ",".join(f"{r[0]}-{r[-1]}" if len(r) > 2 else ",".join(map(str, r)) for r in parts)
 
 
 def verdict(arm: str, summary: dict, tests: list[dict]) -> list[str]:

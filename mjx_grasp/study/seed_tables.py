@@ -10,13 +10,6 @@ from mjx_grasp.comparison import inference
 from mjx_grasp.evaluation import SEED_TARGETS, seed_targets_met
 
 
-def parse_seeds(text: str) -> list[int]:
-    if "-" in text:
-        first, last = (int(t) for t in text.split("-"))
-        return list(range(first, last + 1))
-    return [int(t) for t in text.split(",")]
-
-
 def seed_record(seed: int, out: Path) -> dict:
     s = json.loads((out / "summary.json").read_text())
     b = s.get("boundary") or {}
@@ -38,14 +31,6 @@ def seed_record(seed: int, out: Path) -> dict:
             "bias_collisions": ((s.get("robustness") or {}).get("target_bias_0.005") or {}).get("collision_rate"),
             "git_commit": (s.get("provenance") or {}).get("git_commit"),
             "host": (s.get("provenance") or {}).get("host")}
-
-
-def seed_span(seeds: list[int]) -> str:
-    """'200-218' for a run of consecutive seeds, else the list."""
-    seeds = sorted(seeds)
-    if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1)):
-        return f"{seeds[0]}-{seeds[-1]}"
-    return ", ".join(map(str, seeds))
 
 
 def mean_ci(values: list[float]) -> tuple[float, float, float] | None:
