@@ -33,30 +33,20 @@ sys.path.insert(0, str(ROOT))
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mjx_grasp import (assembly, checkpoint, distributed, domain, evaluation, export, lagrange,  # noqa: E402
+from mjx_grasp import (assembly, checkpoint, distributed, domain, evaluation, export, fields,  # noqa: E402
                        plots, run_files)
+from mjx_grasp import task as cmdp  # noqa: E402
 from mjx_grasp.backends import make_env  # noqa: E402
 from mjx_grasp.study.seeds import parse_seeds  # noqa: E402
 from mjx_grasp.config import ACTION_PROJECTIONS, BACKENDS, IMPLS, EnvConfig  # noqa: E402
-from mjx_grasp.train import (ALGORITHMS, COST_ADVANTAGES, LOG_STD_CAP_BY,  # noqa: E402
-                             LR_SCHEDULES, PRESETS, make_train, preset, preset_randomize,
-                             preset_reset, preset_task)
+from mjx_grasp.train import (ALGORITHMS, PRESETS, TrainConfig, make_train, preset,  # noqa: E402
+                             preset_randomize, preset_reset, preset_task)
 
 LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "constraint_violation_rate",
             "collision_table_rate", "collision_obstacle_rate", "collision_self_rate",
             "collision_target_rate", "target_knocked_rate", "grasp_failed_rate", "episode_length",
             "lambda", "weight", "cost_estimate", "approx_kl", "entropy", "value_loss",
             "cost_value_loss", "episodes", "diverged", "cost_limit", "learning_rate")
-
-
-def _gains(text):
-    try:
-        gains = tuple(float(g) for g in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected Kp,Ki,Kd, got {text!r}")
-    if len(gains) != 3 or min(gains) < 0:
-        raise argparse.ArgumentTypeError(f"expected three non-negative numbers Kp,Ki,Kd, got {text!r}")
-    return gains
 
 
 def _seeds(text):
@@ -66,81 +56,37 @@ def _seeds(text):
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+#: EnvConfig's scalar fields that --env sets (num_envs and impl have flags of their own).
+ENV_SCALARS = tuple(f.name for f in dataclasses.fields(EnvConfig)
+                    if f.name not in ("num_envs", "impl", "task", "reset", "randomize"))
+#: TrainConfig fields with flags of their own below (defaults that are not the preset's).
+CLI_OWN_FIELDS = ("num_envs", "algorithm", "seed")
 CPU_NUM_ENVS = 2048  # the default scene count without a GPU (the native backend)
 GPU_NUM_ENVS = 2048
 
 
 def parse_args(argv=None):
     gpu = jax.default_backend() == "gpu"
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = fields.OneLineParser(prog="train.py", description=__doc__,
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--num-envs", type=int, default=None,
                    help=f"parallel scenes (default {GPU_NUM_ENVS} on a GPU, {CPU_NUM_ENVS} without)")
     p.add_argument("--algorithm", choices=ALGORITHMS, default="dwl_ppo")
     p.add_argument("--preset", choices=tuple(PRESETS), default="default",
                    help="'paper': Table 1's hyperparameters and the paper's literal reward")
-    p.add_argument("--total-steps", type=int, default=None,
-                   help="env steps to train for (default 4.5 M; beyond 2,048 scenes x 16 steps, "
-                        "scaled with the batch to keep 138 updates). With --resume: train the "
-                        "run on to this budget, its schedules kept on the original one")
-    p.add_argument("--num-steps", type=int, default=None,
-                   help="rollout length per env per iteration (default 16 from 2,048 scenes on; "
-                        "below, long enough for 32,768 samples an update, e.g. 512 at 64)")
-    p.add_argument("--update-epochs", type=int, default=None)
-    p.add_argument("--minibatch-size", type=int, default=None, help="samples per SGD step")
-    p.add_argument("--num-minibatches", type=int, default=None,
-                   help="minibatches per epoch instead of --minibatch-size")
-    p.add_argument("--learning-rate", type=float, default=None)
-    p.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=None)
-    p.add_argument("--desired-kl", type=float, default=None, help="target KL of --lr-schedule kl")
-    p.add_argument("--cost-limit", type=float, default=None, help="d_max, cost per episode")
-    p.add_argument("--cost-limit-final", type=float, default=None,
-                   help="d_max moves linearly from --cost-limit to this over the first "
-                        "--cost-limit-anneal of training")
-    p.add_argument("--cost-limit-anneal", type=float, default=None)
-    p.add_argument("--cost-limit-gate", type=float, default=None,
-                   help="training success rate at which the d_max anneal starts (0: at once)")
-    p.add_argument("--lambda-waits-for-gate", action=argparse.BooleanOptionalAction, default=None,
-                   help="hold the multiplier at --lambda-init until the success gate opens")
-    p.add_argument("--gate-deadline", type=float, default=None,
-                   help="fraction of the budget at which the success gate opens if success "
-                        "has not opened it")
-    p.add_argument("--cost-window", type=int, default=None,
-                   help="env steps over which J_c averages finished episodes (0: the batch's)")
-    p.add_argument("--mean-policy-fraction", type=float, default=None,
-                   help="fraction of the scenes that act with the policy's mean action (the "
-                        "deployed policy): J_c and the success gate read their episodes only, "
-                        "and no update trains on their samples (default 0: J_c reads the "
-                        "training episodes, as the paper)")
-    p.add_argument("--cost-advantage", choices=COST_ADVANTAGES, default=None)
-    p.add_argument("--lambda-method", choices=lagrange.METHODS, default=None)
-    p.add_argument("--lambda-lr", type=float, default=None)
-    p.add_argument("--lambda-init", type=float, default=None)
-    p.add_argument("--lambda-update-every", type=int, default=None,
-                   help="env steps per multiplier step (default 20,000, the paper's update; "
-                        "beyond 2,048 scenes x 16 steps, scaled with the batch)")
-    p.add_argument("--pid-gains", type=_gains, default=None,
-                   help="Kp,Ki,Kd of --lambda-method pid (default 0.1,0.01,0.01)")
-    p.add_argument("--m0", type=float, default=None)
-    p.add_argument("--mf", type=float, default=None)
-    p.add_argument("--entropy-coef", type=float, default=None)
-    p.add_argument("--log-std-final", type=float, default=None,
-                   help="cap on the actor's log-std, moving linearly from its initial -0.5 to this "
-                        "on d_max's schedule (once the success gate opens)")
+    fields.add_flags(p, TrainConfig, exclude=CLI_OWN_FIELDS)
     p.add_argument("--no-log-std-cap", action="store_true",
                    help="no cap on the actor's log-std, whatever the preset sets (a --state-std "
                         "actor has none to cap either)")
-    p.add_argument("--log-std-cap-by", choices=LOG_STD_CAP_BY, default=None,
-                   help="what moves the --log-std-final cap: d_max's schedule (default) or the "
-                        "training success rate (from the success gate to 90 %%)")
-    p.add_argument("--state-std", action="store_true", default=None,
-                   help="the actor's log-std as a second head of its network (a function of the "
-                        "observation) instead of one parameter per action")
-    p.add_argument("--gamma", type=float, default=None)
-    p.add_argument("--hidden", type=run_files.hidden_sizes, default=None,
-                   help="hidden layer widths, e.g. 64,64")
     p.add_argument("--task", action="append", default=[], metavar="NAME=VALUE",
                    help="override a field of task.TaskConfig (reward, cost, termination), e.g. "
                         "--task shaping=paper; repeatable")
+    p.add_argument("--reset", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a field of task.ResetConfig (the training resets' ranges), e.g. "
+                        "--reset obstacle_y=-0.1,0.1; repeatable")
+    p.add_argument("--env", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a scalar field of config.EnvConfig (" + ", ".join(ENV_SCALARS)
+                        + "), e.g. --env n_substeps=10; repeatable")
     p.add_argument("--edge-fraction", type=float, default=None,
                    help="training resets: probability that each reset coordinate is drawn at an "
                         "end of its range (evaluation always resets uniformly)")
@@ -210,17 +156,20 @@ def parse_args(argv=None):
             and "{seed}" not in args.out:
         p.error(f"--out must hold {{seed}} with several --seeds, got {args.out!r}")
     for name, lowest in (("checkpoint_every", 1), ("eval_episodes", 1), ("eval_during", 1),
-                         ("num_envs", 1), ("total_steps", 1), ("eval_every", 0),
+                         ("eval_every", 0),
                          ("boundary_episodes", 0), ("eval_boundary_during", 0)):
         v = getattr(args, name)
         if v is not None and v < lowest:
             p.error(f"--{name.replace('_', '-')} must be at least {lowest}, got {v}")
-    for name in ("cost_limit", "cost_limit_final"):
-        v = getattr(args, name)
-        if v is not None and v < 0:
-            p.error(f"--{name.replace('_', '-')} is a cost per episode and cannot be negative, got {v}")
     try:
         args.task_overrides = run_files.task_overrides(args.task)
+        args.reset_overrides = run_files.field_overrides(cmdp.ResetConfig(), args.reset, "--reset")
+        bad = [x for x in args.env if x.partition("=")[0] not in ENV_SCALARS]
+        if bad:
+            raise ValueError(f"--env takes NAME=VALUE with NAME one of {', '.join(ENV_SCALARS)}; "
+                             f"got {bad[0]!r} (the task, resets and randomisation have --task, "
+                             "--reset and --randomize-set)")
+        args.env_overrides = run_files.field_overrides(EnvConfig(), args.env, "--env")
         args.randomize_overrides = run_files.field_overrides(domain.ROBUST, args.randomize_set,
                                                    "--randomize-set")
     except ValueError as e:
@@ -242,45 +191,28 @@ def run_configs(args, gpu: bool, seeds) -> tuple[list, EnvConfig]:
     """The TrainConfig of each seed and the EnvConfig a run's flags ask for, validated; a bad
     combination raises ValueError."""
     mjx_on_cpu = args.backend == "mjx" and not gpu
-    num_envs = (args.num_envs or PRESETS[args.preset].get("num_envs")
+    num_envs = (args.num_envs if args.num_envs is not None else PRESETS[args.preset].get("num_envs")
                 or (GPU_NUM_ENVS if gpu else CPU_NUM_ENVS))
-    overrides = dict(num_envs=num_envs, total_env_steps=args.total_steps, num_steps=args.num_steps,
-                     update_epochs=args.update_epochs, minibatch_size=args.minibatch_size,
-                     num_minibatches=args.num_minibatches, learning_rate=args.learning_rate,
-                     lr_schedule=args.lr_schedule, desired_kl=args.desired_kl,
-                     cost_limit=args.cost_limit, cost_window=args.cost_window,
-                     mean_policy_fraction=args.mean_policy_fraction,
-                     cost_limit_final=args.cost_limit_final,
-                     cost_limit_anneal=args.cost_limit_anneal,
-                     cost_limit_gate=args.cost_limit_gate,
-                     lambda_waits_for_gate=args.lambda_waits_for_gate,
-                     gate_deadline=args.gate_deadline,
-                     cost_advantage=args.cost_advantage, lambda_method=args.lambda_method,
-                     lambda_lr=args.lambda_lr, lambda_init=args.lambda_init,
-                     lambda_update_every=args.lambda_update_every, m0=args.m0,
-                     mf=args.mf, entropy_coef=args.entropy_coef,
-                     log_std_final=args.log_std_final,
-                     log_std_cap_by=args.log_std_cap_by, state_std=args.state_std,
-                     gamma=args.gamma,
-                     hidden=args.hidden, pid_gains=args.pid_gains)
+    overrides = {**fields.given(args, TrainConfig, exclude=CLI_OWN_FIELDS), "num_envs": num_envs}
     if args.num_minibatches is not None and args.minibatch_size is None:
         overrides["minibatch_size"] = 0
     if mjx_on_cpu and args.num_envs is None:
         # MJX on a CPU steps ~70 env steps/s: a smoke run only.
         overrides.update(num_envs=8, num_steps=args.num_steps or 16, minibatch_size=0,
                          num_minibatches=args.num_minibatches or 2,
-                         total_env_steps=args.total_steps or 1_280)
+                         total_env_steps=args.total_env_steps or 1_280)
     cfgs = [preset(args.preset, algorithm=args.algorithm, seed=seed, **overrides)
             for seed in seeds]
     if args.no_log_std_cap or (args.state_std and args.log_std_final is None):
         cfgs = [dataclasses.replace(c, log_std_final=None) for c in cfgs]
     for c in cfgs:
         c.validate()
-    env_config = EnvConfig(num_envs=cfgs[0].num_envs, impl=args.impl or "jax",
+    reset = {**args.reset_overrides, **{k: v for k, v in (
+        ("edge_fraction", args.edge_fraction), ("corner_fraction", args.corner_fraction),
+        ("range_margin", args.reset_margin)) if v is not None}}
+    env_config = EnvConfig(num_envs=cfgs[0].num_envs, impl=args.impl or "jax", **args.env_overrides,
                            task=preset_task(args.preset, **args.task_overrides),
-                           reset=preset_reset(args.preset, edge_fraction=args.edge_fraction,
-                                              corner_fraction=args.corner_fraction,
-                                              range_margin=args.reset_margin),
+                           reset=preset_reset(args.preset, **reset),
                            randomize=dataclasses.replace(
                                domain.ROBUST if args.randomize else domain.RandomizeConfig()
                                if args.no_randomize else preset_randomize(args.preset),
@@ -331,7 +263,7 @@ def main(argv=None) -> dict:
                     "starts over there, or choose another --out")
     if args.resume:
         try:
-            cfgs = [run_files.continued_config(c, out / "ckpt", args.total_steps,
+            cfgs = [run_files.continued_config(c, out / "ckpt", args.total_env_steps,
                                                say=print if primary else (lambda *a, **k: None))
                     for c, out in zip(cfgs, outs)]
         except (run_files.RunDirError, checkpoint.CheckpointError) as e:

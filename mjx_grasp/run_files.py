@@ -830,7 +830,9 @@ def field_overrides(defaults, items: list[str], flag: str) -> dict:
             raise ValueError(f"{flag} takes NAME=VALUE with NAME one of {', '.join(fields)}; got {item!r}")
         default = getattr(defaults, name)
         try:
-            if isinstance(default, tuple):
+            if default is None:  # an optional path or name
+                value = text
+            elif isinstance(default, tuple):
                 value = tuple(float(t) for t in text.split(","))
                 if len(value) != len(default):
                     raise ValueError

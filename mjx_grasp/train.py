@@ -18,6 +18,7 @@ import optax
 from flax import struct
 
 from mjx_grasp import lagrange
+from mjx_grasp.fields import check as check_fields, field
 from mjx_grasp import losses
 from mjx_grasp import networks as nets_lib
 from mjx_grasp.acting import (ROLLOUT_METRICS, Transition, episode_stats,  # noqa: F401
@@ -38,87 +39,92 @@ MEAN_POLICY_METRICS = ("episodes", "episode_cost", "success_rate", "constraint_v
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    algorithm: str = "dwl_ppo"
-    num_envs: int = 2048
-    num_steps: int = 32  # rollout length per env and iteration
-    total_env_steps: int = 20_000_000
+    algorithm: str = field("dwl_ppo", "dwl_ppo, or its special cases ppo_lag and ppo",
+                           choices=ALGORITHMS)
+    num_envs: int = field(2048, "parallel scenes", low=1)
+    num_steps: int = field(32, "rollout length per env per iteration (the default preset: 16 from "
+                               "2,048 scenes on; below, long enough for 32,768 samples an update)",
+                           low=1)
+    total_env_steps: int = field(20_000_000, "env steps to train for (the default preset: 4.5 M; "
+                                             "beyond 2,048 scenes x 16 steps scaled with the batch "
+                                             "to keep 138 updates). With --resume: train the run "
+                                             "on to this budget, its schedules kept on the "
+                                             "original one", low=1, flag="--total-steps")
     # The budget every schedule (d_max's anneal, m(t), learning-rate decay, the log-std cap)
     # runs over; None: total_env_steps. A run continued for longer (train.py --resume
     # --total-steps N) keeps its original one, and past it each schedule stays at its end.
     schedule_env_steps: int | None = None
-    update_epochs: int = 4
-    # Samples per SGD step. With it fixed, SGD steps per env step (update_epochs /
-    # minibatch_size) do not depend on num_envs. 0: batch_size / num_minibatches instead.
-    minibatch_size: int = 0
-    num_minibatches: int = 8  # used only when minibatch_size is 0
-    learning_rate: float = 3e-4
-    # "kl": the step size is scaled after every SGD step to keep the policy's KL near
-    # desired_kl (x1.5 or /1.5, as rsl_rl's adaptive schedule); "linear": decays to 0.
-    lr_schedule: str = "constant"
-    desired_kl: float = 0.01
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip: float = 0.2
-    entropy_coef: float = 0.0
-    # With log_std_final set, the actor's log-std parameters are held at or below a cap that
-    # moves linearly from networks.INIT_LOG_STD to it on d_max's schedule (over
-    # cost_limit_anneal of training, once the success gate has opened where there is one):
-    # exploration noise, and with it the training policy's collisions, shrinks as the policy
-    # converges.
-    log_std_final: float | None = None
-    # "success": the cap follows the training success rate instead, from networks.INIT_LOG_STD
-    # at cost_limit_gate to log_std_final at CAP_FULL_SUCCESS: a seed that has not found the
-    # target yet keeps its noise.
-    log_std_cap_by: str = "schedule"
-    # The actor's log-std as a function of the observation (a second head, as brax's PPO has)
-    # instead of one parameter per action.
-    state_std: bool = False
-    value_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    hidden: tuple[int, ...] = (64, 64)
-    normalize_obs: bool = True
-    value_scale: float = 100.0
-    cost_advantage: str = "center"  # "standardize": as the reward advantage
-    cost_limit: float = 25.0  # d_max, cost per episode
-    # With cost_limit_final set, d_max moves linearly from cost_limit to it over the first
-    # cost_limit_anneal of training, then stays: loose while the target is being found, tight
-    # once it has been.
-    cost_limit_final: float | None = None
-    cost_limit_anneal: float = 0.5
-    # With cost_limit_gate > 0 the tightening waits until the training episodes' success rate
-    # (averaged like J_c) first reaches it, and then takes cost_limit_anneal of the budget: the
-    # limit tightens once the target has been found, however long that takes a seed.
-    cost_limit_gate: float = 0.0
-    # With lambda_waits_for_gate the multiplier stays at lambda_init until that gate opens (with
-    # cost_limit_gate 0, at the first finished episodes, as without it): the collisions of a
-    # policy that has not found the target yet do not push it away from the target.
-    lambda_waits_for_gate: bool = False
-    # With gate_deadline set, the success gate opens at that fraction of the budget if the
-    # success rate has not opened it before: a seed that never finds the target still gets
-    # its constraint enforced.
-    gate_deadline: float | None = None
-    lambda_init: float = 0.001
-    lambda_lr: float = 0.035
-    lambda_method: str = "adam"
-    pid_gains: tuple[float, float, float] = (0.1, 0.01, 0.01)  # Kp, Ki, Kd (lambda_method "pid")
-    # One multiplier step per lambda_update_every env steps (the paper: one per 20,000-step
-    # update), whatever the batch: an iteration takes as many steps as multiples of it it crosses.
-    lambda_update_every: int = 20_000
-    # J_c, the cost per episode the multiplier sees: the mean over finished episodes weighted
-    # by exp(-age / cost_window), age in env steps; 0: the episodes of the current batch only.
-    cost_window: int = 0
-    # The first episodes end at spread-out times (env.stagger), so episode ends do not come in
-    # waves every episode_length steps.
-    stagger_episodes: bool = False
-    # The last mean_policy_fraction of the scenes act with the policy's mean action, as the
-    # deployed policy does: J_c and the success gate read their episodes alone, and no update
-    # trains on their samples; metrics logs their rates as mean_policy_*. 0: every scene samples
-    # and J_c reads the training episodes (the paper).
-    mean_policy_fraction: float = 0.0
-    m0: float = 0.2  # Eq. 14, m(0): more weight on the constraint early
-    mf: float = 0.8  # m(T)
-    normalize_by_weights: bool = True
-    seed: int = 0
+    update_epochs: int = field(4, "epochs over each batch", low=1)
+    minibatch_size: int = field(0, "samples per SGD step (fixed, SGD steps per env step do not "
+                                   "depend on num_envs); 0: batch / --num-minibatches", low=0)
+    num_minibatches: int = field(8, "minibatches per epoch, used only when --minibatch-size is 0",
+                                 low=0)
+    learning_rate: float = field(3e-4, "Adam step size", low=0.0, low_open=True)
+    lr_schedule: str = field("constant", "constant; linear: decays to 0; kl: scaled after every "
+                                         "SGD step to keep the KL near --desired-kl (x1.5 or "
+                                         "/1.5, as rsl_rl's adaptive schedule)",
+                             choices=LR_SCHEDULES)
+    desired_kl: float = field(0.01, "target KL of --lr-schedule kl", low=0.0, low_open=True)
+    gamma: float = field(0.99, "discount", low=0.0, high=1.0, low_open=True)
+    gae_lambda: float = field(0.95, "GAE lambda", low=0.0, high=1.0, low_open=True)
+    clip: float = field(0.2, "PPO ratio clip", low=0.0, low_open=True)
+    entropy_coef: float = field(0.0, "entropy bonus", low=0.0)
+    log_std_final: float | None = field(
+        None, "cap on the actor's log-std parameters, moving linearly from networks.INIT_LOG_STD to "
+              "this on d_max's schedule (once the success gate opens): exploration noise, and with "
+              "it the training policy's collisions, shrinks as it converges",
+        low=nets_lib.LOG_STD_MIN, high=nets_lib.INIT_LOG_STD)
+    log_std_cap_by: str = field("schedule", "what moves the --log-std-final cap: d_max's schedule, "
+                                            "or the training success rate (from the success gate "
+                                            "to CAP_FULL_SUCCESS)", choices=LOG_STD_CAP_BY)
+    state_std: bool = field(False, "the actor's log-std as a second head of its network (a "
+                                   "function of the observation, as brax's PPO) instead of one "
+                                   "parameter per action")
+    value_coef: float = field(0.5, "value-loss weight", low=0.0, low_open=True)
+    max_grad_norm: float = field(0.5, "gradient clipping norm", low=0.0, low_open=True)
+    hidden: tuple[int, ...] = field((64, 64), "hidden layer widths, e.g. 64,64", low=1)
+    normalize_obs: bool = field(True, "running mean/std normalisation of the observations")
+    value_scale: float = field(100.0, "the critics learn returns divided by this", low=0.0,
+                               low_open=True)
+    cost_advantage: str = field("center", "center, or standardize as the reward advantage",
+                                choices=COST_ADVANTAGES)
+    cost_limit: float = field(25.0, "d_max, cost per episode", low=0.0)
+    cost_limit_final: float | None = field(
+        None, "d_max moves linearly from --cost-limit to this over --cost-limit-anneal of "
+              "training, then stays: loose while the target is being found, tight once it has "
+              "been", low=0.0)
+    cost_limit_anneal: float = field(0.5, "fraction of the budget the d_max anneal takes",
+                                     low=0.0, high=1.0, low_open=True)
+    cost_limit_gate: float = field(0.0, "training success rate (averaged like J_c) at which the "
+                                        "d_max anneal starts (0: at once)", low=0.0, high=1.0)
+    lambda_waits_for_gate: bool = field(False, "hold the multiplier at --lambda-init until the "
+                                               "success gate opens: the collisions of a policy "
+                                               "that has not found the target yet do not push it "
+                                               "away from the target")
+    gate_deadline: float | None = field(None, "fraction of the budget at which the success gate "
+                                              "opens if success has not opened it", low=0.0,
+                                        high=1.0)
+    lambda_init: float = field(0.001, "the multiplier's initial value", low=0.0)
+    lambda_lr: float = field(0.035, "the multiplier's step size", low=0.0, low_open=True)
+    lambda_method: str = field("adam", "the multiplier's update", choices=lagrange.METHODS)
+    pid_gains: tuple[float, float, float] = field((0.1, 0.01, 0.01),
+                                                  "Kp,Ki,Kd of --lambda-method pid", low=0.0)
+    lambda_update_every: int = field(20_000, "env steps per multiplier step (the paper: one per "
+                                             "20,000-step update; an iteration takes as many as "
+                                             "multiples of it it crosses)", low=1)
+    cost_window: int = field(0, "env steps over which J_c averages finished episodes, weighted by "
+                                "exp(-age / window) (0: the batch's)", low=0)
+    stagger_episodes: bool = field(False, "the first episodes end at spread-out times, so episode "
+                                          "ends do not come in waves")
+    mean_policy_fraction: float = field(
+        0.0, "fraction of the scenes that act with the policy's mean action (the deployed "
+             "policy): J_c and the success gate read their episodes only, and no update trains "
+             "on their samples (0: J_c reads the training episodes, as the paper)",
+        low=0.0, high=1.0, high_open=True)
+    m0: float = field(0.2, "Eq. 14's m(0): more weight on the constraint early", low=0.0, high=1.0)
+    mf: float = field(0.8, "Eq. 14's m(T)", low=0.0, high=1.0)
+    normalize_by_weights: bool = field(True, "divide the DWL-PPO loss by m + lambda (1 - m)")
+    seed: int = field(0, "the run's seed", low=0)
 
     @property
     def batch_size(self) -> int:
@@ -174,22 +180,10 @@ class TrainConfig:
         return self.batch_size / self.lambda_update_every
 
     def validate(self) -> None:
-        if self.algorithm not in ALGORITHMS:
-            raise ValueError(f"unknown algorithm {self.algorithm!r}; choose one of {ALGORITHMS}")
-        if self.lambda_method not in lagrange.METHODS:
-            raise ValueError(f"unknown lambda_method {self.lambda_method!r}; "
-                             f"choose one of {lagrange.METHODS}")
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise ValueError(f"unknown lr_schedule {self.lr_schedule!r}; choose one of {LR_SCHEDULES}")
+        check_fields(self)
         if self.state_std and self.log_std_final is not None:
             raise ValueError("log_std_final caps the log-std parameter, which a state_std actor "
                              "does not have; drop one of them")
-        if self.log_std_cap_by not in LOG_STD_CAP_BY:
-            raise ValueError(f"unknown log_std_cap_by {self.log_std_cap_by!r}; "
-                             f"choose one of {LOG_STD_CAP_BY}")
-        if self.cost_advantage not in COST_ADVANTAGES:
-            raise ValueError(f"unknown cost_advantage {self.cost_advantage!r}; "
-                             f"choose one of {COST_ADVANTAGES}")
         if len(self.pid_gains) != 3 or min(self.pid_gains) < 0:
             raise ValueError(f"pid_gains must be three non-negative numbers (Kp, Ki, Kd), got "
                              f"{self.pid_gains!r}")
@@ -212,36 +206,9 @@ class TrainConfig:
             if self.train_batch_size % self.num_minibatches:
                 raise ValueError(f"the {self.train_batch_size} samples an update trains on are not "
                                  f"divisible by num_minibatches = {self.num_minibatches}")
-        if not 0.0 <= self.mean_policy_fraction < 1.0 or (self.mean_policy_envs
-                                                          and not self.train_envs):
-            raise ValueError(f"mean_policy_fraction is the fraction of scenes acting with the mean "
-                             f"action, in [0, 1) and leaving a scene that samples; got "
+        if self.mean_policy_envs and not self.train_envs:
+            raise ValueError(f"mean_policy_fraction must leave a scene that samples; got "
                              f"{self.mean_policy_fraction} of {self.num_envs} scenes")
-        for name in ("learning_rate", "desired_kl", "lambda_lr", "value_scale", "max_grad_norm"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
-        if not 0.0 <= self.m0 <= 1.0 or not 0.0 <= self.mf <= 1.0:
-            raise ValueError(f"m0 and mf are weights in [0, 1], got m0={self.m0}, mf={self.mf}")
-        if self.lambda_init < 0:
-            raise ValueError(f"lambda_init must be >= 0, got {self.lambda_init}")
-        for name in ("gamma", "gae_lambda"):
-            if not 0.0 < getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
-        if self.cost_limit_final is not None and self.cost_limit_final < 0:
-            raise ValueError(f"cost_limit_final cannot be negative, got {self.cost_limit_final}")
-        if not 0.0 <= self.cost_limit_gate <= 1.0:
-            raise ValueError(f"cost_limit_gate is a success rate in [0, 1], got {self.cost_limit_gate}")
-        if self.gate_deadline is not None and not 0.0 <= self.gate_deadline <= 1.0:
-            raise ValueError(f"gate_deadline is a fraction of the budget in [0, 1], "
-                             f"got {self.gate_deadline}")
-        if not 0.0 < self.cost_limit_anneal <= 1.0:
-            raise ValueError(f"cost_limit_anneal must be in (0, 1], got {self.cost_limit_anneal}")
-        if self.log_std_final is not None and not (nets_lib.LOG_STD_MIN <= self.log_std_final
-                                                   <= nets_lib.INIT_LOG_STD):
-            raise ValueError(f"log_std_final must be in [{nets_lib.LOG_STD_MIN}, "
-                             f"{nets_lib.INIT_LOG_STD}] (the initial log-std), got {self.log_std_final}")
-        if self.clip <= 0 or self.entropy_coef < 0 or self.value_coef <= 0:
-            raise ValueError("clip and value_coef must be positive and entropy_coef >= 0")
 
     def annealed(self, progress, gated_at=None):
         """How far the tightening schedules (d_max, the log-std cap) have moved, in [0, 1], at
@@ -403,7 +370,7 @@ def default_rollout(num_envs: int) -> int:
     """The default's rollout length: 16 steps from 2,048 scenes on, longer below, so that an
     update never holds fewer than DEFAULT_TUNED_BATCH samples (at 64 scenes, 16-step rollouts
     would give every SGD step of an update the same 64 episodes)."""
-    return max(PRESETS["default"]["num_steps"], -(-DEFAULT_TUNED_BATCH // num_envs))
+    return max(PRESETS["default"]["num_steps"], -(-DEFAULT_TUNED_BATCH // max(1, num_envs)))
 
 
 def preset(name: str, **overrides) -> TrainConfig:

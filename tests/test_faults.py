@@ -302,7 +302,7 @@ BAD_FLAGS = [
     (["--eval-episodes", "-3"], "eval-episodes"),
     (["--eval-episodes", "0"], "eval-episodes"),
     (["--m0", "1.5"], "m0"),
-    (["--mf", "-2"], "m0 and mf"),
+    (["--mf", "-2"], "mf (--mf)"),
     (["--cost-limit", "-5"], "cost-limit"),
     (["--learning-rate", "-1"], "learning_rate"),
     (["--lambda-lr", "-0.1"], "lambda_lr"),
