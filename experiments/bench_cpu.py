@@ -23,7 +23,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mjx_grasp.config import EnvConfig  # noqa: E402
-from mjx_grasp.native_env import NativeGraspEnv  # noqa: E402
+from mjx_grasp.envs.native_env import NativeGraspEnv  # noqa: E402
 
 
 def bench_native(num_envs: int, nthread: int, steps: int, warmup: int = 20) -> dict:
@@ -48,7 +48,7 @@ def bench_native(num_envs: int, nthread: int, steps: int, warmup: int = 20) -> d
 def bench_mjx(num_envs: int, steps: int) -> dict:
     import jax
 
-    from mjx_grasp.env import GraspEnv
+    from mjx_grasp.envs.env import GraspEnv
 
     cfg = EnvConfig(num_envs=num_envs, impl="jax")
     env = GraspEnv(cfg)

@@ -25,7 +25,7 @@ def measure(impl: str, num_envs: int, steps: int, repeats: int) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from mjx_grasp.env import EnvConfig, GraspEnv, random_rollout
+    from mjx_grasp.envs.env import EnvConfig, GraspEnv, random_rollout
 
     env = GraspEnv(EnvConfig(num_envs=num_envs, impl=impl))
     reset = jax.jit(env.reset)
@@ -105,7 +105,7 @@ def native_reference(seconds: float = 5.0) -> dict:
     import numpy as np
 
     from mjx_grasp import scene
-    from mjx_grasp.env import EnvConfig
+    from mjx_grasp.envs.env import EnvConfig
 
     m = scene.load_model()
     d = mujoco.MjData(m)

@@ -1,4 +1,4 @@
-"""Extra cost per step of the OptLayer projection (mjx_grasp.optlayer), on JAX's default device.
+"""Extra cost per step of the OptLayer projection (mjx_grasp.learn.optlayer), on JAX's default device.
 
 1. The projection alone, jitted, on a batch: "reset" states (the env's initial distribution,
    uniform random actions: few scenes need the QP) and "contact" states (every scene's gripper
@@ -27,7 +27,8 @@ sys.path.insert(0, ROOT)
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from mjx_grasp import optlayer, scene  # noqa: E402
+from mjx_grasp import scene  # noqa: E402
+from mjx_grasp.learn import optlayer  # noqa: E402
 from mjx_grasp import task as cmdp  # noqa: E402
 from mjx_grasp.config import BACKENDS, EnvConfig  # noqa: E402
 
@@ -82,7 +83,7 @@ def bench_projection(layer, num_envs: int, repeats: int) -> list[dict]:
 
 
 def bench_native(num_envs: int, steps: int) -> dict:
-    from mjx_grasp.native_env import NativeGraspEnv
+    from mjx_grasp.envs.native_env import NativeGraspEnv
 
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (steps, num_envs, 6))
@@ -105,7 +106,7 @@ def bench_native(num_envs: int, steps: int) -> dict:
 
 
 def bench_mjx(num_envs: int, steps: int, repeats: int) -> dict:
-    from mjx_grasp.env import GraspEnv, random_rollout
+    from mjx_grasp.envs.env import GraspEnv, random_rollout
 
     base = GraspEnv(EnvConfig(num_envs=num_envs))
     out = {"what": "env_step", "backend": "mjx", "num_envs": num_envs, "steps": steps}

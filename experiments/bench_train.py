@@ -12,7 +12,7 @@ keeps what it measured.
   seeds    (only with --parts ... seeds) --seeds S seeds of N / S envs each, their iterations
            vmapped in one jitted function (train.py --seeds): steps/s of all seeds together over
            K timed iterations; ratio_seeds_over_dwl compares it with the dwl part's one seed of N.
-  brax_ppo brax.training.agents.ppo.train.train on mjx_grasp.brax_env.BraxGraspEnv (same GraspEnv
+  brax_ppo brax.training.agents.ppo.train.train on mjx_grasp.envs.brax_env.BraxGraspEnv (same GraspEnv
            object), sized so one brax training step consumes the same env steps as one of our
            iterations: brax runs batch_size * num_minibatches / num_envs unrolls of unroll_length
            per training step, i.e. batch_size * num_minibatches * unroll_length env steps; with
@@ -28,7 +28,7 @@ keeps what it measured.
            train() call. By default brax's evaluator does not run (run_evals=False: no eval
            rollouts between epochs, one compile fewer), so the segments are pure training;
            --brax-run-evals puts the eval rollouts (num_eval_envs x 100 steps) back in.
-           The reset wrapper is mjx_grasp.brax_env.wrap_for_training (fresh initial state per
+           The reset wrapper is mjx_grasp.envs.brax_env.wrap_for_training (fresh initial state per
            finished scene, the same work GraspEnv.step does); --brax-wrap brax uses brax's own.
            install_brax_compat()'s device_put_replicated is used with brax's pmap axis name
            ('i'); as the shim has it (no axis name) brax's second epoch recompiles the whole
@@ -63,8 +63,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mjx_grasp.config import IMPLS  # noqa: E402
-from mjx_grasp.env import EnvConfig, GraspEnv, random_rollout  # noqa: E402
-from mjx_grasp.train import make_train, preset  # noqa: E402
+from mjx_grasp.envs.env import EnvConfig, GraspEnv, random_rollout  # noqa: E402
+from mjx_grasp.learn.train import make_train, preset  # noqa: E402
 
 UNROLL = 32
 
@@ -165,8 +165,8 @@ def measure_brax(env: GraspEnv, total_steps: int, num_evals: int, run_evals: boo
     from brax.training.agents.ppo import train as ppo
     from flax import linen
 
-    from mjx_grasp import brax_env
-    from mjx_grasp.brax_env import BraxGraspEnv, install_brax_compat
+    from mjx_grasp.envs import brax_env
+    from mjx_grasp.envs.brax_env import BraxGraspEnv, install_brax_compat
 
     install_brax_compat()
     n = env.config.num_envs
@@ -242,7 +242,7 @@ def main(argv=None) -> dict:
     p.add_argument("--brax-run-evals", action="store_true",
                    help="run brax's evaluator between epochs (included in the timed segments)")
     p.add_argument("--brax-wrap", choices=("fresh", "brax"), default="fresh",
-                   help="fresh: mjx_grasp.brax_env.wrap_for_training; brax: brax's AutoReset")
+                   help="fresh: mjx_grasp.envs.brax_env.wrap_for_training; brax: brax's AutoReset")
     p.add_argument("--raw-repeats", type=int, default=5, help="timed 32-step raw rollouts")
     p.add_argument("--seeds", type=int, default=4,
                    help="seeds part: this many seeds of --num-envs / --seeds envs, vmapped")

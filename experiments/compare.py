@@ -14,7 +14,7 @@ figures/comparison_*.png beside them) reads the records only. With --docs the re
 report are the repository's own: docs/results/records/ (committed), docs/results.md,
 docs/results/comparison.json and docs/figures/.
 --adopt METHOD=DIR records finished runs of the same arm trained elsewhere (DIR/s<seed>).
-The arms, the per-run measures and the tests: mjx_grasp/comparison/rerun.py.
+The arms, the per-run measures and the tests: mjx_grasp/study/comparison/rerun.py.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mjx_grasp.comparison import records, rerun  # noqa: E402
+from mjx_grasp.study.comparison import records, rerun  # noqa: E402
 from mjx_grasp.study.seeds import parse_seeds, seed_text, train_seed  # noqa: E402
 
 _PRINT = threading.Lock()

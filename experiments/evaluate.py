@@ -27,10 +27,10 @@ if {"--video", "--frames", "--gif"} & set(sys.argv):
 
 import numpy as np  # noqa: E402
 
-from mjx_grasp import evaluation, plots  # noqa: E402
+from mjx_grasp.evaluate import evaluation, plots  # noqa: E402
 from mjx_grasp.config import (BACKENDS, IMPLS, EnvConfig)
 from mjx_grasp.errors import CheckpointError  # noqa: E402
-from mjx_grasp.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
+from mjx_grasp.evaluate.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
 
 
 def resolve_policy(path: Path) -> Path:
@@ -39,7 +39,7 @@ def resolve_policy(path: Path) -> Path:
     if (path / "policy.npz").is_file():
         return path / "policy.npz"
     if (path / "ckpt").is_dir():
-        from mjx_grasp.export import export_from_run
+        from mjx_grasp.runs.export import export_from_run
 
         out, _ = export_from_run(path, path / "policy.npz")
         return out
@@ -80,7 +80,7 @@ def report_backend(name: str, res: dict, title: str, out: Path, report: dict):
 def render_outputs(res: dict, grasp_index, args, out: Path, report: dict):
     """--frames: PNGs of the first successful grasp; --video: the first --video-episodes
     episodes of the evaluation, in order (not picked), each captioned with its outcome."""
-    from mjx_grasp import render
+    from mjx_grasp.evaluate import render
 
     try:
         renderer = render.EpisodeRenderer(args.model_path)
@@ -187,7 +187,7 @@ def main(argv=None) -> dict:
         report["range_margin"] = margin
 
     if args.backend in ("native", "both"):
-        from mjx_grasp.native_env import NativeGraspEnv
+        from mjx_grasp.envs.native_env import NativeGraspEnv
 
         env = NativeGraspEnv(cfg, seed=args.seed)
         uniforms = evaluation.boundary_uniforms(args.episodes // 8, args.seed) if args.boundary else None
@@ -226,7 +226,7 @@ def main(argv=None) -> dict:
         import jax
         import jax.numpy as jnp
 
-        from mjx_grasp.env import GraspEnv
+        from mjx_grasp.envs.env import GraspEnv
 
         layers = [(jnp.asarray(k, jnp.float32), jnp.asarray(b, jnp.float32)) for k, b in policy.layers]
         mean, std = jnp.asarray(policy.obs_mean, jnp.float32), jnp.asarray(policy.obs_std, jnp.float32)

@@ -19,10 +19,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mjx_grasp import brax_env, brax_runs, run_files  # noqa: E402
+from mjx_grasp.envs import brax_env  # noqa: E402
+from mjx_grasp.runs import brax_runs, run_files  # noqa: E402
 from mjx_grasp.config import env_config_from_dict  # noqa: E402
-from mjx_grasp.env import GraspEnv  # noqa: E402
-from mjx_grasp.train import preset_env  # noqa: E402
+from mjx_grasp.envs.env import GraspEnv  # noqa: E402
+from mjx_grasp.learn.train import preset_env  # noqa: E402
 
 
 def parse_args(argv=None):

@@ -18,8 +18,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mjx_grasp import checkpoint  # noqa: E402
-from mjx_grasp.export import export_from_run  # noqa: E402
+from mjx_grasp.runs import checkpoint  # noqa: E402
+from mjx_grasp.runs.export import export_from_run  # noqa: E402
 
 
 def main(argv=None) -> Path:

@@ -64,7 +64,7 @@ def timed(fn, args, repeats: int) -> dict:
 
 def physics_rollout(mjx_model, n_substeps: int):
     import jax
-    from mjx_grasp.mjx_import import mjx
+    from mjx_grasp.envs.mjx_import import mjx
 
     def run(data):
         def one(d, _):
@@ -78,12 +78,12 @@ def physics_rollout(mjx_model, n_substeps: int):
 def profile(args) -> dict:
     import jax
     import mujoco
-    from mjx_grasp.mjx_import import mjx
+    from mjx_grasp.envs.mjx_import import mjx
 
-    from mjx_grasp import networks as nets_lib
+    from mjx_grasp.learn import networks as nets_lib
     from mjx_grasp import scene
-    from mjx_grasp.env import EnvConfig, GraspEnv, random_rollout
-    from mjx_grasp.train import make_train, preset
+    from mjx_grasp.envs.env import EnvConfig, GraspEnv, random_rollout
+    from mjx_grasp.learn.train import make_train, preset
 
     n = args.num_envs
     env = GraspEnv(EnvConfig(num_envs=n, impl=args.impl))
@@ -164,8 +164,8 @@ def profile(args) -> dict:
 def memory_child(impl: str, num_envs: int) -> dict:
     import jax
 
-    from mjx_grasp.env import EnvConfig, GraspEnv
-    from mjx_grasp.train import make_train, preset
+    from mjx_grasp.envs.env import EnvConfig, GraspEnv
+    from mjx_grasp.learn.train import make_train, preset
 
     env = GraspEnv(EnvConfig(num_envs=num_envs, impl=impl))
     trainer = make_train(env, preset("gpu", num_envs=num_envs))

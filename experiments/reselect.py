@@ -27,10 +27,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from mjx_grasp import evaluation, plots, run_files  # noqa: E402
+from mjx_grasp.evaluate import evaluation, plots  # noqa: E402
+from mjx_grasp.runs import run_files  # noqa: E402
 from mjx_grasp.config import env_config_from_dict  # noqa: E402
-from mjx_grasp.export import export_policy  # noqa: E402
-from mjx_grasp.numpy_policy import NumpyPolicy  # noqa: E402
+from mjx_grasp.runs.export import export_policy  # noqa: E402
+from mjx_grasp.evaluate.numpy_policy import NumpyPolicy  # noqa: E402
 
 def snapshot_policy(run: Path, env_steps: int, config: dict, normalize: bool, scratch: Path):
     from flax import serialization

@@ -9,7 +9,7 @@ MuJoCo with NumPy alone (no JAX import).
 Every family and magnitude runs the same --episodes resets (reset uniforms from --seed), so two
 policies evaluated with the same seed see the same scenes, and observation noise is drawn from
 (seed, family, magnitude), the same for every policy. The families, their magnitudes and the
-lift-and-hold check are defined in mjx_grasp/perturb.py. Noise magnitudes are the std in the
+lift-and-hold check are defined in mjx_grasp/evaluate/perturb.py. Noise magnitudes are the std in the
 observation's own normalised units (Eq. 1's [0, 1] scaling), independent of any policy.
 
 Writes runs/robustness/robustness_<policy>.json (per family and magnitude: success_rate,
@@ -38,9 +38,9 @@ sys.path.insert(0, str(ROOT / "experiments"))
 
 import numpy as np  # noqa: E402
 
-from mjx_grasp import evaluation, perturb  # noqa: E402
+from mjx_grasp.evaluate import evaluation, perturb  # noqa: E402
 from mjx_grasp import task as cmdp  # noqa: E402
-from mjx_grasp.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
+from mjx_grasp.evaluate.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
 
 DEFAULT_SEED = 30000  # apart from the training and evaluation seeds (10000, 12345, 20000)
 METRICS = (("success_rate", "task success"), ("lift_success_rate", "lift and hold"),
@@ -48,7 +48,7 @@ METRICS = (("success_rate", "task success"), ("lift_success_rate", "lift and hol
            ("collision_rate", "collisions"))
 MM_FAMILIES = {"target_radius", "standoff", "beyond_box"}  # shown in mm
 
-PROVENANCE = ("import json; from mjx_grasp.run_files import provenance; "
+PROVENANCE = ("import json; from mjx_grasp.runs.run_files import provenance; "
               "print(json.dumps(provenance()))")
 
 
@@ -188,7 +188,7 @@ def first_below_table(report: dict, threshold: float = 0.9) -> str:
 
 
 def plot_family(report: dict, family: str, out_png: Path) -> None:
-    from mjx_grasp import plots  # noqa: F401  (Agg backend, the project's style)
+    from mjx_grasp.evaluate import plots  # noqa: F401  (Agg backend, the project's style)
     import matplotlib.pyplot as plt
 
     entry = report["families"][family]

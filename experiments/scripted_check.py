@@ -1,4 +1,4 @@
-"""Runs the scripted grasp controller (mjx_grasp.scripted) through the normal env and reports
+"""Runs the scripted grasp controller (mjx_grasp.evaluate.scripted) through the normal env and reports
 how often it succeeds: evidence that the task is solvable under the env's action scale and
 reset ranges.
 
@@ -23,9 +23,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import jax  # noqa: E402
 
-from mjx_grasp import scripted  # noqa: E402
+from mjx_grasp.evaluate import scripted  # noqa: E402
 from mjx_grasp.config import IMPLS  # noqa: E402
-from mjx_grasp.env import EnvConfig, GraspEnv  # noqa: E402
+from mjx_grasp.envs.env import EnvConfig, GraspEnv  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -47,8 +47,8 @@ def parse_args(argv=None):
 
 
 def native_main(args, cfg) -> dict:
-    from mjx_grasp import evaluation
-    from mjx_grasp.native_env import NativeGraspEnv
+    from mjx_grasp.evaluate import evaluation
+    from mjx_grasp.envs.native_env import NativeGraspEnv
 
     u = evaluation.boundary_uniforms(125) if args.boundary else None
     n = len(u) if u is not None else args.num_envs

@@ -34,9 +34,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mjx_grasp import plots, run_files  # noqa: E402
-from mjx_grasp.comparison import inference  # noqa: E402
-from mjx_grasp.evaluation import POOLED_COLLISIONS_TARGET, SEED_TARGETS  # noqa: E402
+from mjx_grasp.evaluate import plots  # noqa: E402
+from mjx_grasp.runs import run_files  # noqa: E402
+from mjx_grasp.study.comparison import inference  # noqa: E402
+from mjx_grasp.evaluate.evaluation import POOLED_COLLISIONS_TARGET, SEED_TARGETS  # noqa: E402
 from mjx_grasp.study import seed_tables  # noqa: E402
 from mjx_grasp.study.seed_tables import aggregate, markdown, mean_ci, mean_cell, pct, seed_record  # noqa: E402
 from mjx_grasp.study.seeds import parse_seeds, seed_text, train_seed  # noqa: E402
@@ -75,9 +76,10 @@ def robustness_of(policy_path: Path, seed: int) -> dict:
     ROBUSTNESS_EPISODES held-out resets of its own (generator 30,000 + seed), plain MuJoCo."""
     import numpy as np
 
-    from mjx_grasp import evaluation, perturb, task
+    from mjx_grasp import task
+    from mjx_grasp.evaluate import evaluation, perturb
     from mjx_grasp.config import env_config_from_dict, evaluation_config
-    from mjx_grasp.numpy_policy import NumpyPolicy
+    from mjx_grasp.evaluate.numpy_policy import NumpyPolicy
 
     policy = NumpyPolicy.load(policy_path)
     cfg = evaluation_config(env_config_from_dict(policy.config["env_config"]), ROBUSTNESS_EPISODES)
@@ -188,7 +190,7 @@ def versus_rows(spec: str, results: Path) -> tuple[str, list[dict]]:
     """The per-seed rows of an earlier table (by name) or of a folder of comparison records."""
     folder = Path(spec)
     if folder.is_dir():
-        from mjx_grasp.comparison import records, rerun  # noqa: PLC0415
+        from mjx_grasp.study.comparison import records, rerun  # noqa: PLC0415
 
         recs = records.load_records(folder.parent.parent, folder.parent.name).get(folder.name)
         if not recs:

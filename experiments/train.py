@@ -33,13 +33,15 @@ sys.path.insert(0, str(ROOT))
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mjx_grasp import (assembly, checkpoint, distributed, domain, evaluation, export, fields,  # noqa: E402
-                       plots, run_files)
+from mjx_grasp import fields  # noqa: E402
+from mjx_grasp.envs import domain  # noqa: E402
+from mjx_grasp.evaluate import evaluation, plots  # noqa: E402
+from mjx_grasp.runs import assembly, checkpoint, distributed, export, run_files  # noqa: E402
 from mjx_grasp import task as cmdp  # noqa: E402
-from mjx_grasp.backends import make_env  # noqa: E402
+from mjx_grasp.envs.backends import make_env  # noqa: E402
 from mjx_grasp.study.seeds import parse_seeds  # noqa: E402
 from mjx_grasp.config import ACTION_PROJECTIONS, BACKENDS, IMPLS, EnvConfig  # noqa: E402
-from mjx_grasp.train import (ALGORITHMS, PRESETS, TrainConfig, make_train, preset,  # noqa: E402
+from mjx_grasp.learn.train import (ALGORITHMS, PRESETS, TrainConfig, make_train, preset,  # noqa: E402
                              preset_randomize, preset_reset, preset_task)
 
 LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "constraint_violation_rate",
@@ -241,7 +243,7 @@ def main(argv=None) -> dict:
     except ValueError as e:
         usage_error(str(e))
     if args.impl == "warp":  # only with --backend mjx (choose_mode)
-        from mjx_grasp.mjx_import import WARP_INSTALL_HINT, warp_installed
+        from mjx_grasp.envs.mjx_import import WARP_INSTALL_HINT, warp_installed
 
         if not warp_installed():
             usage_error(WARP_INSTALL_HINT)

@@ -1,5 +1,5 @@
 """brax's own PPO (brax.training.agents.ppo), unchanged, on the FR5 grasping task through
-mjx_grasp.brax_env, with Playground's manipulation config (its PandaPickCube PPO parameters):
+mjx_grasp.envs.brax_env, with Playground's manipulation config (its PandaPickCube PPO parameters):
 a reward-only reference that separates the optimiser's quality from the Lagrangian. Needs MJX
 (a GPU for anything beyond a smoke run).
 
@@ -13,7 +13,7 @@ value 5 x 256, observation normalisation, 20 M env steps, 4 evaluations. One dep
 rewards are of order 1 and brax's PPO does not normalise the value targets. Like every
 baseline here it learns from the reward alone (which holds R_danger); the cost is only
 recorded. Logging, the final evaluation (held-out resets in MJX) and summary.json:
-mjx_grasp.brax_runs. A killed run starts again from scratch.
+mjx_grasp.runs.brax_runs. A killed run starts again from scratch.
 """
 
 from __future__ import annotations
@@ -26,7 +26,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mjx_grasp import brax_env, brax_runs, run_files  # noqa: E402
+from mjx_grasp.envs import brax_env  # noqa: E402
+from mjx_grasp.runs import brax_runs, run_files  # noqa: E402
 from mjx_grasp.config import IMPLS  # noqa: E402
 
 CONFIG_KEYS = ("unroll_length", "batch_size", "num_minibatches", "num_updates_per_batch",

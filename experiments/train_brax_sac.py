@@ -1,11 +1,11 @@
 """brax's own SAC (brax.training.agents.sac), unchanged, on the FR5 grasping task through
-mjx_grasp.brax_env: the paper's SAC baseline as its users would run it. Needs MJX (a GPU for
+mjx_grasp.envs.brax_env: the paper's SAC baseline as its users would run it. Needs MJX (a GPU for
 anything beyond a smoke run).
 
     python experiments/train_brax_sac.py --out runs/brax_sac_s0 --seed 0
 
 Like every baseline here it learns from the reward alone (which holds R_danger); the cost is
-only recorded. Logging, the final evaluation and summary.json: mjx_grasp.brax_runs. The
+only recorded. Logging, the final evaluation and summary.json: mjx_grasp.runs.brax_runs. The
 final evaluation is this repository's protocol (evaluation.evaluate_mjx, --eval-episodes
 held-out resets). Writes to --out: metrics.jsonl, brax_sac_params.npz, curves.png,
 evaluation.json and summary.json (the files the comparison reads). brax's trainer cannot resume
@@ -22,7 +22,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mjx_grasp import brax_env, brax_runs, run_files  # noqa: E402
+from mjx_grasp.envs import brax_env  # noqa: E402
+from mjx_grasp.runs import brax_runs, run_files  # noqa: E402
 from mjx_grasp.config import IMPLS  # noqa: E402
 
 

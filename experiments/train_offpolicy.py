@@ -26,12 +26,13 @@ sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
 
-from mjx_grasp import assembly, evaluation, export, plots, run_files  # noqa: E402
-from mjx_grasp import networks as nets_lib  # noqa: E402
-from mjx_grasp.backends import make_env  # noqa: E402
+from mjx_grasp.evaluate import evaluation, plots  # noqa: E402
+from mjx_grasp.runs import assembly, export, run_files  # noqa: E402
+from mjx_grasp.learn import networks as nets_lib  # noqa: E402
+from mjx_grasp.envs.backends import make_env  # noqa: E402
 from mjx_grasp.config import BACKENDS, IMPLS, EnvConfig  # noqa: E402
-from mjx_grasp.offpolicy import ALGORITHMS, OffPolicyConfig, export_params, make_offpolicy  # noqa: E402
-from mjx_grasp.train import TASK_PRESETS, preset_env  # noqa: E402
+from mjx_grasp.learn.offpolicy import ALGORITHMS, OffPolicyConfig, export_params, make_offpolicy  # noqa: E402
+from mjx_grasp.learn.train import TASK_PRESETS, preset_env  # noqa: E402
 
 LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "constraint_violation_rate",
             "collision_table_rate", "collision_obstacle_rate", "collision_self_rate",

@@ -10,8 +10,8 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from mjx_grasp.env import EnvConfig, GraspEnv
-from mjx_grasp.run_files import enable_compile_cache
+from mjx_grasp.envs.env import EnvConfig, GraspEnv
+from mjx_grasp.runs.run_files import enable_compile_cache
 
 NUM_ENVS = 2
 

@@ -32,8 +32,8 @@ def _actions(policy, obs):
 
 
 def native_trajectory(num_envs: int = 6, steps: int = 80) -> dict:
-    from mjx_grasp.native_env import NativeGraspEnv
-    from mjx_grasp.numpy_policy import NumpyPolicy
+    from mjx_grasp.envs.native_env import NativeGraspEnv
+    from mjx_grasp.evaluate.numpy_policy import NumpyPolicy
 
     policy = NumpyPolicy.load(POLICY)
     env = NativeGraspEnv(EnvConfig(num_envs=num_envs, task=PAPER_TASK), seed=7, nthread=1)
@@ -62,11 +62,11 @@ def mjx_trajectory(reset_fn=None, step_fn=None, steps: int = 50) -> dict:
     import jax
 
     if reset_fn is None:
-        from mjx_grasp.env import GraspEnv
+        from mjx_grasp.envs.env import GraspEnv
 
         env = GraspEnv(EnvConfig(num_envs=2, impl="jax", task=PAPER_TASK))
         reset_fn, step_fn = jax.jit(env.reset), jax.jit(env.step)
-    from mjx_grasp.numpy_policy import NumpyPolicy
+    from mjx_grasp.evaluate.numpy_policy import NumpyPolicy
 
     policy = NumpyPolicy.load(POLICY)
     state = reset_fn(jax.random.PRNGKey(7))
@@ -95,9 +95,9 @@ def native_iterations(iterations: int = 2) -> dict:
     the first rollout's observations."""
     import jax
 
-    from mjx_grasp.host_rollout import HostCollector
-    from mjx_grasp.native_env import NativeGraspEnv
-    from mjx_grasp.train import TrainConfig, make_train
+    from mjx_grasp.learn.host_rollout import HostCollector
+    from mjx_grasp.envs.native_env import NativeGraspEnv
+    from mjx_grasp.learn.train import TrainConfig, make_train
 
     cfg = TrainConfig(**ITERATION_CONFIG)
     env = NativeGraspEnv(EnvConfig(num_envs=cfg.num_envs, task=PAPER_TASK), seed=cfg.seed,

@@ -15,13 +15,15 @@ import numpy as np
 import pytest
 from flax import struct
 
-from mjx_grasp import assembly, checkpoint, optlayer, plots
-from mjx_grasp.acting import ROLLOUT_METRICS
-from mjx_grasp.backends import BACKENDS, Env, HostEnv, JaxEnv, make_env
+from mjx_grasp.evaluate import plots
+from mjx_grasp.learn import optlayer
+from mjx_grasp.runs import assembly, checkpoint
+from mjx_grasp.learn.acting import ROLLOUT_METRICS
+from mjx_grasp.envs.backends import BACKENDS, Env, HostEnv, JaxEnv, make_env
 from mjx_grasp.config import EnvConfig
-from mjx_grasp.env import GraspEnv
-from mjx_grasp.native_env import NativeGraspEnv
-from mjx_grasp.train import TrainConfig, make_train
+from mjx_grasp.envs.env import GraspEnv
+from mjx_grasp.envs.native_env import NativeGraspEnv
+from mjx_grasp.learn.train import TrainConfig, make_train
 
 ROOT = Path(__file__).resolve().parent.parent
 

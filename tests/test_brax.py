@@ -12,8 +12,8 @@ import pytest
 from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as ppo
 
-from mjx_grasp import brax_env
-from mjx_grasp.brax_env import BRAX_METRIC_KEYS, BraxGraspEnv, install_brax_compat
+from mjx_grasp.envs import brax_env
+from mjx_grasp.envs.brax_env import BRAX_METRIC_KEYS, BraxGraspEnv, install_brax_compat
 
 PADS_IN_TABLE_Q = (-0.3806, -1.7167, -2.2971, -0.6986, 1.5708, -1.9514)  # see test_env.py
 

@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjx_grasp.comparison import inference, records, rerun
+from mjx_grasp.study.comparison import inference, records, rerun
 from mjx_grasp.study.seeds import parse_seeds, seed_text
 from mjx_grasp.config import EnvConfig
-from mjx_grasp.train import preset
+from mjx_grasp.learn.train import preset
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -294,7 +294,7 @@ def test_the_arms_records_keep_the_observation_and_resets_they_ran_with():
     their runs pin both as they were, in train.py and in the off-policy script alike, so new
     seeds repeat the old ones."""
     from mjx_grasp import task as cmdp
-    from mjx_grasp.train import preset_env, preset_task
+    from mjx_grasp.learn.train import preset_env, preset_task
 
     sys.path.insert(0, str(ROOT / "experiments"))
     import train as train_cli  # noqa: PLC0415
@@ -396,7 +396,7 @@ def test_m_schedule_equivalence_covers_both_success_rates():
 
 
 def test_seed_targets_are_judged_per_seed_and_counted_in_the_report():
-    from mjx_grasp.evaluation import seed_targets_met
+    from mjx_grasp.evaluate.evaluation import seed_targets_met
 
     good = dict(success=0.99, collisions=0.0, boundary_success=0.97, boundary_collisions=0.01,
                 violations_last20=0.04)

@@ -17,7 +17,7 @@ import train as train_cli  # noqa: E402
 
 from mjx_grasp import fields  # noqa: E402
 from mjx_grasp.config import EnvConfig  # noqa: E402
-from mjx_grasp.train import TrainConfig  # noqa: E402
+from mjx_grasp.learn.train import TrainConfig  # noqa: E402
 
 #: Set by the run itself, not by a flag: `--resume --total-steps N` keeps the schedules on the
 #: original budget through it.

@@ -1,4 +1,4 @@
-"""Domain randomisation (mjx_grasp.domain): each perturbation changes what it should, on the
+"""Domain randomisation (mjx_grasp.envs.domain): each perturbation changes what it should, on the
 native backend and in MJX, and the default changes nothing."""
 
 from __future__ import annotations
@@ -10,10 +10,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_grasp import domain, scene
+from mjx_grasp import scene
+from mjx_grasp.envs import domain
 from mjx_grasp import task as cmdp
 from mjx_grasp.config import EnvConfig, env_config_from_dict, evaluation_config
-from mjx_grasp.native_env import NativeGraspEnv
+from mjx_grasp.envs.native_env import NativeGraspEnv
 
 N = 64
 
@@ -140,7 +141,7 @@ def test_scaled_servo_gain_and_physics_fields_differ_per_scene():
 def test_each_scaled_family_matches_the_recompiled_model_of_its_perturbation(family):
     """domain's field edits and perturb.py's model edits (recompiled from the MJCF) agree, so a
     policy trained over a range is evaluated on the same quantity."""
-    from mjx_grasp import perturb
+    from mjx_grasp.evaluate import perturb
 
     model = scene.load_model()
     edited = perturb.perturbed_model(perturb.Perturbation(family, 3.0))
@@ -230,7 +231,7 @@ def test_bad_ranges_are_refused_by_name(change, message):
 
 @pytest.mark.slow
 def test_randomised_mjx_scenes_differ_with_static_shapes():
-    from mjx_grasp.env import GraspEnv
+    from mjx_grasp.envs.env import GraspEnv
 
     env = GraspEnv(EnvConfig(num_envs=3, impl="jax", randomize=domain.ROBUST,
                              task=cmdp.TaskConfig(observe_actions=2)))

@@ -15,7 +15,7 @@ import pytest
 
 from mjx_grasp import scene
 from mjx_grasp import task as cmdp
-from mjx_grasp.env import EnvConfig, GraspEnv
+from mjx_grasp.envs.env import EnvConfig, GraspEnv
 
 # Poses found with native MuJoCo (TCP pointing down unless noted), obstacle at OBSTACLE_POS.
 OBSTACLE_POS = (0.55, 0.0, 0.06)

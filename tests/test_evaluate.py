@@ -61,7 +61,7 @@ def test_video_falls_back_to_gif_without_ffmpeg(tmp_path, monkeypatch):
     import numpy as np
     from PIL import Image
 
-    from mjx_grasp import render
+    from mjx_grasp.evaluate import render
 
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import now raises ImportError
     frames = [np.full((48, 64, 3), 40 * k, np.uint8) for k in range(5)]
@@ -74,8 +74,8 @@ def test_video_falls_back_to_gif_without_ffmpeg(tmp_path, monkeypatch):
 def test_episode_outcome_names_what_ended_it():
     import numpy as np
 
-    from mjx_grasp import render
-    from mjx_grasp.evaluation import COLLISION_KINDS
+    from mjx_grasp.evaluate import render
+    from mjx_grasp.evaluate.evaluation import COLLISION_KINDS
 
     res = {"success": np.array([1, 0, 0])}
     for k in COLLISION_KINDS:
@@ -88,7 +88,7 @@ def test_episode_outcome_names_what_ended_it():
 def test_corner_rates_follow_the_boundary_sets_corner_order():
     import numpy as np
 
-    from mjx_grasp import evaluation
+    from mjx_grasp.evaluate import evaluation
     from mjx_grasp.task import ResetConfig
 
     u = evaluation.boundary_uniforms(4, seed=0)
@@ -134,7 +134,7 @@ def test_collisions_after_the_grasp_triggered_count_as_while_closing():
 
     import numpy as np
 
-    from mjx_grasp import evaluation
+    from mjx_grasp.evaluate import evaluation
 
     t, n = 6, 3
     trig, coll, done = (np.zeros((t, n)) for _ in range(3))
@@ -155,11 +155,11 @@ def test_collisions_after_the_grasp_triggered_count_as_while_closing():
 def test_a_native_evaluation_stops_when_every_first_episode_has_ended_and_reads_the_same():
     import numpy as np
 
-    from mjx_grasp import evaluation
-    from mjx_grasp.acting import EVAL_METRICS, HostCollector
+    from mjx_grasp.evaluate import evaluation
+    from mjx_grasp.learn.acting import EVAL_METRICS, HostCollector
     from mjx_grasp.config import env_config_from_dict, evaluation_config
-    from mjx_grasp.native_env import NativeGraspEnv
-    from mjx_grasp.numpy_policy import NumpyPolicy
+    from mjx_grasp.envs.native_env import NativeGraspEnv
+    from mjx_grasp.evaluate.numpy_policy import NumpyPolicy
 
     policy = NumpyPolicy.load(ROOT / "policies" / "dwl_ppo.npz")
     cfg = evaluation_config(env_config_from_dict(policy.config["env_config"]), 16)

@@ -15,10 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_grasp import export
-from mjx_grasp import networks as nets_lib
-from mjx_grasp.numpy_policy import FORMAT_VERSION, NumpyPolicy, PolicyFileError
-from mjx_grasp.train import TrainConfig, make_train
+from mjx_grasp.runs import export
+from mjx_grasp.learn import networks as nets_lib
+from mjx_grasp.evaluate.numpy_policy import FORMAT_VERSION, NumpyPolicy, PolicyFileError
+from mjx_grasp.learn.train import TrainConfig, make_train
 
 ROOT = Path(__file__).resolve().parent.parent
 OBS, ACT = 12, 6
@@ -129,7 +129,7 @@ def test_normalisation_flag_changes_the_actions(tmp_path, observations):
 
 def test_numpy_policy_imports_no_jax():
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    code = "import mjx_grasp.numpy_policy, sys; assert 'jax' not in sys.modules, 'jax imported'"
+    code = "import mjx_grasp.evaluate.numpy_policy, sys; assert 'jax' not in sys.modules, 'jax imported'"
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True,
                           text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr

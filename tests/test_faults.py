@@ -20,11 +20,12 @@ sys.path.insert(0, str(ROOT / "experiments"))
 import reselect  # noqa: E402
 import train as train_cli  # noqa: E402
 
-from mjx_grasp import checkpoint, plots  # noqa: E402
-from mjx_grasp.export import export_from_run  # noqa: E402
-from mjx_grasp.native_env import NativeGraspEnv  # noqa: E402
+from mjx_grasp.evaluate import plots  # noqa: E402
+from mjx_grasp.runs import checkpoint  # noqa: E402
+from mjx_grasp.runs.export import export_from_run  # noqa: E402
+from mjx_grasp.envs.native_env import NativeGraspEnv  # noqa: E402
 from mjx_grasp.config import EnvConfig  # noqa: E402
-from mjx_grasp.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
+from mjx_grasp.evaluate.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
 
 TINY = ["--num-envs", "8", "--num-steps", "16", "--minibatch-size", "64", "--update-epochs", "2",
         "--total-steps", "512", "--checkpoint-every", "1", "--eval-every", "256",
@@ -55,7 +56,7 @@ class Killed(Exception):
 
 def kill_after_collects(monkeypatch, n: int) -> None:
     """The run dies when it starts collecting its (n+1)-th rollout."""
-    from mjx_grasp import host_rollout
+    from mjx_grasp.learn import host_rollout
 
     real = host_rollout.HostCollector.collect
     calls = {"n": 0}
@@ -229,7 +230,7 @@ def test_summary_records_time_to_target_and_provenance(straight):
 
 
 def test_policy_npz_is_the_snapshot_of_the_selected_evaluation(straight):
-    from mjx_grasp import run_files
+    from mjx_grasp.runs import run_files
 
     summary = json.loads((straight / "summary.json").read_text())
     chosen = summary["policy_selection"]
@@ -365,7 +366,7 @@ def test_a_malformed_policy_is_refused_at_load(straight, tmp_path, change, match
 
 
 def test_non_finite_actions_count_as_failures_not_as_safe_episodes():
-    from mjx_grasp import evaluation
+    from mjx_grasp.evaluate import evaluation
 
     env = NativeGraspEnv(EnvConfig(num_envs=4), seed=0, nthread=1)
     summary = evaluation.summarize(evaluation.evaluate_native(
@@ -392,7 +393,7 @@ def test_a_bad_state_is_refused_and_a_diverging_step_is_divergence_without_cost(
 
 
 def test_training_that_goes_non_finite_stops_with_one_line(tmp_path, monkeypatch, capsys):
-    from mjx_grasp import losses
+    from mjx_grasp.learn import losses
 
     real = losses.dwl_ppo_loss
 
@@ -410,7 +411,7 @@ def test_training_that_goes_non_finite_stops_with_one_line(tmp_path, monkeypatch
 # ---- installs and messages --------------------------------------------------------------------
 
 def test_no_warp_import_noise():
-    done = subprocess.run([sys.executable, "-c", "import mjx_grasp.env, mjx_grasp.brax_env"],
+    done = subprocess.run([sys.executable, "-c", "import mjx_grasp.envs.env, mjx_grasp.envs.brax_env"],
                           capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0
     assert "Failed to import" not in done.stdout + done.stderr
@@ -460,7 +461,7 @@ def test_a_second_run_on_a_live_run_folder_is_refused_naming_the_holder(tmp_path
         holder.kill()
         holder.wait()
     # the holder gone, its lock went with it
-    from mjx_grasp import run_files
+    from mjx_grasp.runs import run_files
     run_files.lock_run_dir(out)
     assert (out / ".lock").read_text().strip() == str(os.getpid())
 
@@ -573,7 +574,7 @@ def test_a_budget_that_ends_before_the_checkpoint_is_one_line(straight, tmp_path
 
 
 def test_ctrl_c_is_one_line_saying_where_to_resume(straight, tmp_path, monkeypatch, capsys):
-    from mjx_grasp import host_rollout
+    from mjx_grasp.learn import host_rollout
 
     out = tmp_path / "run"
     real = host_rollout.HostCollector.collect
@@ -667,8 +668,8 @@ def test_tensorboard_holds_each_iteration_once_after_a_kill_and_resume(straight,
 
 
 def test_resume_without_a_budget_takes_the_recorded_one(straight):
-    from mjx_grasp import run_files
-    from mjx_grasp.train import TrainConfig
+    from mjx_grasp.runs import run_files
+    from mjx_grasp.learn.train import TrainConfig
 
     cfg = run_files.continued_config(TrainConfig(total_env_steps=4_500_000), straight / "ckpt", None)
     assert (cfg.total_env_steps, cfg.schedule_env_steps) == (512, None)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjx_grasp import gym_env
+from mjx_grasp.envs import gym_env
 from mjx_grasp import task as cmdp
 from mjx_grasp.config import METRIC_KEYS, EnvConfig
 

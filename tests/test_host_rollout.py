@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from mjx_grasp.config import EnvConfig
-from mjx_grasp.host_rollout import HostCollector
-from mjx_grasp.native_env import NativeGraspEnv
-from mjx_grasp.train import TrainConfig, make_train
+from mjx_grasp.learn.host_rollout import HostCollector
+from mjx_grasp.envs.native_env import NativeGraspEnv
+from mjx_grasp.learn.train import TrainConfig, make_train
 
 
 @pytest.fixture(scope="module")

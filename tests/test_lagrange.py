@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_grasp import lagrange
+from mjx_grasp.learn import lagrange
 
 LIMIT = 25.0
 LR = 0.035

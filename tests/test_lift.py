@@ -9,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_grasp import evaluation, scene, scripted
+from mjx_grasp import scene
+from mjx_grasp.evaluate import evaluation, scripted
 from mjx_grasp import task as cmdp
 from mjx_grasp.config import EnvConfig
-from mjx_grasp.native_env import NativeGraspEnv
+from mjx_grasp.envs.native_env import NativeGraspEnv
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_grasp import losses
-from mjx_grasp import networks as nets_lib
+from mjx_grasp.learn import losses
+from mjx_grasp.learn import networks as nets_lib
 
 GAMMA, LAM = 0.9, 0.8
 CLIP = 0.2

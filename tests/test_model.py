@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from mjx_grasp.mjx_import import mjx
+from mjx_grasp.envs.mjx_import import mjx
 
 from mjx_grasp import scene
 from mjx_grasp import task as cmdp

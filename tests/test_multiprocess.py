@@ -24,8 +24,8 @@ import os, sys
 sys.path.insert(0, {root!r})
 import jax, numpy as np
 from mjx_grasp import checkpoint, distributed
-from mjx_grasp.env import EnvConfig, GraspEnv
-from mjx_grasp.train import TrainConfig, make_train
+from mjx_grasp.envs.env import EnvConfig, GraspEnv
+from mjx_grasp.learn.train import TrainConfig, make_train
 
 def dump(path, metrics, params, obs):
     arrays = {{"m/" + k: np.asarray(v) for k, v in metrics.items()}}

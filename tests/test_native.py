@@ -24,7 +24,7 @@ import pytest
 from mjx_grasp import scene
 from mjx_grasp import task as cmdp
 from mjx_grasp.config import METRIC_KEYS, EnvConfig
-from mjx_grasp.native_env import NativeGraspEnv
+from mjx_grasp.envs.native_env import NativeGraspEnv
 
 # Measured worst cases over the rollout below, on CPU: obs 8.7e-4 (target y while the fingers
 # squeeze it), else <= 3.6e-4 (target settling); reward 0.017 absolute, 1.1e-3 relative;
@@ -66,7 +66,7 @@ def tcp_ik(m, q0, pos, rot=cmdp.GRASP_ROTATION, iters=100):
 # ---- native contract ---------------------------------------------------------------------
 
 def test_import_pulls_no_jax():
-    code = "import mjx_grasp.native_env, mjx_grasp.gym_env, sys; assert 'jax' not in sys.modules"
+    code = "import mjx_grasp.envs.native_env, mjx_grasp.envs.gym_env, sys; assert 'jax' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
 
 

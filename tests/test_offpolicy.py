@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 from flax import struct
 
-from mjx_grasp import checkpoint, export, plots
-from mjx_grasp import networks as nets_lib
-from mjx_grasp import offpolicy as op
-from mjx_grasp.numpy_policy import NumpyPolicy
+from mjx_grasp.evaluate import plots
+from mjx_grasp.runs import checkpoint, export
+from mjx_grasp.learn import networks as nets_lib
+from mjx_grasp.learn import offpolicy as op
+from mjx_grasp.evaluate.numpy_policy import NumpyPolicy
 
 
 @struct.dataclass
@@ -303,7 +304,7 @@ def test_cli_native_run_writes_the_train_py_outputs_and_resumes(tmp_path):
     assert summary["policy_selection"]["rule"] == "best"
     assert (tmp_path / "policy_last.npz").is_file()
     # every evaluated actor is kept, so --select best can return to it, as in train.py
-    from mjx_grasp import run_files
+    from mjx_grasp.runs import run_files
     assert run_files.snapshot_path(tmp_path, 256).is_file()
     fake = [{"env_steps": 256, "eval_success_rate": 1.0, "eval_collision_rate": 0.0},
             {"env_steps": 480, "eval_success_rate": 0.5, "eval_collision_rate": 0.0}]
@@ -313,7 +314,7 @@ def test_cli_native_run_writes_the_train_py_outputs_and_resumes(tmp_path):
     assert chosen["critic"] == 1
     jax.tree.map(np.testing.assert_array_equal, chosen["actor"], _snapshot_actor(tmp_path, 256))
     # the comparison records it as it records the PPO family's runs
-    from mjx_grasp.comparison import records
+    from mjx_grasp.study.comparison import records
     record = records.build_record(tmp_path, "td3", "default", 0)
     assert record["config"]["train_config"]["algorithm"] == "td3"
     assert "grad_steps_per_env_step" in record["config"]["train_config"]
@@ -323,7 +324,7 @@ def test_cli_native_run_writes_the_train_py_outputs_and_resumes(tmp_path):
     evaluation = json.loads((tmp_path / "evaluation.json").read_text())
     assert evaluation["episodes"] == 4
     policy = NumpyPolicy.load(tmp_path / "policy.npz")
-    from mjx_grasp.train import preset_task
+    from mjx_grasp.learn.train import preset_task
     assert (policy.observation_size, policy.action_size) == (preset_task("default").observation_size, 6)
     assert policy.config["env_config"]["task"]["early_end_penalty"]  # the default preset's task
     # resuming a finished run restores the last checkpoint and trains no further
@@ -335,7 +336,7 @@ def test_cli_native_run_writes_the_train_py_outputs_and_resumes(tmp_path):
 def _snapshot_actor(run_dir, env_steps):
     from flax import serialization
 
-    from mjx_grasp import run_files
+    from mjx_grasp.runs import run_files
     return serialization.msgpack_restore(run_files.snapshot_path(run_dir, env_steps).read_bytes())["actor"]
 
 

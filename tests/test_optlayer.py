@@ -1,4 +1,4 @@
-"""OptLayer: the batched QP projection of mjx_grasp.optlayer and its env wrappers.
+"""OptLayer: the batched QP projection of mjx_grasp.learn.optlayer and its env wrappers.
 
 Distances are checked against MuJoCo's own geom distance, gradients against jax.jacfwd, and
 QP solutions against scipy's SLSQP. The MJX wrapper compiles one reset and one step of the
@@ -15,9 +15,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_grasp import optlayer, scene
+from mjx_grasp import scene
+from mjx_grasp.learn import optlayer
 from mjx_grasp.config import EnvConfig
-from mjx_grasp.native_env import NativeGraspEnv
+from mjx_grasp.envs.native_env import NativeGraspEnv
 
 QP_TOL = 1e-3  # action units (dtheta_max per unit: 3.5e-5 rad)
 ROW_TOL = 1e-5  # metres of linearised distance shortfall

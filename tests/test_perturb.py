@@ -1,4 +1,4 @@
-"""Perturbations for the robustness evaluation (mjx_grasp.perturb, experiments/robustness.py)."""
+"""Perturbations for the robustness evaluation (mjx_grasp.evaluate.perturb, experiments/robustness.py)."""
 
 import json
 import subprocess
@@ -9,11 +9,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_grasp import evaluation, perturb, scene
+from mjx_grasp import scene
+from mjx_grasp.evaluate import evaluation, perturb
 from mjx_grasp import task as cmdp
 from mjx_grasp.config import EnvConfig, env_config_from_dict, evaluation_config
-from mjx_grasp.native_env import NativeGraspEnv
-from mjx_grasp.numpy_policy import NumpyPolicy
+from mjx_grasp.envs.native_env import NativeGraspEnv
+from mjx_grasp.evaluate.numpy_policy import NumpyPolicy
 
 ROOT = Path(__file__).resolve().parent.parent
 POLICY = ROOT / "policies" / "dwl_ppo.npz"

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_grasp import plots
+from mjx_grasp.evaluate import plots
 
 ROOT = Path(__file__).resolve().parent.parent
 LOG = ROOT / "docs" / "results" / "gpu_h100_lift_jax_metrics.jsonl"

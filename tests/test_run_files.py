@@ -1,4 +1,4 @@
-"""mjx_grasp.run_files for a state stacked over seeds (experiments/train.py --seeds), on a toy
+"""mjx_grasp.runs.run_files for a state stacked over seeds (experiments/train.py --seeds), on a toy
 state: one metrics.jsonl and one ordinary checkpoint per seed, and a resume from the newest step
 every seed holds."""
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from flax import struct
 
-from mjx_grasp import checkpoint, run_files
+from mjx_grasp.runs import checkpoint, run_files
 
 
 @struct.dataclass

@@ -8,9 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from mjx_grasp import evaluation, task as cmdp
-from mjx_grasp.run_files import _finite_or_none, progress_line
-from mjx_grasp.train import CAP_FULL_SUCCESS, TrainConfig, episode_stats, lambda_steps, preset
+from mjx_grasp import task as cmdp
+from mjx_grasp.evaluate import evaluation
+from mjx_grasp.runs.run_files import _finite_or_none, progress_line
+from mjx_grasp.learn.train import CAP_FULL_SUCCESS, TrainConfig, episode_stats, lambda_steps, preset
 
 
 @pytest.mark.parametrize("small,large", [(64, 2048), (64, 16384)])
@@ -74,17 +75,17 @@ def test_paper_preset_is_table_1():
     assert (cfg.cost_limit, cfg.lambda_init, cfg.lambda_lr) == (25.0, 0.001, 0.035)
     assert cfg.hidden == (64, 64)
     assert not cfg.lambda_waits_for_gate and preset("default").lambda_waits_for_gate
-    from mjx_grasp.train import preset_task
+    from mjx_grasp.learn.train import preset_task
 
     assert preset_task("paper") == cmdp.TaskConfig(success="capture")  # the literal reward
     assert preset_task("default").early_end_penalty
-    from mjx_grasp.train import preset_reset
+    from mjx_grasp.learn.train import preset_reset
 
     assert preset_reset("paper").range_margin == 0.0 and preset_reset("default").range_margin == 0.2
 
 
 def test_every_learner_trains_on_the_default_presets_env():
-    from mjx_grasp.train import preset_env, preset_reset, preset_task
+    from mjx_grasp.learn.train import preset_env, preset_reset, preset_task
 
     env = preset_env("default", num_envs=8, impl="jax")
     assert (env.task, env.reset, env.num_envs) == (preset_task("default"), preset_reset("default"), 8)
@@ -108,7 +109,7 @@ def test_bad_learner_fields_are_refused_by_name(field, value):
 
 
 def test_episode_statistics_are_nan_without_finished_episodes():
-    from mjx_grasp.acting import ROLLOUT_METRICS
+    from mjx_grasp.learn.acting import ROLLOUT_METRICS
 
     zeros = {k: np.zeros((4, 3), np.float32) for k in ROLLOUT_METRICS}
     stats = {k: float(v) for k, v in episode_stats(zeros).items()}
@@ -154,7 +155,7 @@ def test_boundary_uniforms_cover_every_corner():
 
 
 def test_select_policy_takes_the_best_safe_evaluation_and_the_latest_on_ties():
-    from mjx_grasp.evaluation import select_policy
+    from mjx_grasp.evaluate.evaluation import select_policy
 
     row = lambda steps, s, c: {"env_steps": steps, "eval_success_rate": s, "eval_collision_rate": c}
     rows = [row(1, 0.50, 0.0), {"env_steps": 2}, row(3, 0.99, 0.02), row(4, 0.97, 0.01),
@@ -171,7 +172,7 @@ def test_select_policy_takes_the_best_safe_evaluation_and_the_latest_on_ties():
 
 
 def test_select_policy_prefers_evaluations_safe_at_the_edges_ranked_by_both_sets():
-    from mjx_grasp.evaluation import select_policy
+    from mjx_grasp.evaluate.evaluation import select_policy
 
     def row(steps, s, c, bs, bc):
         return {"env_steps": steps, "eval_success_rate": s, "eval_collision_rate": c,

@@ -6,9 +6,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_grasp import scene, scripted
+from mjx_grasp import scene
+from mjx_grasp.evaluate import scripted
 from mjx_grasp import task as cmdp
-from mjx_grasp.native_env import NativeGraspEnv
+from mjx_grasp.envs.native_env import NativeGraspEnv
 
 
 def test_pose_jacobian_matches_finite_differences(env):

@@ -188,7 +188,7 @@ def _metrics(run: Path, rates: list[float], episodes: list[int]) -> None:
 
 
 def test_violation_trace_weighs_episodes_over_a_window_of_env_steps_and_skips_empty_iterations():
-    from mjx_grasp import plots
+    from mjx_grasp.evaluate import plots
 
     rows = [{"env_steps": 100_000 * (k + 1), "episodes": n, "constraint_violation_rate": c}
             for k, (c, n) in enumerate([(1.0, 10), (0.0, 0), (0.0, 30), (0.5, 20)])]

@@ -239,7 +239,7 @@ def test_edge_fraction_reaches_native_training_resets_but_never_evaluation():
     import dataclasses
 
     from mjx_grasp.config import EnvConfig, evaluation_config
-    from mjx_grasp.native_env import NativeGraspEnv
+    from mjx_grasp.envs.native_env import NativeGraspEnv
 
     def obstacle_x(cfg):
         env = NativeGraspEnv(cfg, seed=3)

@@ -18,8 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_grasp import checkpoint
-from mjx_grasp.train import TrainConfig, make_train
+from mjx_grasp.runs import checkpoint
+from mjx_grasp.learn.train import TrainConfig, make_train
 
 NUM_ENVS = 2  # the session env of conftest.py (make_train refuses any other)
 

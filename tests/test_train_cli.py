@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from mjx_grasp import checkpoint
-from mjx_grasp.checkpoint import CheckpointError
-from mjx_grasp.numpy_policy import NumpyPolicy
+from mjx_grasp.runs import checkpoint
+from mjx_grasp.runs.checkpoint import CheckpointError
+from mjx_grasp.evaluate.numpy_policy import NumpyPolicy
 
 ROOT = Path(__file__).resolve().parent.parent
 

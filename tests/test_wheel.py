@@ -15,7 +15,7 @@ STEP = """
 import numpy as np
 import mjx_grasp
 from mjx_grasp.config import EnvConfig
-from mjx_grasp.native_env import NativeGraspEnv
+from mjx_grasp.envs.native_env import NativeGraspEnv
 assert "site-packages" in mjx_grasp.__file__, mjx_grasp.__file__
 env = NativeGraspEnv(EnvConfig(num_envs=2), seed=0, nthread=1)
 env.reset(seed=0)

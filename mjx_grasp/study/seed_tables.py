@@ -6,8 +6,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from mjx_grasp.comparison import inference
-from mjx_grasp.evaluation import SEED_TARGETS, seed_targets_met
+from mjx_grasp.study.comparison import inference
+from mjx_grasp.evaluate.evaluation import SEED_TARGETS, seed_targets_met
 
 
 def seed_record(seed: int, out: Path) -> dict:

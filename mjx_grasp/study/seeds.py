@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from mjx_grasp import run_files
+from mjx_grasp.runs import run_files
 
 
 def parse_seeds(text: str) -> list[int]:

@@ -80,7 +80,7 @@ def add_caption(image: np.ndarray, text: str) -> np.ndarray:
 
 def episode_outcome(result: dict, i: int) -> str:
     """'success', 'collision: obstacle' and so on, for episode i of an evaluation result."""
-    from mjx_grasp.evaluation import COLLISION_KINDS
+    from mjx_grasp.evaluate.evaluation import COLLISION_KINDS
 
     if result["success"][i] > 0:
         return "success"

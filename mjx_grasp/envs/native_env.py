@@ -1,6 +1,6 @@
 """The grasping CMDP over a batch of plain (C) MuJoCo simulations, NumPy only, no JAX.
 
-Same model, EnvConfig and semantics as mjx_grasp.env.GraspEnv.step_one / step (auto-reset
+Same model, EnvConfig and semantics as mjx_grasp.envs.env.GraspEnv.step_one / step (auto-reset
 included); the task math comes from mjx_grasp.task. The scenes step on a thread pool
 (mujoco.batch.Batch), and everything else is vectorised NumPy over the batch.
 
@@ -18,7 +18,8 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
-from mjx_grasp import domain, scene
+from mjx_grasp import scene
+from mjx_grasp.envs import domain
 from mjx_grasp import task as cmdp
 from mjx_grasp.config import METRIC_KEYS, EnvConfig
 

@@ -9,7 +9,7 @@ Methods (DEFAULT_METHODS is the default grid; `--methods all` adds brax_sac and 
     dwl_ppo   DWL-PPO, Adam multiplier, m(t) rising linearly from m0 to mf (TrainConfig's defaults)
     optlayer  PPO whose actions pass through the OptLayer QP projection
     td3, ddpg, sac   experiments/train_offpolicy.py (one off-policy core)
-    brax_sac  brax's SAC, unchanged, through mjx_grasp.brax_env (experiments/train_brax_sac.py;
+    brax_sac  brax's SAC, unchanged, through mjx_grasp.envs.brax_env (experiments/train_brax_sac.py;
               GPU only)
     dwl_ppo_m<m0>_mf<mf>, dwl_ppo_d<d_max>, ppo_lag_d<d_max>, pid_lag_x<gain scale>   sweep points
 

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from mjx_grasp.config import EnvConfig
-from mjx_grasp.native_env import NativeGraspEnv
+from mjx_grasp.envs.native_env import NativeGraspEnv
 
 try:
     import gymnasium

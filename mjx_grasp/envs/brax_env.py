@@ -1,7 +1,7 @@
 """The grasping env behind brax's `Env` interface, so brax's trainers run on it unchanged.
 
     from brax.training.agents.ppo import train as ppo
-    from mjx_grasp.brax_env import BraxGraspEnv, install_brax_compat
+    from mjx_grasp.envs.brax_env import BraxGraspEnv, install_brax_compat
 
     install_brax_compat()
     env = BraxGraspEnv(EnvConfig(num_envs=2048))
@@ -31,13 +31,13 @@ from __future__ import annotations
 
 from typing import Any
 
-import mjx_grasp.mjx_import  # noqa: F401  (before brax, which imports mujoco.mjx)
+import mjx_grasp.envs.mjx_import  # noqa: F401  (before brax, which imports mujoco.mjx)
 import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper
 from brax.envs.wrappers import training as brax_training
 
-from mjx_grasp.env import METRIC_KEYS, EnvConfig, EnvState, GraspEnv
+from mjx_grasp.envs.env import METRIC_KEYS, EnvConfig, EnvState, GraspEnv
 
 #: Env metrics exposed to brax: per-step quantities only (brax sums them per episode itself).
 BRAX_METRIC_KEYS = ("cost",) + tuple(k for k in METRIC_KEYS if not k.startswith("episode_"))

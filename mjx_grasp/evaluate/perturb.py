@@ -57,10 +57,11 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
-from mjx_grasp import domain, scene
+from mjx_grasp import scene
+from mjx_grasp.envs import domain
 from mjx_grasp import task as cmdp
 from mjx_grasp.config import EnvConfig
-from mjx_grasp.native_env import NativeGraspEnv
+from mjx_grasp.envs.native_env import NativeGraspEnv
 
 
 @dataclasses.dataclass(frozen=True)
@@ -419,8 +420,8 @@ def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.
     (the target's rise, NaN where the task failed). Observation noise has std p.magnitude in the
     observation's normalised units, drawn from noise_generator(seed, p): the same for every
     policy. lift None skips lift-and-hold."""
-    from mjx_grasp.acting import EVAL_METRICS, HostCollector
-    from mjx_grasp.evaluation import first_episodes
+    from mjx_grasp.learn.acting import EVAL_METRICS, HostCollector
+    from mjx_grasp.evaluate.evaluation import first_episodes
 
     n = config.num_envs
     env = make_env(config, p, seed, nthread)
@@ -481,7 +482,7 @@ def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.
 def summarize(result: dict) -> dict:
     """evaluation.summarize plus, per lift variant, <variant>_success_rate (over all episodes)
     and mean_<variant>_rise_m (over the task's successes)."""
-    from mjx_grasp.evaluation import summarize as task_summary
+    from mjx_grasp.evaluate.evaluation import summarize as task_summary
 
     s = task_summary(result)
     for name in LIFT_VARIANTS:

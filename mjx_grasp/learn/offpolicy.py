@@ -4,10 +4,10 @@
 transitions)` inserts a [num_steps, num_envs] batch into the replay buffer and runs
 `grad_steps` gradient steps in one `lax.scan`; `iteration(state)` (JAX env only) rolls the env
 out for `num_steps` steps first, so a whole iteration is one compiled function.
-`HostCollector` feeds `update` from a host env (mjx_grasp.native_env.NativeGraspEnv).
+`HostCollector` feeds `update` from a host env (mjx_grasp.envs.native_env.NativeGraspEnv).
 
 The cost is not used for learning (the paper's plain baselines train on the reward, which
-already holds R_danger); per-episode cost metrics are recorded as in mjx_grasp.train.
+already holds R_danger); per-episode cost metrics are recorded as in mjx_grasp.learn.train.
 
 Defaults: [64, 64] hidden layers, as the PPO family's networks (the paper gives no sizes for its
 baselines; [256, 256], the TD3 and SAC papers' size, is 5-7x slower per gradient step on a
@@ -15,7 +15,7 @@ CPU), Adam 3e-4, batch 256, 0.25 gradient steps per env step,
 gamma 0.99, tau 0.005, rewards times 0.01 inside the critic targets (returns run from about
 -1000 to +1000; scaled, Q stays near [-10, 10]), 10,000 uniform random env steps before
 learning. The actor's hidden layers use tanh, so the exported policy is
-tanh(MLP(obs)) as mjx_grasp.numpy_policy runs it; the critics use ReLU.
+tanh(MLP(obs)) as mjx_grasp.evaluate.numpy_policy runs it; the critics use ReLU.
 """
 
 from __future__ import annotations
@@ -30,9 +30,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from mjx_grasp import acting
-from mjx_grasp import networks as nets_lib
-from mjx_grasp.train import ROLLOUT_METRICS, episode_stats, strip_weak
+from mjx_grasp.learn import acting
+from mjx_grasp.learn import networks as nets_lib
+from mjx_grasp.learn.train import ROLLOUT_METRICS, episode_stats, strip_weak
 
 ALGORITHMS = ("td3", "ddpg", "sac")
 SAC_LOG_STD_MIN, SAC_LOG_STD_MAX = -5.0, 2.0
@@ -482,7 +482,7 @@ class HostCollector:
 
 
 def export_params(algo: OffPolicy, params: dict) -> dict:
-    """Actor parameters in networks.Actor's layout for mjx_grasp.export.export_policy: the
+    """Actor parameters in networks.Actor's layout for mjx_grasp.runs.export.export_policy: the
     deterministic mean head and a zero log_std."""
     mlp = dict(params["actor"]["mlp"])
     act_size = algo.env.action_size

@@ -17,11 +17,11 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from mjx_grasp import lagrange
+from mjx_grasp.learn import lagrange
 from mjx_grasp.fields import check as check_fields, field
-from mjx_grasp import losses
-from mjx_grasp import networks as nets_lib
-from mjx_grasp.acting import (ROLLOUT_METRICS, Transition, episode_stats,  # noqa: F401
+from mjx_grasp.learn import losses
+from mjx_grasp.learn import networks as nets_lib
+from mjx_grasp.learn.acting import (ROLLOUT_METRICS, Transition, episode_stats,  # noqa: F401
                               scan_rollout, strip_weak)
 
 ALGORITHMS = ("dwl_ppo", "ppo_lag", "ppo")
@@ -330,7 +330,7 @@ RANDOMIZE_PRESETS: dict[str, dict[str, Any]] = {
 
 def preset_randomize(name: str, **overrides):
     """The domain.RandomizeConfig of a preset's training scenes."""
-    from mjx_grasp import domain
+    from mjx_grasp.envs import domain
 
     if name not in RANDOMIZE_PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {tuple(RANDOMIZE_PRESETS)}")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mjx_grasp import networks as nets_lib
+from mjx_grasp.learn import networks as nets_lib
 
 
 def compute_gae(rewards, values, next_values, terminated, done, gamma: float, lam: float):

@@ -356,7 +356,7 @@ def project_one(layer: Layer, action, joint_target, arm_q, obstacle_pos):
 
 # ---- env wrappers -------------------------------------------------------------------------
 class OptLayerEnv:
-    """A mjx_grasp.env.GraspEnv whose step projects the action first (jax_native, like the
+    """A mjx_grasp.envs.env.GraspEnv whose step projects the action first (jax_native, like the
     env). The projection is part of the environment: a trainer's log-probabilities stay
     those of the policy's own actions. Adds METRIC_KEYS to the state's metrics."""
 
@@ -392,7 +392,7 @@ class OptLayerEnv:
 
 
 class OptLayerNativeEnv:
-    """A mjx_grasp.native_env.NativeGraspEnv whose step projects the actions first, with a
+    """A mjx_grasp.envs.native_env.NativeGraspEnv whose step projects the actions first, with a
     jitted batched projection called on the host. As OptLayerEnv, the trainer's
     log-probabilities stay those of the policy's own actions. Adds METRIC_KEYS to
     info["metrics"]; `totals` sums them over every step since construction or reset_totals."""

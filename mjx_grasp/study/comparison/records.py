@@ -35,8 +35,8 @@ def resolved_config(meta: dict) -> dict:
     family's TrainConfig, or OffPolicyConfig for TD3, DDPG and SAC; missing fields take their
     defaults) and written back as plain JSON values."""
     from mjx_grasp.config import env_config_from_dict
-    from mjx_grasp.offpolicy import ALGORITHMS as OFF_POLICY, OffPolicyConfig
-    from mjx_grasp.train import TrainConfig
+    from mjx_grasp.learn.offpolicy import ALGORITHMS as OFF_POLICY, OffPolicyConfig
+    from mjx_grasp.learn.train import TrainConfig
 
     recorded = meta["train_config"]
     config_class = OffPolicyConfig if recorded.get("algorithm") in OFF_POLICY else TrainConfig
@@ -89,7 +89,7 @@ def _evaluations(rows: list[dict]) -> dict:
 
 def build_record(run_dir: Path, method: str, arm: str, seed: int) -> dict:
     """The record of one finished run directory (summary.json, metrics.jsonl, ckpt/meta.json)."""
-    from mjx_grasp.plots import read_jsonl
+    from mjx_grasp.evaluate.plots import read_jsonl
 
     run_dir = Path(run_dir)
     missing = [p for p in ("summary.json", "metrics.jsonl", "ckpt/meta.json")
@@ -152,7 +152,7 @@ def record_path(records_dir: Path, arm: str, method: str, seed: int) -> Path:
 
 def write_record(record: dict, records_dir: Path) -> Path:
     """Writes `record` atomically to its place under records_dir."""
-    from mjx_grasp.run_files import write_atomic
+    from mjx_grasp.runs.run_files import write_atomic
 
     path = record_path(records_dir, record["arm"], record["method"], record["seed"])
     path.parent.mkdir(parents=True, exist_ok=True)

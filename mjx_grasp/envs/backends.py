@@ -1,14 +1,14 @@
 """The physics backends and the env each one builds: `make_env` is the one place that maps a
 backend name to its env class (and wraps the OptLayer projection around it).
 
-    "mjx"     mjx_grasp.env.GraspEnv: pure functions over an EnvState pytree, stepped inside
+    "mjx"     mjx_grasp.envs.env.GraspEnv: pure functions over an EnvState pytree, stepped inside
               compiled code (a `JaxEnv`)
-    "native"  mjx_grasp.native_env.NativeGraspEnv: plain MuJoCo holding its own state, stepped
+    "native"  mjx_grasp.envs.native_env.NativeGraspEnv: plain MuJoCo holding its own state, stepped
               on the host in C and NumPy (a `HostEnv`)
 
 Both share `Env`: the EnvConfig they were built from, and the observation and action sizes.
-The learners tell the two apart by `jax_native` (mjx_grasp.train.make_train,
-mjx_grasp.offpolicy.make_offpolicy), and the OptLayer wrappers (mjx_grasp.optlayer) keep the
+The learners tell the two apart by `jax_native` (mjx_grasp.learn.train.make_train,
+mjx_grasp.learn.offpolicy.make_offpolicy), and the OptLayer wrappers (mjx_grasp.learn.optlayer) keep the
 protocol of the env they wrap.
 """
 
@@ -87,15 +87,15 @@ def make_env(backend: str, env_config: EnvConfig, seed: int = 0,
         raise ValueError(f"unknown action projection {action_projection!r}; choose one of "
                          f"{ACTION_PROJECTIONS}")
     if backend == "native":
-        from mjx_grasp.native_env import NativeGraspEnv
+        from mjx_grasp.envs.native_env import NativeGraspEnv
 
         env = NativeGraspEnv(env_config, seed=seed)
     else:
-        from mjx_grasp.env import GraspEnv
+        from mjx_grasp.envs.env import GraspEnv
 
         env = GraspEnv(env_config)
     if action_projection == "optlayer":
-        from mjx_grasp import optlayer
+        from mjx_grasp.learn import optlayer
 
         env = optlayer.wrap(env)
     return env

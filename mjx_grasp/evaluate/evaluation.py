@@ -16,7 +16,7 @@ def mjx_evaluator(env, policy_fn, num_steps: int | None = None):
     import jax
     import jax.numpy as jnp
 
-    from mjx_grasp.acting import EVAL_METRICS, scan_rollout
+    from mjx_grasp.learn.acting import EVAL_METRICS, scan_rollout
 
     num_steps = num_steps or env.config.task.max_episode_steps
 
@@ -129,7 +129,7 @@ def evaluate_native(env, policy, seed: int = 0, record_qpos: bool = False,
                     uniforms=None) -> dict:
     """The same protocol on the plain-MuJoCo backend with a NumPy policy (no JAX); `uniforms`
     fixes the initial states (NativeGraspEnv.reset)."""
-    from mjx_grasp.acting import EVAL_METRICS, HostCollector
+    from mjx_grasp.learn.acting import EVAL_METRICS, HostCollector
 
     collector = HostCollector(env, seed=seed, uniforms=uniforms)
     mocap0 = env.get_state()["mocap_pos"].copy() if record_qpos else None

@@ -1,5 +1,5 @@
 """What brax's own trainers (experiments/train_brax_sac.py, train_brax_ppo.py) share: they
-train on mjx_grasp.brax_env unchanged, log brax's evaluations in train.py's metrics keys, and
+train on mjx_grasp.envs.brax_env unchanged, log brax's evaluations in train.py's metrics keys, and
 end with this repository's held-out evaluation (plain MuJoCo, the boundary set included) and
 summary.json. experiments/evaluate_brax.py evaluates a finished brax PPO run again.
 
@@ -20,7 +20,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from mjx_grasp import plots, run_files
+from mjx_grasp.evaluate import plots
+from mjx_grasp.runs import run_files
 
 #: metrics.jsonl key -> brax evaluator metric (per-step metrics summed over an episode by brax's
 #: EpisodeWrapper: a 0/1 event that happens at most once per episode sums to its rate).
@@ -51,9 +52,9 @@ def progress_row(iteration: int, env_steps: int, metrics: dict, num_eval_envs: i
 def start(args, algorithm: str):
     """The env and the run folder of a brax script's parsed `args` (seed, num_envs, impl, out,
     num_eval_envs, compile_cache), with brax's compatibility shims installed."""
-    from mjx_grasp import brax_env
-    from mjx_grasp.env import GraspEnv
-    from mjx_grasp.train import preset_env
+    from mjx_grasp.envs import brax_env
+    from mjx_grasp.envs.env import GraspEnv
+    from mjx_grasp.learn.train import preset_env
 
     run_files.enable_compile_cache(args.compile_cache)
     brax_env.install_brax_compat()

@@ -8,9 +8,10 @@ import dataclasses
 import json
 from pathlib import Path
 
-from mjx_grasp import checkpoint, evaluation, plots
+from mjx_grasp.evaluate import evaluation, plots
+from mjx_grasp.runs import checkpoint
 from mjx_grasp import task as cmdp
-from mjx_grasp.backends import make_env
+from mjx_grasp.envs.backends import make_env
 from mjx_grasp.config import EnvConfig, env_config_from_dict, evaluation_config  # noqa: F401
 
 EVAL_SEED_OFFSET = 10_000  # a run's held-out evaluation resets from seed EVAL_SEED_OFFSET + its seed
@@ -339,7 +340,7 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
 
     cfg = evaluation_config(env_config, num_episodes)
     if backend == "native":
-        from mjx_grasp.numpy_policy import NumpyPolicy
+        from mjx_grasp.evaluate.numpy_policy import NumpyPolicy
 
         policy = native_policy or NumpyPolicy.load(out / "policy.npz")
         env = make_env(backend, cfg, EVAL_SEED_OFFSET + seed, action_projection)
@@ -686,7 +687,7 @@ PROVENANCE_PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax",
 def command_line(argv: list[str]) -> str:
     """A script's command line as a run records it: `python` and the arguments, with paths
     inside the repository written relative to its root, so shipped files name no machine."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
 
     def portable(word: str) -> str:
         path = Path(word)
@@ -704,7 +705,7 @@ def provenance() -> dict:
     import subprocess
     from importlib import metadata
 
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
 
     def git(*args):
         try:

@@ -5,15 +5,15 @@ print; this module decides.
     native   a host env (backends.HostEnv): the rollout is collected on the host with a jitted
              policy, the update is one jitted function, and the env's own state is
              checkpointed with the learner's, so a resumed run continues bit for bit
-    sharded  an MJX env over several devices (mjx_grasp.distributed): scenes split over the
+    sharded  an MJX env over several devices (mjx_grasp.runs.distributed): scenes split over the
              devices, everything else replicated; the same compiled iteration under GSPMD
     seeds    several seeds of one configuration on one device: the states stacked over seeds,
              one compiled vmapped iteration, one ordinary run directory per seed
     single   one jitted fused iteration (rollout and update) on one device
 
 `choose_mode` picks the mode, or refuses with a one-line reason, before anything is built or
-written; `assemble` builds it. The learner is the PPO family's Trainer (mjx_grasp.train) or
-the off-policy OffPolicy (mjx_grasp.offpolicy), which is never sharded or vmapped over seeds.
+written; `assemble` builds it. The learner is the PPO family's Trainer (mjx_grasp.learn.train) or
+the off-policy OffPolicy (mjx_grasp.learn.offpolicy), which is never sharded or vmapped over seeds.
 """
 
 from __future__ import annotations
@@ -24,8 +24,9 @@ from typing import Any, Callable, Sequence
 
 import jax
 
-from mjx_grasp import distributed, host_rollout, offpolicy, run_files
-from mjx_grasp.backends import HostEnv
+from mjx_grasp.learn import host_rollout, offpolicy
+from mjx_grasp.runs import distributed, run_files
+from mjx_grasp.envs.backends import HostEnv
 from mjx_grasp.config import BACKENDS, IMPLS
 
 MODES = ("native", "sharded", "seeds", "single")

@@ -24,7 +24,7 @@ from flax import struct
 
 from mjx_grasp import scene
 from mjx_grasp import task as cmdp
-from mjx_grasp.env import EnvState, GraspEnv
+from mjx_grasp.envs.env import EnvState, GraspEnv
 
 APPROACH, DESCEND = 0, 1
 

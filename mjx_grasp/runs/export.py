@@ -1,4 +1,4 @@
-"""Actor parameters and normaliser -> policy.npz for mjx_grasp.numpy_policy (no pickle)."""
+"""Actor parameters and normaliser -> policy.npz for mjx_grasp.evaluate.numpy_policy (no pickle)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import os
 
 import numpy as np
 
-from mjx_grasp.networks import mean_head
-from mjx_grasp.numpy_policy import FORMAT_VERSION
+from mjx_grasp.learn.networks import mean_head
+from mjx_grasp.evaluate.numpy_policy import FORMAT_VERSION
 
 
 def export_policy(path: str | os.PathLike, actor_params, normalizer, normalize_obs: bool,
@@ -70,7 +70,7 @@ def export_from_run(run_dir: str | os.PathLike, out: str | os.PathLike | None = 
     from pathlib import Path
     from types import SimpleNamespace
 
-    from mjx_grasp import checkpoint
+    from mjx_grasp.runs import checkpoint
 
     run_dir = Path(run_dir)
     ckpt = run_dir / "ckpt"

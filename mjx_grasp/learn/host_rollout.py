@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import jax
 
-from mjx_grasp.acting import HostCollector as _Collector
-from mjx_grasp.acting import Transition, jax_act_step
-from mjx_grasp.train import Trainer, TrainState
+from mjx_grasp.learn.acting import HostCollector as _Collector
+from mjx_grasp.learn.acting import Transition, jax_act_step
+from mjx_grasp.learn.train import Trainer, TrainState
 
 
 class HostCollector:

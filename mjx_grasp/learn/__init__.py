@@ -1,0 +1,2 @@
+"""The learners: the PPO family's make_train (DWL-PPO, PPO-Lagrangian, PPO) with its losses,
+multiplier, networks and rollouts, the off-policy baselines and OptLayer."""
