@@ -1,4 +1,4 @@
-"""Extra cost per step of the OptLayer projection (mjx_grasp.learn.optlayer), on JAX's default device.
+"""Extra cost per step of the OptLayer projection (mjx_grasp.envs.optlayer), on JAX's default device.
 
 1. The projection alone, jitted, on a batch: "reset" states (the env's initial distribution,
    uniform random actions: few scenes need the QP) and "contact" states (every scene's gripper
@@ -28,7 +28,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from mjx_grasp import scene  # noqa: E402
-from mjx_grasp.learn import optlayer  # noqa: E402
+from mjx_grasp.envs import optlayer  # noqa: E402
 from mjx_grasp import task as cmdp  # noqa: E402
 from mjx_grasp.config import BACKENDS, EnvConfig  # noqa: E402
 

@@ -34,7 +34,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mjx_grasp import fields  # noqa: E402
-from mjx_grasp.envs import domain  # noqa: E402
+from mjx_grasp import domain  # noqa: E402
 from mjx_grasp.evaluate import evaluation, plots  # noqa: E402
 from mjx_grasp.runs import assembly, checkpoint, distributed, export, run_files  # noqa: E402
 from mjx_grasp import task as cmdp  # noqa: E402

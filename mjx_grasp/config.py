@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from mjx_grasp.envs import domain
+from mjx_grasp import domain
 from mjx_grasp import task as cmdp
 
 IMPLS = ("jax", "warp")  # MJX implementations

@@ -16,7 +16,7 @@ import pytest
 from flax import struct
 
 from mjx_grasp.evaluate import plots
-from mjx_grasp.learn import optlayer
+from mjx_grasp.envs import optlayer
 from mjx_grasp.runs import assembly, checkpoint
 from mjx_grasp.learn.acting import ROLLOUT_METRICS
 from mjx_grasp.envs.backends import BACKENDS, Env, HostEnv, JaxEnv, make_env

@@ -1,4 +1,4 @@
-"""Domain randomisation (mjx_grasp.envs.domain): each perturbation changes what it should, on the
+"""Domain randomisation (mjx_grasp.domain): each perturbation changes what it should, on the
 native backend and in MJX, and the default changes nothing."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mjx_grasp import scene
-from mjx_grasp.envs import domain
+from mjx_grasp import domain
 from mjx_grasp import task as cmdp
 from mjx_grasp.config import EnvConfig, env_config_from_dict, evaluation_config
 from mjx_grasp.envs.native_env import NativeGraspEnv

@@ -1,4 +1,4 @@
-"""OptLayer: the batched QP projection of mjx_grasp.learn.optlayer and its env wrappers.
+"""OptLayer: the batched QP projection of mjx_grasp.envs.optlayer and its env wrappers.
 
 Distances are checked against MuJoCo's own geom distance, gradients against jax.jacfwd, and
 QP solutions against scipy's SLSQP. The MJX wrapper compiles one reset and one step of the
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from mjx_grasp import scene
-from mjx_grasp.learn import optlayer
+from mjx_grasp.envs import optlayer
 from mjx_grasp.config import EnvConfig
 from mjx_grasp.envs.native_env import NativeGraspEnv
 

@@ -1,3 +1,3 @@
 """The grasping scene stepped: MJX (env.GraspEnv) and plain MuJoCo (native_env.NativeGraspEnv)
-behind one protocol (backends.make_env), domain randomisation, and the gymnasium and brax
-adapters."""
+behind one protocol (backends.make_env), the OptLayer action projection over either, and the
+gymnasium and brax adapters."""

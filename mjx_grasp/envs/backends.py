@@ -8,7 +8,7 @@ backend name to its env class (and wraps the OptLayer projection around it).
 
 Both share `Env`: the EnvConfig they were built from, and the observation and action sizes.
 The learners tell the two apart by `jax_native` (mjx_grasp.learn.train.make_train,
-mjx_grasp.learn.offpolicy.make_offpolicy), and the OptLayer wrappers (mjx_grasp.learn.optlayer) keep the
+mjx_grasp.learn.offpolicy.make_offpolicy), and the OptLayer wrappers (mjx_grasp.envs.optlayer) keep the
 protocol of the env they wrap.
 """
 
@@ -95,7 +95,7 @@ def make_env(backend: str, env_config: EnvConfig, seed: int = 0,
 
         env = GraspEnv(env_config)
     if action_projection == "optlayer":
-        from mjx_grasp.learn import optlayer
+        from mjx_grasp.envs import optlayer
 
         env = optlayer.wrap(env)
     return env

@@ -15,7 +15,7 @@ from flax import struct
 from mjx_grasp.envs.mjx_import import WARP_INSTALL_HINT, mjx, warp_installed
 
 from mjx_grasp import scene
-from mjx_grasp.envs import domain
+from mjx_grasp import domain
 from mjx_grasp import task as cmdp
 from mjx_grasp.config import IMPLS, METRIC_KEYS, EnvConfig  # noqa: F401  (re-exported)
 

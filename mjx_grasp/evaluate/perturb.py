@@ -58,7 +58,7 @@ import mujoco.batch
 import numpy as np
 
 from mjx_grasp import scene
-from mjx_grasp.envs import domain
+from mjx_grasp import domain
 from mjx_grasp import task as cmdp
 from mjx_grasp.config import EnvConfig
 from mjx_grasp.envs.native_env import NativeGraspEnv

@@ -1,2 +1,2 @@
 """The learners: the PPO family's make_train (DWL-PPO, PPO-Lagrangian, PPO) with its losses,
-multiplier, networks and rollouts, the off-policy baselines and OptLayer."""
+multiplier, networks and rollouts, and the off-policy baselines."""

@@ -330,7 +330,7 @@ RANDOMIZE_PRESETS: dict[str, dict[str, Any]] = {
 
 def preset_randomize(name: str, **overrides):
     """The domain.RandomizeConfig of a preset's training scenes."""
-    from mjx_grasp.envs import domain
+    from mjx_grasp import domain
 
     if name not in RANDOMIZE_PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {tuple(RANDOMIZE_PRESETS)}")
