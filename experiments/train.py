@@ -41,8 +41,9 @@ from mjx_grasp import task as cmdp  # noqa: E402
 from mjx_grasp.envs.backends import make_env  # noqa: E402
 from mjx_grasp.study.seeds import parse_seeds  # noqa: E402
 from mjx_grasp.config import ACTION_PROJECTIONS, BACKENDS, IMPLS, EnvConfig  # noqa: E402
-from mjx_grasp.learn.train import (ALGORITHMS, PRESETS, TrainConfig, make_train, preset,  # noqa: E402
-                             preset_randomize, preset_reset, preset_task)
+from mjx_grasp.learn.train import (ALGORITHMS, PRESETS, UPDATE_SCHEDULES, TrainConfig,  # noqa: E402
+                                   make_train, preset, preset_randomize, preset_reset, preset_task,
+                                   update_schedule)
 
 LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "constraint_violation_rate",
             "collision_table_rate", "collision_obstacle_rate", "collision_self_rate",
@@ -76,6 +77,9 @@ def parse_args(argv=None):
     p.add_argument("--algorithm", choices=ALGORITHMS, default="dwl_ppo")
     p.add_argument("--preset", choices=tuple(PRESETS), default="default",
                    help="'paper': Table 1's hyperparameters and the paper's literal reward")
+    p.add_argument("--schedule", choices=("auto", *UPDATE_SCHEDULES), default="auto",
+                   help="the default preset's update: 'gpu' (minibatches of 512, step size 6e-4) "
+                        "or 'cpu' (minibatches of 128); auto: gpu for MJX on a GPU, else cpu")
     fields.add_flags(p, TrainConfig, exclude=CLI_OWN_FIELDS)
     p.add_argument("--no-log-std-cap", action="store_true",
                    help="no cap on the actor's log-std, whatever the preset sets (a --state-std "
@@ -203,8 +207,10 @@ def run_configs(args, gpu: bool, seeds) -> tuple[list, EnvConfig]:
         overrides.update(num_envs=8, num_steps=args.num_steps or 16, minibatch_size=0,
                          num_minibatches=args.num_minibatches or 2,
                          total_env_steps=args.total_env_steps or 1_280)
-    cfgs = [preset(args.preset, algorithm=args.algorithm, seed=seed, **overrides)
-            for seed in seeds]
+    args.update_schedule = (update_schedule(args.backend, "gpu" if gpu else "cpu")
+                            if args.schedule == "auto" else args.schedule)
+    cfgs = [preset(args.preset, schedule=args.update_schedule, algorithm=args.algorithm,
+                   seed=seed, **overrides) for seed in seeds]
     if args.no_log_std_cap or (args.state_std and args.log_std_final is None):
         cfgs = [dataclasses.replace(c, log_std_final=None) for c in cfgs]
     for c in cfgs:
@@ -285,8 +291,9 @@ def main(argv=None) -> dict:
               + f", backend {args.backend}"
               + (f" (impl {args.impl})" if args.backend == "mjx" else "")
               + f"; {cfg.update_epochs} epochs of {cfg.minibatches} minibatches of {cfg.sgd_batch} per "
-              f"{cfg.batch_size:,}-step batch ({1 / cfg.sgd_steps_per_env_step:.0f} env steps per SGD step)"
-              + ("" if gpu else ". On a GPU: python experiments/train.py --num-envs 2048"), flush=True)
+              f"{cfg.batch_size:,}-step batch ({1 / cfg.sgd_steps_per_env_step:.0f} env steps per SGD step"
+              + (f", the {args.update_schedule.upper()} update schedule" if args.preset == "default" else "")
+              + ")" + ("" if gpu else ". On a GPU: python experiments/train.py --num-envs 2048"), flush=True)
 
     if args.resume and primary:
         for c, out in zip(cfgs, outs):
@@ -397,7 +404,8 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: boo
     extra = {"action_projection": args.action_projection, "policy_selection": selection,
              "time_to_target": evaluation.time_to_target(rows),
              "training_violations": evaluation.training_violations(rows),
-             "provenance": provenance, "resumed_from_iteration": resumed_from}
+             "provenance": provenance, "resumed_from_iteration": resumed_from,
+             "update_schedule": args.update_schedule if args.preset == "default" else None}
     if projection_train is not None:  # per scene step, training and evaluation
         extra.update(projection_train=projection_train, projection_eval=eval_env.summary())
     if args.seeds is not None and len(args.seeds) > 1:

@@ -103,3 +103,21 @@ def test_every_env_config_field_can_be_set_from_train_py():
                      "--reset", "obstacle_y=-0.1,0.1", "--reset-margin", "0.1")
     assert (env.n_substeps, env.target_band) == (10, 0.3)
     assert env.reset.obstacle_y == (-0.1, 0.1) and env.reset.range_margin == 0.1
+
+
+def test_the_update_schedule_is_a_function_of_backend_and_device():
+    from mjx_grasp.learn.train import update_schedule
+
+    assert update_schedule("mjx", "gpu") == "gpu"
+    assert update_schedule("mjx", "cpu") == "cpu"
+    assert update_schedule("native", "gpu") == "cpu" and update_schedule("native", "cpu") == "cpu"
+
+
+def test_the_gpu_schedule_shapes_the_default_and_yields_to_explicit_flags():
+    cpu, _ = configs()
+    gpu, _ = configs("--schedule", "gpu")
+    assert (cpu.minibatch_size, cpu.learning_rate) == (128, 3e-4)
+    assert (gpu.minibatch_size, gpu.learning_rate) == (512, 6e-4)
+    assert gpu.num_steps == cpu.num_steps and gpu.update_epochs == cpu.update_epochs
+    mine, _ = configs("--schedule", "gpu", "--minibatch-size", "256")
+    assert (mine.minibatch_size, mine.learning_rate) == (256, 6e-4)

@@ -699,3 +699,12 @@ def test_a_policy_that_does_not_fit_its_task_is_one_line(straight, tmp_path, rec
         assert r.returncode == 2, (script, r.stderr[-1500:])
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and "maps 13 inputs" in lines[0], (script, r.stderr[-1500:])
+
+
+def test_a_native_run_with_the_gpu_schedule_trains_and_records_it(tmp_path, capsys):
+    out = tmp_path / "run"
+    tiny_run(out, "--schedule", "gpu")
+    assert "the GPU update schedule" in capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["update_schedule"] == "gpu"
+    assert checkpoint.read_meta(out / "ckpt")["train_config"]["learning_rate"] == 6e-4

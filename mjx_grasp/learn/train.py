@@ -373,12 +373,31 @@ def default_rollout(num_envs: int) -> int:
     return max(PRESETS["default"]["num_steps"], -(-DEFAULT_TUNED_BATCH // max(1, num_envs)))
 
 
-def preset(name: str, **overrides) -> TrainConfig:
+#: How the default updates on each kind of device, over the same samples and epochs. "cpu": 256
+#: minibatches of 128 per 32,768-sample batch, 1,024 sequential SGD steps an iteration, a shape 2
+#: cores are fast at; "gpu": minibatches of 512 with the step size x2 (sqrt of the 4x batch), 4x
+#: fewer sequential steps, which a GPU runs in about the time of one.
+UPDATE_SCHEDULES: dict[str, dict[str, Any]] = {
+    "cpu": {}, "gpu": dict(minibatch_size=512, learning_rate=6e-4)}
+
+
+def update_schedule(backend: str, platform: str) -> str:
+    """The default's update schedule for a run on `backend` ("mjx" | "native") with JAX on
+    `platform` ("gpu", "cpu", ...): the GPU one where MJX steps on a GPU, else the CPU one."""
+    return "gpu" if backend == "mjx" and platform == "gpu" else "cpu"
+
+
+def preset(name: str, schedule: str = "cpu", **overrides) -> TrainConfig:
+    """The TrainConfig of a preset; `schedule` (UPDATE_SCHEDULES) shapes the default's update,
+    fields given in `overrides` (not None) win over both."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {tuple(PRESETS)}")
+    if schedule not in UPDATE_SCHEDULES:
+        raise ValueError(f"unknown update schedule {schedule!r}; choose one of {tuple(UPDATE_SCHEDULES)}")
     given = {k: v for k, v in overrides.items() if v is not None}
     if name == "default":
         fields = {k: v for k, v in PRESETS[name].items() if k != "total_env_steps"}
+        fields.update(UPDATE_SCHEDULES[schedule])
         fields["num_steps"] = default_rollout(given.get("num_envs", TrainConfig.num_envs))
         fields = scaled_to_batch({**fields, **given})
     else:

@@ -106,10 +106,6 @@ def init_state(trainer, key, mesh: Mesh):
     return sharded_init(trainer, key, mesh)(key)
 
 
-def shard_state(state, mesh: Mesh):
-    return jax.device_put(state, state_shardings(state, mesh))
-
-
 def sharded_iteration(trainer, state, mesh: Mesh):
     """The trainer's iteration compiled for `mesh`, and the state placed on it (a no-op for a
     state from init_state or restored like one; across processes the state must be such)."""

@@ -78,7 +78,6 @@ REPORTED_ARMS = ("observed_obstacle", "default", "before_hold", "previous_defaul
 ARM_METHODS = ("dwl_ppo", "ppo_lag", "pid_lag", "ppo", "optlayer")
 OFFPOLICY_METHODS = ("td3", "ddpg", "sac")
 FRONTIER_BASES = ("dwl_ppo", "ppo_lag", "pid_lag")
-FRONTIER_LIMITS = (0.0, 2.0, 5.0, 10.0, 25.0, 50.0)
 DEFAULT_FINAL_LIMIT = 2.0  # TrainConfig of the default preset: d_max 25 -> 2
 REFERENCE = "dwl_ppo"
 METRICS = {  # key: (label, kind) -- kind "rate" is tested with Welch, "time" with the log-rank test
@@ -96,10 +95,6 @@ MIN_TESTED_SEEDS = 5
 TOST_MARGIN = 0.03
 M_SCHEDULE_METHOD = "dwl_ppo_m0.05_mf0.95"
 EQUIVALENCE_AGAINST = ("ppo_lag", M_SCHEDULE_METHOD)  # how close is "no difference"?
-
-
-def frontier_method(base: str, limit: float) -> str:
-    return f"{base}_d{limit:g}"
 
 
 def parse_frontier(method: str) -> tuple[str, float] | None:
