@@ -6,6 +6,9 @@
 #   bash experiments/gpu_measure.sh warp    # impl=warp twice: cold caches, then warm (moonshot)
 #   bash experiments/gpu_measure.sh jax     # impl=jax
 #   bash experiments/gpu_measure.sh all     # both (about 10 minutes on one H100)
+#   bash experiments/gpu_measure.sh schedules   # impl=jax with the GPU update schedule (the
+#                                           # default on a GPU), cold then warm caches
+#   bash experiments/gpu_measure.sh cpu_schedule   # impl=jax with --schedule cpu: the baseline
 #   bash experiments/gpu_measure.sh jax --total-steps 4000000   # warp, jax and all pass any
 #                                           # further arguments to train.py
 #   bash experiments/gpu_measure.sh brax    # brax's own PPO (Playground's manipulation config,
@@ -72,6 +75,15 @@ if [ "$what" = warp ] || [ "$what" = all ]; then
 fi
 if [ "$what" = jax ] || [ "$what" = all ]; then
   run jax --impl jax "${train_flags[@]}"
+fi
+if [ "$what" = schedules ]; then
+  cache=/tmp/mjx_grasp_gpu/jax_cache
+  rm -rf "$cache"
+  run jax_gpu_schedule_cold --impl jax --compile-cache "$cache" "${train_flags[@]}"
+  run jax_gpu_schedule_warm --impl jax --compile-cache "$cache" "${train_flags[@]}"
+fi
+if [ "$what" = cpu_schedule ]; then
+  run jax_cpu_schedule --impl jax --schedule cpu "${train_flags[@]}"
 fi
 if [ "$what" = brax ]; then
   for algo in ${2:-ppo sac}; do
