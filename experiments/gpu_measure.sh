@@ -9,6 +9,10 @@
 #   bash experiments/gpu_measure.sh schedules   # impl=jax with the GPU update schedule (the
 #                                           # default on a GPU), cold then warm caches
 #   bash experiments/gpu_measure.sh cpu_schedule   # impl=jax with --schedule cpu: the baseline
+#   bash experiments/gpu_measure.sh schedule_native 515-519   # the GPU update schedule's sample
+#                                           # efficiency: those seeds on the native backend on the
+#                                           # machine's CPU cores, all at once (seeds.py --jobs);
+#                                           # summaries and metrics to $OUT/schedule_native/
 #   bash experiments/gpu_measure.sh jax --total-steps 4000000   # warp, jax and all pass any
 #                                           # further arguments to train.py
 #   bash experiments/gpu_measure.sh brax    # brax's own PPO (Playground's manipulation config,
@@ -81,6 +85,18 @@ if [ "$what" = schedules ]; then
   rm -rf "$cache"
   run jax_gpu_schedule_cold --impl jax --compile-cache "$cache" "${train_flags[@]}"
   run jax_gpu_schedule_warm --impl jax --compile-cache "$cache" "${train_flags[@]}"
+fi
+if [ "$what" = schedule_native ]; then
+  seeds=${2:-515-519}
+  n=$(python -c "from mjx_grasp.study.seeds import parse_seeds; print(len(parse_seeds('$seeds')))")
+  python experiments/seeds.py --name gpu_schedule_native --seeds "$seeds" --jobs "$n" \
+    --skip-existing --runs /tmp/mjx_grasp_gpu/seeds --results "$out" \
+    -- --num-envs 2048 --backend native --schedule gpu "${@:3}" > "$out/schedule_native.log" 2>&1
+  for d in /tmp/mjx_grasp_gpu/seeds/gpu_schedule_native/s*; do
+    mkdir -p "$out/schedule_native/$(basename "$d")"
+    cp "$d/summary.json" "$d/metrics.jsonl" "$d/train.log" "$out/schedule_native/$(basename "$d")/" 2>/dev/null
+  done
+  tail -5 "$out/schedule_native.log"
 fi
 if [ "$what" = cpu_schedule ]; then
   run jax_cpu_schedule --impl jax --schedule cpu "${train_flags[@]}"
