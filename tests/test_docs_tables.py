@@ -22,7 +22,7 @@ def test_readme_results_table_is_the_one_its_records_write():
         f"run `python experiments/seeds.py --readme {README_TABLE}`")
 
 
-@pytest.mark.parametrize("name", [README_TABLE])
+@pytest.mark.parametrize("name", [README_TABLE, "gpu_schedule_native"])
 def test_current_seeds_page_is_the_one_its_records_write(name):
     report = seed_tables.read_report(RESULTS, name)
     assert (RESULTS / f"seeds_{name}.md").read_text() == seed_tables.page(report)
