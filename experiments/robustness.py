@@ -241,6 +241,18 @@ def markdown_table(report: dict) -> str:
     return "\n".join(lines)
 
 
+PAGE_BEGIN = "<!-- robustness tables: {command} -->"
+PAGE_END = "<!-- end of robustness tables -->"
+
+
+def page_tables(report: dict) -> str:
+    """The tables docs/robustness.md shows of a report: where success first falls below 90 %,
+    then every family and magnitude."""
+    return "\n".join(["Where success first falls below 90 %:", "", first_below_table(report), "",
+                      "Every family and magnitude (+- none: each figure is one count over the "
+                      f"report's {report['episodes']} episodes):", "", markdown_table(report)])
+
+
 def parse_args(argv):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)

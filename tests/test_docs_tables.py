@@ -41,3 +41,18 @@ def test_the_block_replaces_only_what_lies_between_its_markers():
     fresh = seed_tables.with_readme_block(stale, report)
     assert fresh.startswith("before\n") and fresh.endswith("\nafter\n")
     assert "| old |" not in fresh and "| mean +- 95 % CI |" in fresh
+
+
+def test_the_robustness_page_shows_the_tables_its_report_writes():
+    import json
+    import sys
+
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import robustness  # noqa: PLC0415
+
+    report = json.loads((RESULTS / "robustness_dwl_ppo_lift.json").read_text())
+    page = (ROOT / "docs" / "robustness.md").read_text()
+    begin = robustness.PAGE_BEGIN.format(command=report["command"])
+    assert begin in page and robustness.PAGE_END in page
+    block = page.split(begin, 1)[1].split(robustness.PAGE_END, 1)[0]
+    assert block.strip() == robustness.page_tables(report).strip()
