@@ -253,7 +253,7 @@ os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
 sys.path[:0] = [{root!r}, {tests!r}]
 from pathlib import Path
 import jax, numpy as np
-from mjx_grasp import assembly
+from mjx_grasp.runs import assembly
 import test_assembly as t
 
 trainer = t.toy_trainer()

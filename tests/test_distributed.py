@@ -15,7 +15,7 @@ import os, sys
 os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
 sys.path.insert(0, {root!r})
 import jax, numpy as np
-from mjx_grasp import checkpoint, distributed
+from mjx_grasp.runs import checkpoint, distributed
 from mjx_grasp.envs.env import EnvConfig, GraspEnv
 from mjx_grasp.learn.train import TrainConfig, make_train
 

@@ -443,7 +443,7 @@ def test_a_second_run_on_a_live_run_folder_is_refused_naming_the_holder(tmp_path
     out = tmp_path / "run"
     holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
         import sys, time
-        from mjx_grasp import run_files
+        from mjx_grasp.runs import run_files
         run_files.lock_run_dir(__import__("pathlib").Path({str(out)!r}))
         print("locked", flush=True)
         time.sleep(60)

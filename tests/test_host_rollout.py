@@ -17,7 +17,7 @@ from mjx_grasp.learn.train import TrainConfig, make_train
 def setup():
     cfg = TrainConfig(num_envs=4, num_steps=8, total_env_steps=64, update_epochs=2,
                       num_minibatches=2, lambda_method="dual_ascent", lambda_update_every=1,
-                      cost_limit=-1.0)
+                      cost_limit=0.0)
     env = NativeGraspEnv(EnvConfig(num_envs=4), seed=0)
     trainer = make_train(env, cfg)
     state = trainer.init(jax.random.PRNGKey(0))
@@ -46,9 +46,12 @@ def test_host_rollout_episode_cost_moves_the_multiplier(setup):
     cfg, env, trainer, state = setup
     collector = HostCollector(trainer, env, seed=2)
     update = jax.jit(trainer.update)
-    # Force every episode to end on the next step, so J_c is measured (cost_limit -1 < J_c).
+    # Force every episode to end on the next step, so J_c is measured, and give each a cost of
+    # 1 above the limit of 0 (the costs themselves come from contacts, rare in 8 steps).
     env.step_count[:] = env.config.task.episode_length - 1
     traj, rng = collector.collect(state)
+    traj = traj._replace(metrics={**traj.metrics,
+                                  "episode_cost": traj.metrics["episode_cost"] + 1.0})
     new, metrics = update(state.replace(rng=rng), traj, state.env_state)
     assert float(metrics["episodes"]) >= cfg.num_envs
     assert float(new.lagrange.value) > float(state.lagrange.value)

@@ -23,7 +23,7 @@ COMMON = r"""
 import os, sys
 sys.path.insert(0, {root!r})
 import jax, numpy as np
-from mjx_grasp import checkpoint, distributed
+from mjx_grasp.runs import checkpoint, distributed
 from mjx_grasp.envs.env import EnvConfig, GraspEnv
 from mjx_grasp.learn.train import TrainConfig, make_train
 

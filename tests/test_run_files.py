@@ -107,7 +107,7 @@ def test_a_resumed_run_counts_the_wall_clock_of_the_rows_it_kept(tmp_path):
 
 
 def test_a_recorded_command_names_repository_paths_relative_to_its_root(tmp_path):
-    root = Path(run_files.__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parent.parent
     argv = [str(root / "experiments" / "train.py"), "--seed", "3", "--out",
             str(root / "runs" / "seeds" / "x" / "s3"), "--model", str(tmp_path / "scene.xml")]
     assert run_files.command_line(argv) == (
@@ -115,7 +115,7 @@ def test_a_recorded_command_names_repository_paths_relative_to_its_root(tmp_path
 
 
 def test_shipped_policies_record_no_machine_paths():
-    root = Path(run_files.__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parent.parent
     policies = sorted((root / "policies").glob("*.npz"))
     assert policies
     for path in policies:
