@@ -70,6 +70,14 @@ def kill_after_collects(monkeypatch, n: int) -> None:
     monkeypatch.setattr(host_rollout.HostCollector, "collect", collect)
 
 
+def killed_run(out: Path, monkeypatch, n: int) -> None:
+    """A tiny run into `out` killed when it starts its (n+1)-th rollout."""
+    kill_after_collects(monkeypatch, n)
+    with pytest.raises(Killed):
+        tiny_run(out)
+    monkeypatch.undo()
+
+
 @pytest.fixture(scope="module")
 def straight(tmp_path_factory):
     """One uninterrupted tiny run: the reference for every resumed one."""
@@ -90,10 +98,7 @@ def assert_same_run(a: Path, b: Path) -> None:
 
 def test_native_kill_and_resume_equals_an_uninterrupted_run(straight, tmp_path, monkeypatch):
     out = tmp_path / "run"
-    kill_after_collects(monkeypatch, 2)
-    with pytest.raises(Killed):
-        tiny_run(out)
-    monkeypatch.undo()
+    killed_run(out, monkeypatch, 2)
     assert checkpoint.latest_step(out / "ckpt") == 2
     tiny_run(out, "--resume")
     assert_same_run(straight, out)
@@ -125,10 +130,7 @@ def test_kill_during_the_first_save_then_resume_starts_fresh_without_duplicate_r
 def test_a_broken_newest_checkpoint_falls_back_to_the_older_intact_one(
         straight, tmp_path, monkeypatch, capsys, damage):
     out = tmp_path / "run"
-    kill_after_collects(monkeypatch, 3)
-    with pytest.raises(Killed):
-        tiny_run(out)
-    monkeypatch.undo()
+    killed_run(out, monkeypatch, 3)
     newest = out / "ckpt" / "3"
     data = max((p for p in newest.rglob("*") if p.is_file() and p.parent.name == "d"),
                key=lambda p: p.stat().st_size)
@@ -155,10 +157,7 @@ def test_a_broken_newest_checkpoint_falls_back_to_the_older_intact_one(
 
 def test_half_written_last_metrics_line_is_dropped_on_resume(straight, tmp_path, monkeypatch):
     out = tmp_path / "run"
-    kill_after_collects(monkeypatch, 2)
-    with pytest.raises(Killed):
-        tiny_run(out)
-    monkeypatch.undo()
+    killed_run(out, monkeypatch, 2)
     with open(out / "metrics.jsonl", "a") as f:
         f.write('{"iteration": 2, "env_st')
     tiny_run(out, "--resume")
@@ -167,10 +166,7 @@ def test_half_written_last_metrics_line_is_dropped_on_resume(straight, tmp_path,
 
 def test_corrupt_meta_json_is_one_clear_error(tmp_path, monkeypatch, capsys):
     out = tmp_path / "run"
-    kill_after_collects(monkeypatch, 1)
-    with pytest.raises(Killed):
-        tiny_run(out)
-    monkeypatch.undo()
+    killed_run(out, monkeypatch, 1)
     (out / "ckpt" / "meta.json").write_text("{not json")
     with pytest.raises(SystemExit) as e:
         tiny_run(out, "--resume")
@@ -186,10 +182,7 @@ def test_corrupt_meta_json_is_one_clear_error(tmp_path, monkeypatch, capsys):
 def test_resume_with_changed_settings_is_refused_naming_each_field(tmp_path, monkeypatch, capsys,
                                                                   flags, named):
     out = tmp_path / "run"
-    kill_after_collects(monkeypatch, 1)
-    with pytest.raises(Killed):
-        tiny_run(out)
-    monkeypatch.undo()
+    killed_run(out, monkeypatch, 1)
     capsys.readouterr()
     with pytest.raises(SystemExit) as e:
         tiny_run(out, "--resume", *flags)
@@ -506,10 +499,7 @@ def test_export_writes_beside_the_kept_policy_and_replaces_it_only_when_asked(st
 def test_resume_with_every_checkpoint_unreadable_sets_them_aside_and_starts_fresh(
         straight, tmp_path, monkeypatch, capsys):
     out = tmp_path / "run"
-    kill_after_collects(monkeypatch, 2)
-    with pytest.raises(Killed):
-        tiny_run(out)
-    monkeypatch.undo()
+    killed_run(out, monkeypatch, 2)
     for digest in (out / "ckpt").glob("*.intact.json"):
         digest.write_bytes(b"\xd2\xff not text")
     old_rows = (out / "metrics.jsonl").read_text()
@@ -528,10 +518,7 @@ def test_resume_with_every_checkpoint_unreadable_sets_them_aside_and_starts_fres
 def test_a_broken_newest_checkpoint_is_moved_aside_not_deleted(straight, tmp_path, monkeypatch,
                                                               capsys):
     out = tmp_path / "run"
-    kill_after_collects(monkeypatch, 3)
-    with pytest.raises(Killed):
-        tiny_run(out)
-    monkeypatch.undo()
+    killed_run(out, monkeypatch, 3)
     (out / "ckpt" / "3.intact.json").write_text("{}")
     tiny_run(out, "--resume")
     assert "broken checkpoints 3 are kept" in capsys.readouterr().out
@@ -657,10 +644,7 @@ def test_tensorboard_holds_each_iteration_once_after_a_kill_and_resume(straight,
             real_save(directory, step, state, meta)
 
     monkeypatch.setattr(checkpoint, "save", save)
-    kill_after_collects(monkeypatch, 3)
-    with pytest.raises(Killed):
-        tiny_run(out)
-    monkeypatch.undo()
+    killed_run(out, monkeypatch, 3)
     assert _tensorboard_steps(out / "tb", "episode_return") == [128, 256, 384]
     tiny_run(out, "--resume")
     assert _tensorboard_steps(out / "tb", "episode_return") == [128, 256, 384, 512]
