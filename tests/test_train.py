@@ -26,8 +26,9 @@ NUM_ENVS = 2  # the session env of conftest.py (make_train refuses any other)
 # num_envs matches the session env; batch 4, 2 minibatches of 2, 2 epochs, 2 iterations.
 BASE = dict(num_envs=NUM_ENVS, num_steps=2, update_epochs=2, num_minibatches=2,
             total_env_steps=2 * NUM_ENVS * 2, hidden=(16, 16), normalize_obs=True,
-            # J_c >= 0 always exceeds this limit, so a multiplier that is stepped must rise.
-            cost_limit=-1.0, lambda_method="dual_ascent", lambda_lr=0.05, lambda_init=0.001,
+            # the episodes _ending_episodes ends have paid a cost of 1 above this limit, so a
+            # multiplier that is stepped on them must rise
+            cost_limit=0.0, lambda_method="dual_ascent", lambda_lr=0.05, lambda_init=0.001,
             lambda_update_every=2)  # batch 4 -> 2 multiplier steps per iteration
 DWL = TrainConfig(algorithm="dwl_ppo", m0=0.2, mf=0.8, **BASE)
 PPO = TrainConfig(algorithm="ppo", **BASE)
@@ -56,12 +57,14 @@ class _SharedResetEnv:
 
 
 def _ending_episodes(state, env):
-    """The state with every scene one step before the time limit, so the first rollout step
-    ends (truncates) all episodes and the multiplier is stepped in that iteration."""
+    """The state with every scene one step before the time limit, having paid a cost of 1 so
+    far, so the first rollout step ends (truncates) all episodes, each with a cost above the
+    limit of 0, and the multiplier is stepped in that iteration."""
     info = state.env_state.info
     last = env.config.task.episode_length - 1
     return state.replace(env_state=state.env_state.replace(
-        info=info.replace(step=jnp.full_like(info.step, last))))
+        info=info.replace(step=jnp.full_like(info.step, last),
+                          episode_cost=jnp.ones_like(info.episode_cost))))
 
 
 @pytest.fixture(scope="session")
