@@ -13,11 +13,9 @@ import argparse
 import json
 import os
 import platform
-import sys
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402

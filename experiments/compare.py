@@ -20,13 +20,11 @@ The arms, the per-run measures and the tests: mjx_grasp/study/comparison/rerun.p
 from __future__ import annotations
 
 import argparse
-import sys
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
 from mjx_grasp.study.comparison import records, rerun  # noqa: E402
 from mjx_grasp.study.seeds import parse_seeds, seed_text, train_seed  # noqa: E402

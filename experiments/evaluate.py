@@ -21,7 +21,6 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 if {"--video", "--frames", "--gif"} & set(sys.argv):
     os.environ.setdefault("MUJOCO_GL", "egl")  # read once, when mujoco is first imported
 

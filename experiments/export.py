@@ -12,11 +12,9 @@ normaliser are read from the checkpoint.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
 from mjx_grasp.runs import checkpoint  # noqa: E402
 from mjx_grasp.runs.export import export_from_run  # noqa: E402

@@ -34,7 +34,6 @@ import time
 import traceback
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 from mjx_grasp.config import IMPLS  # noqa: E402
 

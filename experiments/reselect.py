@@ -25,7 +25,6 @@ import types
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from mjx_grasp.evaluate import evaluation, plots  # noqa: E402
 from mjx_grasp.runs import run_files  # noqa: E402

@@ -32,7 +32,6 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
 from mjx_grasp.evaluate import plots  # noqa: E402
 from mjx_grasp.runs import run_files  # noqa: E402

@@ -20,11 +20,9 @@ from __future__ import annotations
 
 import argparse
 import functools
-import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
 from mjx_grasp.envs import brax_env  # noqa: E402
 from mjx_grasp.runs import brax_runs, run_files  # noqa: E402
