@@ -673,10 +673,12 @@ def write_summary(out: Path, summary: dict, *, train_s: float, first_iteration_s
     }
     write_json(out / "summary.json", report)
     first = f"first iteration after the resume at iteration {start}" if start else "first iteration"
-    print(f"[mjx_grasp] trained {report['env_steps']:,} env steps in {train_s:.1f} s "
-          f"({first}, compile included: {first_iteration_s or 0:.1f} s, ending "
-          f"{report['first_iteration_end_s'] or 0:.1f} s into the run); outputs in {out}",
-          flush=True)
+    timing = (f"{first}, compile included: {first_iteration_s:.1f} s, ending "
+              f"{report['first_iteration_end_s'] or 0:.1f} s into the run"
+              if first_iteration_s is not None else
+              f"resumed at iteration {start}: nothing was left to train")
+    print(f"[mjx_grasp] trained {report['env_steps']:,} env steps in {train_s:.1f} s ({timing}); "
+          f"outputs in {out}", flush=True)
     return report
 
 
