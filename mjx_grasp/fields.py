@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import types
 import typing
 
 
@@ -53,7 +54,7 @@ def _kind(cls, f: dataclasses.Field):
     """(base type, element type or None, tuple length or None) of a field's annotation."""
     hint = typing.get_type_hints(cls)[f.name]
     args = [a for a in typing.get_args(hint) if a is not type(None)]
-    if typing.get_origin(hint) in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
         hint = args[0]
         args = list(typing.get_args(hint))
     if typing.get_origin(hint) is tuple:
