@@ -60,7 +60,10 @@ def collect(results: Path) -> dict:
         if r.get("parts"):
             out["profile"].append(common | {
                 "num_envs": r.get("num_envs"),
-                "ms_per_32_steps": {k: v["ms_per_32_steps"] for k, v in r["parts"].items()},
+                # records before the 16-step default timed 32 steps per part
+                "ms_per_rollout": {k: v.get("ms_per_rollout", v.get("ms_per_32_steps"))
+                                   for k, v in r["parts"].items()},
+                "steps_per_rollout": r.get("steps_per_rollout", 32),
                 "compile_s": {k: v["compile_s"] for k, v in r["parts"].items()},
                 **{k: r.get(k) for k in ("share_of_iteration", "collision_and_contact_share_of_physics",
                                          "task_and_reset_share_of_env_step",

@@ -4,6 +4,12 @@
 # mujoco-mjx (and warp) importable:
 #
 #   bash experiments/gpu_measure.sh warp    # impl=warp twice: cold caches, then warm (moonshot)
+#   bash experiments/gpu_measure.sh scripted [jax warp]   # the scripted grasp on 1,000 held-out
+#                                           # resets and 1,000 at the corners of the reset box,
+#                                           # each replayed on the native backend: success, and
+#                                           # the target's rise within 5 mm of native
+#   bash experiments/gpu_measure.sh profile [jax warp]    # where an iteration's time goes
+#                                           # (profile_train.py) at 2,048 and 16,384 scenes
 #   bash experiments/gpu_measure.sh jax     # impl=jax
 #   bash experiments/gpu_measure.sh all     # both (about 10 minutes on one H100)
 #   bash experiments/gpu_measure.sh schedules   # impl=jax with the GPU update schedule (the
@@ -77,6 +83,26 @@ PY
 if [ "$what" = warp ] || [ "$what" = all ]; then
   run warp_cold --impl warp "${train_flags[@]}"
   run warp_warm --impl warp "${train_flags[@]}"
+fi
+if [ "$what" = scripted ]; then
+  for impl in ${2:-jax warp}; do
+    for set in held_out boundary; do
+      flag=(); [ "$set" = boundary ] && flag=(--boundary)
+      python experiments/scripted_check.py --impl "$impl" --num-envs 1000 --seed 123 --parity \
+        "${flag[@]}" --out "$out/scripted_${impl}_$set.json" > "$out/scripted_${impl}_$set.log" 2>&1
+      echo "scripted $impl $set: exit $?"; tail -3 "$out/scripted_${impl}_$set.log"
+    done
+  done
+fi
+if [ "$what" = profile ]; then
+  for impl in ${2:-jax warp}; do
+    for n in 2048 16384; do
+      python experiments/profile_train.py --impl "$impl" --num-envs "$n" --repeats 3 \
+        --parts iteration rollout update env_step physics policy \
+        --out "$out/profile_${impl}_$n.json" > "$out/profile_${impl}_$n.log" 2>&1
+      echo "profile $impl $n: exit $?"; tail -8 "$out/profile_${impl}_$n.log"
+    done
+  done
 fi
 if [ "$what" = jax ] || [ "$what" = all ]; then
   run jax --impl jax "${train_flags[@]}"

@@ -3,16 +3,16 @@
 Each part is a jitted function timed in steady state (median of --repeats calls after a warm-up
 call, whose time is reported apart as compile_s); all parts use the same batch of scenes.
 
-  iteration           Trainer.iteration: rollout of 32 steps + update (the training step)
-  rollout             Trainer.rollout: 32 x (policy sample + GraspEnv.step with auto-reset)
-  update              Trainer.update on a fixed rollout: GAE x 2, 4 epochs x 8 minibatches,
+  iteration           Trainer.iteration: rollout of num_steps (16) + update (the training step)
+  rollout             Trainer.rollout: 16 x (policy sample + GraspEnv.step with auto-reset)
+  update              Trainer.update on a fixed rollout: GAE x 2, 4 epochs of minibatches (--schedule),
                       multiplier, normaliser
-  env_step            32 x GraspEnv.step with random actions (task math + auto-reset)
-  physics             32 x n_substeps x mjx.step on the batch: no task math, no reset
+  env_step            16 x GraspEnv.step with random actions (task math + auto-reset)
+  physics             16 x n_substeps x mjx.step on the batch: no task math, no reset
   physics_no_contact  the same with contacts disabled (mjDSBL_CONTACT): the difference is
                       collision detection plus the contact constraints in the solver
   physics_iters_<k>   the same physics with opt.iterations = k (default model: 20)
-  policy              32 x actor forward + Gaussian sample on the batch
+  policy              16 x actor forward + Gaussian sample on the batch
 Memory (--memory-envs): one fresh process per scene count runs init + 2 training iterations and
 reports the device's peak bytes in use; per-scene figures divide by the scene count.
 
@@ -37,7 +37,6 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 from mjx_grasp.config import IMPLS  # noqa: E402
 
-UNROLL = 32
 PARTS = ("iteration", "rollout", "update", "env_step", "physics", "physics_no_contact",
          "physics_iters", "policy")
 
@@ -61,7 +60,7 @@ def timed(fn, args, repeats: int) -> dict:
     return {"compile_s": compile_s, "median_s": float(np.median(times)), "times_s": times}
 
 
-def physics_rollout(mjx_model, n_substeps: int):
+def physics_rollout(mjx_model, n_substeps: int, unroll: int):
     import jax
     from mjx_grasp.envs.mjx_import import mjx
 
@@ -69,7 +68,7 @@ def physics_rollout(mjx_model, n_substeps: int):
         def one(d, _):
             return jax.vmap(mjx.step, in_axes=(None, 0))(mjx_model, d), None
 
-        return jax.lax.scan(one, data, None, length=UNROLL * n_substeps)[0]
+        return jax.lax.scan(one, data, None, length=unroll * n_substeps)[0]
 
     return jax.jit(run)
 
@@ -81,15 +80,17 @@ def profile(args) -> dict:
 
     from mjx_grasp.learn import networks as nets_lib
     from mjx_grasp import scene
-    from mjx_grasp.envs.env import EnvConfig, GraspEnv, random_rollout
-    from mjx_grasp.learn.train import make_train, preset
+    from mjx_grasp.envs.env import GraspEnv, random_rollout
+    from mjx_grasp.learn.train import make_train, preset, preset_env
 
     n = args.num_envs
-    env = GraspEnv(EnvConfig(num_envs=n, impl=args.impl))
-    trainer = make_train(env, preset("gpu", num_envs=n))
+    env = GraspEnv(preset_env(num_envs=n, impl=args.impl))
+    trainer = make_train(env, preset("default", schedule=args.schedule, num_envs=n))
+    res: dict = {"parts": {}, "errors": {}}
+    unroll = trainer.config.num_steps  # every part covers one rollout's control steps
+    res["steps_per_rollout"] = unroll
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     jax.block_until_ready(state)
-    res: dict = {"parts": {}, "errors": {}}
 
     def wanted(name):
         return ("physics_iters" if name.startswith("physics_iters") else name) in args.parts
@@ -100,10 +101,10 @@ def profile(args) -> dict:
         _log(f"{name}: start")
         try:
             r = timed(fn, fn_args, args.repeats)
-            r["ms_per_32_steps"] = 1e3 * r["median_s"]
-            r["env_steps_per_s"] = n * UNROLL / r["median_s"]
+            r["ms_per_rollout"] = 1e3 * r["median_s"]
+            r["env_steps_per_s"] = n * unroll / r["median_s"]
             res["parts"][name] = r
-            _log(f"{name}: {r['ms_per_32_steps']:.1f} ms per 32 steps, compile {r['compile_s']:.1f} s")
+            _log(f"{name}: {r['ms_per_rollout']:.1f} ms per rollout, compile {r['compile_s']:.1f} s")
         except Exception as e:  # keep the other parts
             res["errors"][name] = (f"{type(e).__name__}: {e}\n" + traceback.format_exc())[-2000:]
             _log(f"{name}: FAILED {type(e).__name__}: {str(e)[:200]}")
@@ -115,11 +116,11 @@ def profile(args) -> dict:
     if "update" in args.parts:
         env_state, rng, traj = rollout(state)
         record("update", jax.jit(trainer.update), (state.replace(rng=rng), traj, env_state))
-    record("env_step", jax.jit(random_rollout(env, UNROLL)), (state.env_state, jax.random.PRNGKey(1)))
+    record("env_step", jax.jit(random_rollout(env, unroll)), (state.env_state, jax.random.PRNGKey(1)))
 
     data = state.env_state.data
     sub = env.config.n_substeps
-    record("physics", physics_rollout(env.mjx_model, sub), (data,))
+    record("physics", physics_rollout(env.mjx_model, sub, unroll), (data,))
     variants = {"physics_no_contact": dict(disable=mujoco.mjtDisableBit.mjDSBL_CONTACT)}
     for k in args.solver_iterations:
         variants[f"physics_iters_{k}"] = dict(iterations=k)
@@ -131,7 +132,7 @@ def profile(args) -> dict:
             m.opt.disableflags |= int(change["disable"])
         if "iterations" in change:
             m.opt.iterations = change["iterations"]
-        record(name, physics_rollout(mjx.put_model(m, impl=args.impl), sub), (data,))
+        record(name, physics_rollout(mjx.put_model(m, impl=args.impl), sub, unroll), (data,))
 
     def policy_rollout(params, normalizer, obs, key):
         def one(k, _):
@@ -141,7 +142,7 @@ def profile(args) -> dict:
             u = mean + jax.numpy.exp(log_std) * jax.random.normal(sub_key, mean.shape)
             return k, jax.numpy.tanh(u).sum()
 
-        return jax.lax.scan(one, key, None, length=UNROLL)
+        return jax.lax.scan(one, key, None, length=unroll)
 
     record("policy", jax.jit(policy_rollout),
            (state.params, state.normalizer, state.env_state.obs, jax.random.PRNGKey(2)))
@@ -160,14 +161,14 @@ def profile(args) -> dict:
     return res
 
 
-def memory_child(impl: str, num_envs: int) -> dict:
+def memory_child(impl: str, num_envs: int, schedule: str) -> dict:
     import jax
 
-    from mjx_grasp.envs.env import EnvConfig, GraspEnv
-    from mjx_grasp.learn.train import make_train, preset
+    from mjx_grasp.envs.env import GraspEnv
+    from mjx_grasp.learn.train import make_train, preset, preset_env
 
-    env = GraspEnv(EnvConfig(num_envs=num_envs, impl=impl))
-    trainer = make_train(env, preset("gpu", num_envs=num_envs))
+    env = GraspEnv(preset_env(num_envs=num_envs, impl=impl))
+    trainer = make_train(env, preset("default", schedule=schedule, num_envs=num_envs))
     t0 = time.perf_counter()
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     jax.block_until_ready(state)
@@ -186,7 +187,7 @@ def memory_child(impl: str, num_envs: int) -> dict:
     finite = bool(jax.numpy.isfinite(metrics["value_loss"]))
     return {"num_envs": num_envs, "impl": impl, "init_s": init_s,
             "first_iteration_s": first_s, "second_iteration_s": second_s,
-            "steps_per_s_second_iteration": num_envs * UNROLL / second_s,
+            "steps_per_s_second_iteration": num_envs * trainer.config.num_steps / second_s,
             "peak_bytes": peak, "bytes_per_scene": peak / num_envs if peak else None,
             "bytes_limit": stats.get("bytes_limit"), "finite": finite,
             "device": str(jax.devices()[0].device_kind)}
@@ -197,6 +198,8 @@ def main(argv=None) -> dict:
     p.add_argument("--impl", choices=IMPLS, default="jax")
     p.add_argument("--num-envs", type=int, default=2048)
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--schedule", choices=("cpu", "gpu"), default="gpu",
+                   help="the default preset's update schedule (train.py --schedule)")
     p.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS))
     p.add_argument("--solver-iterations", nargs="*", type=int, default=[5],
                    help="opt.iterations values for the physics_iters parts")
@@ -208,13 +211,13 @@ def main(argv=None) -> dict:
     if args.num_envs <= 0:
         p.error("--num-envs must be positive")
     if args._memory:
-        print("RESULT " + json.dumps(memory_child(args.impl, args._memory)), flush=True)
+        print("RESULT " + json.dumps(memory_child(args.impl, args._memory, args.schedule)), flush=True)
         return {}
 
     import jax
 
     res = {"card": str(jax.devices()[0].device_kind), "backend": jax.default_backend(),
-           "impl": args.impl, "num_envs": args.num_envs,
+           "impl": args.impl, "num_envs": args.num_envs, "schedule": args.schedule,
            "command": " ".join(shlex.quote(a) for a in [sys.executable] + sys.argv)}
     save = lambda: open(args.out, "w").write(json.dumps(res, indent=2))
     if args.parts:
@@ -223,7 +226,8 @@ def main(argv=None) -> dict:
     res["memory"] = []
     for n in args.memory_envs:
         _log(f"memory: {n} scenes in a fresh process")
-        cmd = [sys.executable, os.path.abspath(__file__), "--impl", args.impl, "--_memory", str(n)]
+        cmd = [sys.executable, os.path.abspath(__file__), "--impl", args.impl, "--schedule",
+               args.schedule, "--_memory", str(n)]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         line = [l for l in proc.stdout.splitlines() if l.startswith("RESULT ")]
         out = proc.stdout + proc.stderr
@@ -238,7 +242,7 @@ def main(argv=None) -> dict:
     print(f"\n{res['card']}  impl={args.impl}  num_envs={args.num_envs}")
     for name, r in res.get("parts", {}).items():
         share = res.get("share_of_iteration", {}).get(name)
-        print(f"{name:22} {r['ms_per_32_steps']:9.1f} ms / 32 steps  {r['env_steps_per_s']:>12,.0f} steps/s"
+        print(f"{name:22} {r['ms_per_rollout']:9.1f} ms / rollout  {r['env_steps_per_s']:>12,.0f} steps/s"
               f"  compile {r['compile_s']:6.1f} s" + (f"  {100 * share:5.1f} % of iteration" if share else ""))
     for k in ("collision_and_contact_share_of_physics", "task_and_reset_share_of_env_step",
               "ratio_training_over_env_step"):

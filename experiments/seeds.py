@@ -39,12 +39,13 @@ from mjx_grasp.study.comparison import inference  # noqa: E402
 from mjx_grasp.evaluate.evaluation import POOLED_COLLISIONS_TARGET, SEED_TARGETS  # noqa: E402
 from mjx_grasp.study import seed_tables  # noqa: E402
 from mjx_grasp.study.seed_tables import aggregate, markdown, mean_ci, mean_cell, pct, seed_record  # noqa: E402
-from mjx_grasp.study.seeds import parse_seeds, seed_text, train_seed  # noqa: E402
+from mjx_grasp.study.seeds import (boundary_of, parse_seeds, robustness_of, run_dir,  # noqa: E402
+                                   seed_text, train_seed)
 
 
 def run_seed(name: str, seed: int, train_args: list[str], runs: Path, skip_existing: bool,
              jobs: int = 1) -> dict:
-    out = runs / name / f"s{seed}"
+    out = run_dir(runs, name, seed)
     if skip_existing and (out / "summary.json").is_file():
         print(f"[seeds] {name} seed {seed}: reusing {out}", flush=True)
     elif run_files.existing_run(out) and not skip_existing:
@@ -57,40 +58,13 @@ def run_seed(name: str, seed: int, train_args: list[str], runs: Path, skip_exist
         except RuntimeError as e:
             raise SystemExit(f"[seeds] {e}") from None
     summary = json.loads((out / "summary.json").read_text())
+    if "boundary" not in summary and (out / "policy.npz").is_file():
+        summary["boundary"] = boundary_of(out / "policy.npz", seed)
+        run_files.write_json(out / "summary.json", summary)
     if "robustness" not in summary and (out / "policy.npz").is_file():
         summary["robustness"] = robustness_of(out / "policy.npz", seed)
         run_files.write_json(out / "summary.json", summary)
     return seed_record(seed, out)
-
-
-#: The perturbations every seed's kept policy is evaluated under (perturb.py's families): one
-#: control step of action latency, and a 5 mm (std, x and y) per-episode error in the observed
-#: target position.
-ROBUSTNESS = (("latency", 1), ("target_bias", 0.005))
-ROBUSTNESS_EPISODES = 1000
-
-
-def robustness_of(policy_path: Path, seed: int) -> dict:
-    """Success and collision rate of a policy under each ROBUSTNESS perturbation, on
-    ROBUSTNESS_EPISODES held-out resets of its own (generator 30,000 + seed), plain MuJoCo."""
-    import numpy as np
-
-    from mjx_grasp import task
-    from mjx_grasp.evaluate import evaluation, perturb
-    from mjx_grasp.config import env_config_from_dict, evaluation_config
-    from mjx_grasp.evaluate.numpy_policy import NumpyPolicy
-
-    policy = NumpyPolicy.load(policy_path)
-    cfg = evaluation_config(env_config_from_dict(policy.config["env_config"]), ROBUSTNESS_EPISODES)
-    u = np.random.default_rng(30_000 + seed).random((ROBUSTNESS_EPISODES, task.N_RESET_UNIFORMS))
-    out = {}
-    for family, magnitude in ROBUSTNESS:
-        s = evaluation.summarize(perturb.evaluate(policy, cfg, perturb.Perturbation(family, magnitude),
-                                                  u, seed=seed, lift=None))
-        out[f"{family}_{magnitude:g}"] = {"success_rate": s["success_rate"],
-                                          "collision_rate": s["collision_rate"],
-                                          "episodes": s["episodes"]}
-    return out
 
 
 def plot_seeds(run_dirs: list[Path], out_png: Path, title: str) -> int:

@@ -119,7 +119,8 @@ def parse_args(argv=None):
     p.add_argument("--backend", choices=BACKENDS, default="mjx" if gpu else "native",
                    help="physics: MJX (rollout fused into the compiled iteration) or plain MuJoCo "
                         "stepped on the host (default without a GPU)")
-    p.add_argument("--impl", choices=IMPLS, default=None, help="MJX implementation (default jax)")
+    p.add_argument("--impl", choices=IMPLS, default=None, help="MJX implementation (default: warp for one seed on one GPU where MuJoCo "
+                        "Warp is installed, else jax)")
     p.add_argument("--action-projection", choices=ACTION_PROJECTIONS, default="none",
                    help="optlayer: project every action onto the joint-limit and linearised "
                         "obstacle/table-distance constraints by a QP (the OptLayer baseline)")
@@ -131,8 +132,9 @@ def parse_args(argv=None):
     p.add_argument("--checkpoint-every", type=int, default=20, help="iterations between checkpoints")
     p.add_argument("--eval-episodes", type=int, default=None,
                    help="final evaluation episodes (default 1000; 16 for MJX on a CPU)")
-    p.add_argument("--boundary-episodes", type=int, default=1000,
-                   help="final evaluation on the boundary set (native backend; 0: none)")
+    p.add_argument("--boundary-episodes", type=int, default=None,
+                   help="final evaluation on the boundary set, on the run's backend (default: as "
+                        "many as --eval-episodes; 0: none)")
     p.add_argument("--eval-every", type=int, default=None,
                    help="env steps between evaluations during training (default 320,000 on the "
                         "native backend or a GPU, 0 (none) for MJX on a CPU)")
@@ -240,13 +242,18 @@ def main(argv=None) -> dict:
                                     jax.process_count())
     except ValueError as e:
         usage_error(str(e))
-    args.impl = args.impl or "jax"
     mjx_on_cpu = args.backend == "mjx" and not gpu
     run_files.enable_compile_cache(args.compile_cache)
     try:
         cfgs, env_config = run_configs(args, gpu, seeds)
     except ValueError as e:
         usage_error(str(e))
+    if args.impl is None and args.backend == "mjx":
+        from mjx_grasp.envs.mjx_import import warp_installed
+
+        args.impl = assembly.default_impl(args.backend, "gpu" if gpu else "cpu", mode,
+                                          env_config.randomize.physics, warp_installed())
+        env_config = dataclasses.replace(env_config, impl=args.impl)
     if args.impl == "warp":  # only with --backend mjx (choose_mode)
         from mjx_grasp.envs.mjx_import import WARP_INSTALL_HINT, warp_installed
 
@@ -399,7 +406,8 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: boo
         out, args.backend, n_eval, cfg.seed, args.impl,
         lambda policy_params, obs: trainer.policy(*policy_params, obs),
         action_projection=args.action_projection, policy_params=(params, normalizer),
-        env_config=env_config_of(meta), boundary_episodes=args.boundary_episodes)
+        env_config=env_config_of(meta),
+        boundary_episodes=args.boundary_episodes if args.boundary_episodes is not None else n_eval)
     extra = {"action_projection": args.action_projection, "policy_selection": selection,
              "time_to_target": evaluation.time_to_target(rows),
              "training_violations": evaluation.training_violations(rows),

@@ -279,3 +279,16 @@ def test_sharded_mode_splits_the_scenes_over_the_devices_and_matches_one(tmp_pat
     assert "[mjx_grasp] data-parallel over 2 devices in 1 process(es)" in proc.stdout
     assert proc.stdout.strip().endswith("OK")
     assert checkpoint.latest_step(tmp_path / "s0" / "ckpt") == 1
+
+
+def test_default_impl_is_warp_for_one_seed_on_a_gpu_where_it_is_installed():
+    from mjx_grasp.runs.assembly import default_impl
+
+    assert default_impl("mjx", "gpu", "single", False, warp_available=True) == "warp"
+    assert default_impl("mjx", "gpu", "single", False, warp_available=False) == "jax"
+    assert default_impl("mjx", "gpu", "seeds", False, warp_available=True) == "jax"
+    assert default_impl("mjx", "gpu", "sharded", False, warp_available=True) == "jax"
+    # randomised physics runs on impl jax only
+    assert default_impl("mjx", "gpu", "single", True, warp_available=True) == "jax"
+    assert default_impl("mjx", "cpu", "single", False, warp_available=True) == "jax"
+    assert default_impl("native", "gpu", "native", False, warp_available=True) is None

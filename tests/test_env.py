@@ -283,3 +283,24 @@ def test_mjx_arm_stops_where_the_grasp_triggered_with_hold_at_grasp(edit_scene, 
     reached = host(state.data.qpos)[0, hold_env.ids.arm_qpos]
     state = step(state, ZERO)
     np.testing.assert_allclose(host(state.info.joint_target)[0], reached, atol=1e-6)
+
+
+def test_reset_from_given_uniforms_matches_the_native_backend(env, reset_fn):
+    """MJX's reset puts each scene where the given uniforms say, as the native env does (the
+    boundary set's corners run on either backend from the same rows)."""
+    from mjx_grasp.evaluate import evaluation
+    from mjx_grasp.envs.native_env import NativeGraspEnv
+
+    u = evaluation.boundary_uniforms(1, seed=5)[[0, 7]]  # the first and the last corner
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0), u)
+    native = NativeGraspEnv(env.config, seed=0, nthread=1)
+    native.reset(uniforms=u)
+    np.testing.assert_allclose(np.asarray(state.data.qpos), native.get_state()["qpos"], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(state.data.mocap_pos), native.get_state()["mocap_pos"],
+                               atol=1e-5)
+    drawn = reset_fn(jax.random.PRNGKey(0))
+    assert not np.allclose(np.asarray(drawn.data.mocap_pos), np.asarray(state.data.mocap_pos))
+    # the uniforms reset(rng) draws give the same scenes when passed back in
+    again = jax.jit(env.reset)(jax.random.PRNGKey(0), env.reset_uniforms(jax.random.PRNGKey(0)))
+    np.testing.assert_allclose(np.asarray(again.data.qpos), np.asarray(drawn.data.qpos), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(again.obs), np.asarray(drawn.obs), atol=1e-6)

@@ -100,3 +100,16 @@ def test_scripted_controller_grasps_lifts_and_holds_every_scene_as_native_does(e
 def test_rotation_error_is_zero_at_grasp_rotation():
     r = jnp.asarray(cmdp.GRASP_ROTATION, jnp.float32)
     np.testing.assert_allclose(np.asarray(scripted._rotation_error(r, r)), 0.0, atol=1e-7)
+
+
+def test_first_episode_ends_reads_each_scene_at_its_first_done():
+    z = np.zeros((5, 3))
+    h = {"episode_done": z.copy(), "success": z.copy(), "target_rise": z.copy()}
+    h["episode_done"][[1, 3], 0] = 1  # scene 0 ends twice: the first end counts
+    h["success"][1, 0], h["target_rise"][1, 0] = 1, 0.07
+    h["target_rise"][3, 0] = 0.02
+    h["episode_done"][4, 1] = 1  # scene 1 ends at the last step; scene 2 never
+    out = scripted.first_episode_ends(h)
+    np.testing.assert_array_equal(out["finished"], [True, True, False])
+    np.testing.assert_allclose(out["target_rise"][:2], [0.07, 0.0])
+    np.testing.assert_array_equal(out["success"][:2], [1, 0])

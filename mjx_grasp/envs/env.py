@@ -112,15 +112,16 @@ class GraspEnv:
             self._masks = domain.field_masks(self.mj_model)
 
     # ---- sampling -------------------------------------------------------------------------
-    def _initial(self, rng):
-        """A fresh initial state as the fields to write into Data, plus info and obs."""
+    def _initial(self, rng, uniforms=None):
+        """A fresh initial state as the fields to write into Data, plus info and obs; from the
+        given reset uniforms (task.reset_from_uniforms) where there are any."""
         ids, cfg = self.ids, self.config
         rng, key = jax.random.split(rng)
-        u = jax.random.uniform(key, (cmdp.N_RESET_UNIFORMS,))
-        if cfg.reset.edge_fraction > 0:
+        u = jax.random.uniform(key, (cmdp.N_RESET_UNIFORMS,)) if uniforms is None else uniforms
+        if cfg.reset.edge_fraction > 0 and uniforms is None:
             v = jax.random.uniform(jax.random.fold_in(key, 1), u.shape)
             u = cmdp.edge_biased(u, v, cfg.reset.edge_fraction)
-        if cfg.reset.corner_fraction > 0:
+        if cfg.reset.corner_fraction > 0 and uniforms is None:
             w = jax.random.uniform(jax.random.fold_in(key, 2), ())
             u = cmdp.cornered(u, w, cfg.reset.corner_fraction)
         arm_q, obstacle_xy, target_xy = cmdp.reset_from_uniforms(
@@ -165,8 +166,8 @@ class GraspEnv:
             return self.mjx_model
         return self.mjx_model.replace(**domain.scaled_fields(self._masks, scene_domain, np.float32))
 
-    def reset_one(self, rng) -> EnvState:
-        fields, info, obs = self._initial(rng)
+    def reset_one(self, rng, uniforms=None) -> EnvState:
+        fields, info, obs = self._initial(rng, uniforms)
         data = mjx.forward(self.scene_model(info.domain), self._template.replace(**fields))
         zero = jnp.zeros(())
         false = jnp.zeros((), bool)
@@ -174,8 +175,20 @@ class GraspEnv:
         return EnvState(data=data, obs=obs, reward=zero, cost=zero, terminated=false,
                         truncated=false, final_obs=obs, info=info, metrics=metrics)
 
-    def reset(self, rng) -> EnvState:
-        return jax.vmap(self.reset_one)(jax.random.split(rng, self.config.num_envs))
+    def reset_uniforms(self, rng) -> jax.Array:
+        """The reset uniforms reset(rng) draws for its scenes, before any edge or corner bias."""
+        def one(key):
+            return jax.random.uniform(jax.random.split(key)[1], (cmdp.N_RESET_UNIFORMS,))
+
+        return jax.vmap(one)(jax.random.split(rng, self.config.num_envs))
+
+    def reset(self, rng, uniforms=None) -> EnvState:
+        """Every scene's first state; `uniforms` (num_envs, task.N_RESET_UNIFORMS) fixes where
+        each starts (e.g. evaluation.boundary_uniforms), later episodes draw their own."""
+        keys = jax.random.split(rng, self.config.num_envs)
+        if uniforms is None:
+            return jax.vmap(self.reset_one)(keys)
+        return jax.vmap(self.reset_one)(keys, jnp.asarray(uniforms, jnp.float32))
 
     def stagger(self, state: EnvState, rng) -> EnvState:
         """The batch with its episode clocks spread over the time limit (task.staggered_clock)."""

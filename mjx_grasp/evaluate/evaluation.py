@@ -9,8 +9,9 @@ COLLISION_KINDS = ("collision_table", "collision_obstacle", "collision_self", "c
 
 
 def mjx_evaluator(env, policy_fn, num_steps: int | None = None):
-    """The compiled evaluation rollout of an MJX env: (rng, params) -> acting.Transition of
-    [num_steps, num_envs] from fresh resets, under policy_fn(params, obs) -> action (or
+    """The compiled evaluation rollout of an MJX env: (rng, params, uniforms) ->
+    acting.Transition of [num_steps, num_envs] from the resets the uniforms (num_envs,
+    task.N_RESET_UNIFORMS) give, under policy_fn(params, obs) -> action (or
     policy_fn(obs) with params None). Build it once and call it for every evaluation: the params
     are an argument, not constants, so a new policy reuses the same program."""
     import jax
@@ -20,26 +21,29 @@ def mjx_evaluator(env, policy_fn, num_steps: int | None = None):
 
     num_steps = num_steps or env.config.task.max_episode_steps
 
-    def run(rng, params):
+    def run(rng, params, uniforms):
         def act(obs, _key):
             action = policy_fn(obs) if params is None else policy_fn(params, obs)
             return action, jnp.zeros(obs.shape[:-1]), action
 
-        _, _, traj = scan_rollout(env, act, env.reset(rng), rng, num_steps, EVAL_METRICS)
+        _, _, traj = scan_rollout(env, act, env.reset(rng, uniforms), rng, num_steps, EVAL_METRICS)
         return traj
 
     return jax.jit(run)
 
 
 def evaluate_mjx(env, policy_fn, rng, num_steps: int | None = None, params=None,
-                 compiled=None) -> dict:
+                 compiled=None, uniforms=None) -> dict:
     """Runs every scene of `env` for one episode (the first) under policy_fn (see
-    mjx_evaluator; pass its result as `compiled` to evaluate repeatedly without retracing).
+    mjx_evaluator; pass its result as `compiled` to evaluate repeatedly without retracing),
+    from the reset `uniforms` (one row per scene) where given.
     Returns first_episodes' per-episode arrays and traces."""
     import jax
 
     run = compiled or mjx_evaluator(env, policy_fn, num_steps)
-    return first_episodes(jax.device_get(run(rng, params)))
+    # the resets env.reset(rng) draws, as an argument: one program for both
+    uniforms = env.reset_uniforms(rng) if uniforms is None else np.asarray(uniforms, np.float32)
+    return first_episodes(jax.device_get(run(rng, params, uniforms)))
 
 
 def first_episodes(traj) -> dict:

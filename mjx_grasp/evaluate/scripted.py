@@ -132,7 +132,8 @@ def native_policy(env, cfg: ScriptedConfig = ScriptedConfig()):
 
 ROLLOUT_KEYS = ("episode_done", "success", "grasp_triggered", "grasp_failed", "dropped", "collision_table",
                 "collision_obstacle", "collision_self", "collision_target", "target_knocked",
-                "constraint_violation", "diverged", "episode_length", "episode_return", "episode_cost")
+                "constraint_violation", "diverged", "episode_length", "episode_return", "episode_cost",
+                "target_rise")
 
 
 def rollout(env: GraspEnv, cfg: ScriptedConfig, state: EnvState, num_steps: int):
@@ -154,6 +155,41 @@ def rollout(env: GraspEnv, cfg: ScriptedConfig, state: EnvState, num_steps: int)
     ctrl0 = init_controller(state.obs.shape[0])
     (_, state), history = jax.lax.scan(body, (ctrl0, state), None, length=num_steps)
     return state, history
+
+
+def first_episode_ends(history: dict[str, np.ndarray], keys=("success", "target_rise")) -> dict:
+    """Each scene's value of every key at the end of its first episode (a `rollout` history),
+    with "finished" saying which scenes ended one."""
+    done = np.asarray(history["episode_done"]) > 0
+    finished = done.any(axis=0)
+    step = done.argmax(axis=0)
+    scenes = np.arange(done.shape[1])
+    out = {k: np.asarray(history[k])[step, scenes] for k in keys}
+    out["finished"] = finished
+    return out
+
+
+def native_replay(config, qpos: np.ndarray, mocap_pos: np.ndarray, cfg: ScriptedConfig = ScriptedConfig(),
+                  keys=("success", "target_rise")) -> dict:
+    """The controller on the native backend from the given initial states (one per scene, as
+    an MJX reset drew them): each scene's first episode's end, as first_episode_ends gives it."""
+    from mjx_grasp.envs.native_env import NativeGraspEnv
+
+    env = NativeGraspEnv(dataclasses.replace(config, num_envs=len(qpos)), seed=0)
+    obs = env.set_state(np.asarray(qpos, np.float64), mocap_pos=np.asarray(mocap_pos, np.float64))
+    policy = native_policy(env, cfg)
+    out = {k: np.zeros(len(qpos)) for k in keys}
+    finished = np.zeros(len(qpos), bool)
+    for _ in range(config.task.max_episode_steps):
+        obs, _, _, terminated, truncated, info = env.step(policy(obs))
+        first = ~finished & (terminated | truncated)
+        for k in keys:
+            out[k] = np.where(first, info["metrics"][k], out[k])
+        finished |= first
+        if finished.all():
+            break
+    out["finished"] = finished
+    return out
 
 
 def summarize(history: dict[str, np.ndarray], episodes: int) -> dict:

@@ -68,6 +68,19 @@ def choose_mode(backend: str, num_seeds: int = 1, impl: str | None = None, num_d
     return "sharded" if shardable and num_devices > 1 else "single"
 
 
+def default_impl(backend: str, platform: str, mode: str, physics_randomized: bool,
+                 warp_available: bool) -> str | None:
+    """The MJX implementation a run gets without --impl: MuJoCo Warp for one seed on one GPU
+    where it is installed (on one H100 the main command finishes in 161 s from cold caches and
+    57 s warm, against impl jax's 295 s and 187 s: docs/benchmarks.md), else jax; None for
+    the native backend."""
+    if backend != "mjx":
+        return None
+    if platform == "gpu" and mode == "single" and warp_available and not physics_randomized:
+        return "warp"
+    return "jax"
+
+
 @dataclasses.dataclass(frozen=True)
 class Assembly:
     """What run_files.training_loop needs."""
@@ -140,15 +153,15 @@ def _host_collection(learner, env, seed: int):
     collects one rollout with it and feeds the jitted update."""
     update = jax.jit(learner.update, donate_argnums=0)
     if isinstance(learner, offpolicy.OffPolicy):
-        collector = offpolicy.HostCollector(learner, env, seed=seed)
+        collector = offpolicy.collector(learner, env, seed=seed)
 
         def iterate(state):
-            traj, rng = collector.collect(state)
-            return update(state.replace(rng=rng), traj)
+            traj, rng = collector.collect_for(state)
+            return update(state.replace(rng=rng), offpolicy.host_batch(traj))
     else:
-        collector = host_rollout.HostCollector(learner, env, seed=seed)
+        collector = host_rollout.collector(learner, env, seed=seed)
 
         def iterate(state):
-            traj, rng = collector.collect(state)
+            traj, rng = collector.collect_for(state)
             return update(state.replace(rng=rng), traj, state.env_state)
     return collector, iterate

@@ -332,9 +332,9 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
     policy.npz with NumPy on plain MuJoCo (backend "native"; `native_policy(obs) -> action`
     instead where given), or `mjx_policy(obs) -> action` in MJX (`mjx_policy(policy_params,
     obs)` if policy_params is given, see evaluation.evaluate_mjx), on the env backends.make_env
-    builds (with `action_projection`). On the native backend the boundary set
-    (evaluation.boundary_uniforms, boundary_episodes rounded to a multiple of 8; 0 for none)
-    is added as summary["boundary"].
+    builds (with `action_projection`). The boundary set (evaluation.boundary_uniforms,
+    boundary_episodes rounded to a multiple of 8; 0 for none), on the same backend, is added
+    as summary["boundary"].
     Returns (summary, eval env)."""
     import jax
 
@@ -358,9 +358,22 @@ def evaluate_run(out: Path, backend: str, num_episodes: int, seed: int, impl: st
     else:
         env = make_env(backend, dataclasses.replace(cfg, impl=impl),
                        action_projection=action_projection)
+        run = evaluation.mjx_evaluator(env, mjx_policy)
         result = evaluation.evaluate_mjx(env, mjx_policy, jax.random.PRNGKey(EVAL_SEED_OFFSET + seed),
-                                         params=policy_params)
+                                         params=policy_params, compiled=run)
         summary = evaluation.summarize(result)
+        if boundary_episodes:
+            uniforms = evaluation.boundary_uniforms(max(1, round(boundary_episodes / 8)),
+                                                    BOUNDARY_SEED_OFFSET + seed)
+            benv = env if len(uniforms) == cfg.num_envs else make_env(
+                backend, dataclasses.replace(cfg, impl=impl, num_envs=len(uniforms)),
+                action_projection=action_projection)
+            bres = evaluation.evaluate_mjx(benv, mjx_policy,
+                                           jax.random.PRNGKey(BOUNDARY_SEED_OFFSET + seed),
+                                           params=policy_params, uniforms=uniforms,
+                                           compiled=run if benv is env else None)
+            summary["boundary"] = {**evaluation.summarize(bres),
+                                   "corners": evaluation.corner_rates(bres, env_config.reset)}
     write_json(out / "evaluation.json", summary)
     print(evaluation.format_summary(
         {k: v for k, v in summary.items() if k != "boundary"},

@@ -1,4 +1,5 @@
-"""Seeds as every command line writes them, and training one seed in a subprocess.
+"""Seeds as every command line writes them, training one seed in a subprocess, and the
+evaluations every seed's kept policy gets beyond its run's own.
 
 One grammar for --seeds (train.py, seeds.py, compare.py): comma-separated numbers and ranges,
 e.g. "200-229", "1,2,5", "320-329,340-349,350"; distinct and non-negative. seed_text writes a
@@ -74,3 +75,55 @@ def train_seed(script: Path, seed: int, out: Path, flags: list[str], *, jobs: in
     summary["resumed"] = bool(resumed)
     run_files.write_json(out / "summary.json", summary)
     return summary
+
+
+def run_dir(runs: Path, name: str, seed: int) -> Path:
+    """Where seed `seed` of the study `name` trains: runs/<name>/s<seed>."""
+    return Path(runs) / name / f"s{seed}"
+
+
+#: The perturbations every seed's kept policy is evaluated under (perturb.py's families): one
+#: control step of action latency, and a 5 mm (std, x and y) per-episode error in the observed
+#: target position.
+ROBUSTNESS = (("latency", 1), ("target_bias", 0.005))
+ROBUSTNESS_EPISODES = 1000
+
+
+def boundary_of(policy_path: Path, seed: int, episodes: int = 1000) -> dict:
+    """The boundary set train.py's final evaluation runs (the same corners and joint signs), on
+    plain MuJoCo, for a run whose final evaluation had none (an MJX run before it had one)."""
+    from mjx_grasp.config import env_config_from_dict
+    from mjx_grasp.evaluate import evaluation
+    from mjx_grasp.evaluate.numpy_policy import NumpyPolicy
+
+    policy = NumpyPolicy.load(policy_path)
+    env_config = env_config_from_dict(policy.config["env_config"])
+    env, uniforms = run_files.boundary_set(env_config, episodes, run_files.BOUNDARY_SEED_OFFSET + seed)
+    result = evaluation.evaluate_native(env, policy, seed=run_files.BOUNDARY_SEED_OFFSET + seed,
+                                        uniforms=uniforms)
+    env.close()
+    return {**evaluation.summarize(result), "corners": evaluation.corner_rates(result, env_config.reset),
+            "backend": "native"}
+
+
+def robustness_of(policy_path: Path, seed: int) -> dict:
+    """Success and collision rate of a policy under each ROBUSTNESS perturbation, on
+    ROBUSTNESS_EPISODES held-out resets of its own (generator 30,000 + seed), plain MuJoCo."""
+    import numpy as np
+
+    from mjx_grasp import task
+    from mjx_grasp.evaluate import evaluation, perturb
+    from mjx_grasp.config import env_config_from_dict, evaluation_config
+    from mjx_grasp.evaluate.numpy_policy import NumpyPolicy
+
+    policy = NumpyPolicy.load(policy_path)
+    cfg = evaluation_config(env_config_from_dict(policy.config["env_config"]), ROBUSTNESS_EPISODES)
+    u = np.random.default_rng(30_000 + seed).random((ROBUSTNESS_EPISODES, task.N_RESET_UNIFORMS))
+    out = {}
+    for family, magnitude in ROBUSTNESS:
+        s = evaluation.summarize(perturb.evaluate(policy, cfg, perturb.Perturbation(family, magnitude),
+                                                  u, seed=seed, lift=None))
+        out[f"{family}_{magnitude:g}"] = {"success_rate": s["success_rate"],
+                                          "collision_rate": s["collision_rate"],
+                                          "episodes": s["episodes"]}
+    return out
