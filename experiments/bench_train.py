@@ -6,9 +6,10 @@ keeps what it measured.
 
   raw      random actions, GraspEnv.step (with auto-reset) in a jitted lax.scan of 32 steps;
            median of --raw-repeats timed rollouts after a warm-up one.
-  dwl_ppo  make_train(GraspEnv(EnvConfig(num_envs=N, impl=impl)), preset("gpu", num_envs=N)):
-           the jitted iteration, 1 warm-up iteration (its time is dwl_ppo_compile_s), then K
-           timed iterations ending in block_until_ready; steps/s = K * N * 32 / time.
+  dwl_ppo  make_train(GraspEnv(EnvConfig(num_envs=N, impl=impl)), the default with the GPU
+           update schedule): the jitted iteration, 1 warm-up iteration (its time is
+           dwl_ppo_compile_s), then K timed iterations ending in block_until_ready;
+           steps/s = K * batch / time.
   seeds    (only with --parts ... seeds) --seeds S seeds of N / S envs each, their iterations
            vmapped in one jitted function (train.py --seeds): steps/s of all seeds together over
            K timed iterations; ratio_seeds_over_dwl compares it with the dwl part's one seed of N.
@@ -16,11 +17,11 @@ keeps what it measured.
            object), sized so one brax training step consumes the same env steps as one of our
            iterations: brax runs batch_size * num_minibatches / num_envs unrolls of unroll_length
            per training step, i.e. batch_size * num_minibatches * unroll_length env steps; with
-           batch_size * num_minibatches = N and unroll_length = 32 that is N * 32, and a minibatch
-           (batch_size sequences of 32) is N * 32 / 8 transitions, as ours. 4 epochs
+           batch_size * num_minibatches = N and unroll_length our rollout's length that is our
+           batch, cut into as many minibatches as ours where N allows. 4 epochs
            (num_updates_per_batch), episode_length 100, normalize_observations, (64, 64) tanh
            policy and value nets, lr 3e-4, gamma 0.99, GAE 0.95, clip 0.2, grad norm 0.5,
-           no entropy bonus (our 'gpu' preset's values). brax trains in num_evals - 1 epochs,
+           our default's entropy bonus and step size. brax trains in num_evals - 1 epochs,
            each followed by a progress_fn call; steady-state steps/s is taken between the first
            and the last of those calls (the first epoch, which includes compilation, is
            excluded). brax_compile_s is the first epoch's time in excess of its steps at the
@@ -115,7 +116,7 @@ def time_iterations(step, make_state, iterations: int):
 
 def measure_dwl(env: GraspEnv, iterations: int) -> dict:
     n = env.config.num_envs
-    cfg = preset("gpu", num_envs=n)
+    cfg = preset("default", schedule="gpu", num_envs=n)
     trainer = make_train(env, cfg)
     init = jax.jit(trainer.init)
     step = jax.jit(trainer.iteration, donate_argnums=0)
@@ -143,7 +144,7 @@ def measure_seeds(impl: str, num_envs: int, num_seeds: int, iterations: int) -> 
         raise ValueError(f"--num-envs {num_envs} is not divisible by --seeds {num_seeds}")
     per_seed = num_envs // num_seeds
     env = GraspEnv(EnvConfig(num_envs=per_seed, impl=impl))
-    cfg = preset("gpu", num_envs=per_seed)
+    cfg = preset("default", schedule="gpu", num_envs=per_seed)
     trainer = make_train(env, cfg)
     init = jax.jit(trainer.init)
     step = jax.jit(jax.vmap(trainer.iteration), donate_argnums=0)
@@ -169,11 +170,11 @@ def measure_brax(env: GraspEnv, total_steps: int, num_evals: int, run_evals: boo
 
     install_brax_compat()
     n = env.config.num_envs
-    ours = preset("gpu", num_envs=n)
-    # batch_size * num_minibatches = n: one training step = n * UNROLL env steps, as ours.
+    ours = preset("default", schedule="gpu", num_envs=n)
+    # batch_size * num_minibatches = n: one training step = n * num_steps env steps, as ours.
     num_minibatches = math.gcd(ours.num_minibatches, n)
     batch_size = n // num_minibatches
-    per_train_step = batch_size * num_minibatches * UNROLL
+    per_train_step = batch_size * num_minibatches * ours.num_steps
     num_evals = max(num_evals, 3)  # >= 2 training epochs, so one steady segment exists
     calls: list[tuple[float, int, dict]] = []
 
@@ -184,9 +185,9 @@ def measure_brax(env: GraspEnv, total_steps: int, num_evals: int, run_evals: boo
 
     kwargs = dict(
         environment=BraxGraspEnv(env=env), num_timesteps=total_steps, num_envs=n,
-        episode_length=100, unroll_length=UNROLL, batch_size=batch_size,
+        episode_length=100, unroll_length=ours.num_steps, batch_size=batch_size,
         num_minibatches=num_minibatches, num_updates_per_batch=ours.update_epochs,
-        normalize_observations=True, learning_rate=ours.learning_rate,
+        normalize_observations=ours.normalize_obs, learning_rate=ours.learning_rate,
         entropy_cost=ours.entropy_coef, discounting=ours.gamma, gae_lambda=ours.gae_lambda,
         clipping_epsilon=ours.clip, max_grad_norm=ours.max_grad_norm,
         vf_loss_coefficient=ours.value_coef,
@@ -206,7 +207,7 @@ def measure_brax(env: GraspEnv, total_steps: int, num_evals: int, run_evals: boo
     # progress calls that follow a training epoch (with evals on, the first is at step 0)
     train_calls = [c for c in calls if c[1] > 0]
     out = {"brax_total_s": total_s, "brax_batch_size": batch_size,
-           "brax_num_minibatches": num_minibatches, "brax_unroll_length": UNROLL,
+           "brax_num_minibatches": num_minibatches, "brax_unroll_length": ours.num_steps,
            "brax_env_steps_per_training_step": per_train_step, "brax_num_evals": num_evals,
            "brax_run_evals": run_evals, "brax_wrap": wrap,
            "brax_progress": [(round(t - t_start, 3), s) for t, s, _ in calls]}

@@ -95,7 +95,7 @@ def native_iterations(iterations: int = 2) -> dict:
     the first rollout's observations."""
     import jax
 
-    from mjx_grasp.learn.host_rollout import HostCollector
+    from mjx_grasp.learn import host_rollout
     from mjx_grasp.envs.native_env import NativeGraspEnv
     from mjx_grasp.learn.train import TrainConfig, make_train
 
@@ -104,12 +104,12 @@ def native_iterations(iterations: int = 2) -> dict:
                          nthread=1)
     trainer = make_train(env, cfg)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(cfg.seed))
-    collector = HostCollector(trainer, env, seed=cfg.seed)
+    collector = host_rollout.collector(trainer, env, seed=cfg.seed)
     update = jax.jit(trainer.update)
     out = {}
     probe = None
     for i in range(iterations):
-        traj, rng = collector.collect(state)
+        traj, rng = collector.collect_for(state)
         probe = traj.obs[0] if probe is None else probe
         state, metrics = update(state.replace(rng=rng), traj, state.env_state)
         for k, v in metrics.items():

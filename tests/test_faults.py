@@ -17,11 +17,11 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "experiments"))
 
-import reselect  # noqa: E402
 import train as train_cli  # noqa: E402
 
 from mjx_grasp.evaluate import plots  # noqa: E402
 from mjx_grasp.runs import checkpoint  # noqa: E402
+from mjx_grasp.study import reselection  # noqa: E402
 from mjx_grasp.runs.export import export_from_run  # noqa: E402
 from mjx_grasp.envs.native_env import NativeGraspEnv  # noqa: E402
 from mjx_grasp.config import EnvConfig  # noqa: E402
@@ -56,9 +56,9 @@ class Killed(Exception):
 
 def kill_after_collects(monkeypatch, n: int) -> None:
     """The run dies when it starts collecting its (n+1)-th rollout."""
-    from mjx_grasp.learn import host_rollout
+    from mjx_grasp.learn.acting import HostCollector
 
-    real = host_rollout.HostCollector.collect
+    real = HostCollector.collect_for
     calls = {"n": 0}
 
     def collect(self, state):
@@ -67,7 +67,7 @@ def kill_after_collects(monkeypatch, n: int) -> None:
             raise Killed()
         return real(self, state)
 
-    monkeypatch.setattr(host_rollout.HostCollector, "collect", collect)
+    monkeypatch.setattr(HostCollector, "collect_for", collect)
 
 
 def killed_run(out: Path, monkeypatch, n: int) -> None:
@@ -253,7 +253,7 @@ def test_reselect_repeats_the_boundary_validation_of_training_from_the_snapshots
         json.dumps({k: v for k, v in r.items() if k not in keys}) + "\n" for r in rows))
     scratch = tmp_path / "scratch"
     scratch.mkdir()
-    out = reselect.reselect(run, scratch, episodes=8)
+    out = reselection.reselect(run, scratch, episodes=8)
     assert [v["env_steps"] for v in out["validation"]] == sorted(trained)
     for v in out["validation"]:  # the NumPy policy on the same resets as the trainer's
         assert all(v[k] == trained[v["env_steps"]][k] for k in keys)
@@ -428,7 +428,6 @@ def test_evaluate_writes_under_runs_not_beside_the_policy():
 
 
 def test_a_second_run_on_a_live_run_folder_is_refused_naming_the_holder(tmp_path):
-    import os
     import subprocess
     import sys
     import textwrap
@@ -561,10 +560,10 @@ def test_a_budget_that_ends_before_the_checkpoint_is_one_line(straight, tmp_path
 
 
 def test_ctrl_c_is_one_line_saying_where_to_resume(straight, tmp_path, monkeypatch, capsys):
-    from mjx_grasp.learn import host_rollout
+    from mjx_grasp.learn.acting import HostCollector
 
     out = tmp_path / "run"
-    real = host_rollout.HostCollector.collect
+    real = HostCollector.collect_for
     calls = {"n": 0}
 
     def collect(self, state):
@@ -573,7 +572,7 @@ def test_ctrl_c_is_one_line_saying_where_to_resume(straight, tmp_path, monkeypat
             raise KeyboardInterrupt
         return real(self, state)
 
-    monkeypatch.setattr(host_rollout.HostCollector, "collect", collect)
+    monkeypatch.setattr(HostCollector, "collect_for", collect)
     capsys.readouterr()
     with pytest.raises(SystemExit) as e:
         tiny_run(out)

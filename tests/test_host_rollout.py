@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mjx_grasp.config import EnvConfig
-from mjx_grasp.learn.host_rollout import HostCollector
+from mjx_grasp.learn.host_rollout import collector as host_collector
 from mjx_grasp.envs.native_env import NativeGraspEnv
 from mjx_grasp.learn.train import TrainConfig, make_train
 
@@ -26,8 +26,8 @@ def setup():
 
 def test_host_rollout_feeds_the_compiled_update(setup):
     cfg, env, trainer, state = setup
-    collector = HostCollector(trainer, env, seed=1)
-    traj, rng = collector.collect(state)
+    collector = host_collector(trainer, env, seed=1)
+    traj, rng = collector.collect_for(state)
     assert traj.obs.shape == (cfg.num_steps, cfg.num_envs, 12)
     assert traj.action.shape == (cfg.num_steps, cfg.num_envs, 6)
     assert np.all((traj.obs >= 0) & (traj.obs <= 1))
@@ -44,12 +44,12 @@ def test_host_rollout_feeds_the_compiled_update(setup):
 
 def test_host_rollout_episode_cost_moves_the_multiplier(setup):
     cfg, env, trainer, state = setup
-    collector = HostCollector(trainer, env, seed=2)
+    collector = host_collector(trainer, env, seed=2)
     update = jax.jit(trainer.update)
     # Force every episode to end on the next step, so J_c is measured, and give each a cost of
     # 1 above the limit of 0 (the costs themselves come from contacts, rare in 8 steps).
     env.step_count[:] = env.config.task.episode_length - 1
-    traj, rng = collector.collect(state)
+    traj, rng = collector.collect_for(state)
     traj = traj._replace(metrics={**traj.metrics,
                                   "episode_cost": traj.metrics["episode_cost"] + 1.0})
     new, metrics = update(state.replace(rng=rng), traj, state.env_state)
@@ -92,11 +92,11 @@ def test_log_std_cap_holds_the_exploration_noise_to_its_schedule():
     env = NativeGraspEnv(EnvConfig(num_envs=4), seed=0)
     trainer = make_train(env, cfg)
     state = trainer.init(jax.random.PRNGKey(0))
-    collector = HostCollector(trainer, env, seed=1)
+    collector = host_collector(trainer, env, seed=1)
     update = jax.jit(trainer.update)
     caps = []
     for _ in range(cfg.num_iterations):
-        traj, rng = collector.collect(state)
+        traj, rng = collector.collect_for(state)
         state, _ = update(state.replace(rng=rng), traj, state.env_state)
         caps.append(float(cfg.log_std_cap_at(int(state.iteration) / cfg.num_iterations)))
         assert np.all(np.asarray(state.params["actor"]["log_std"]) <= caps[-1] + 1e-6)
@@ -110,7 +110,7 @@ def test_log_std_cap_holds_the_exploration_noise_to_its_schedule():
     state = by_success.init(jax.random.PRNGKey(0))
     update = jax.jit(by_success.update)
     for _ in range(cfg.num_iterations):
-        traj, rng = collector.collect(state)
+        traj, rng = collector.collect_for(state)
         state, metrics = update(state.replace(rng=rng), traj, state.env_state)
         assert float(metrics["success_estimate"]) == 0.0
     log_std = np.asarray(state.params["actor"]["log_std"])

@@ -11,6 +11,7 @@ from flax import struct
 
 from mjx_grasp.evaluate import plots
 from mjx_grasp.runs import checkpoint, export
+from mjx_grasp.learn import acting
 from mjx_grasp.learn import networks as nets_lib
 from mjx_grasp.learn import offpolicy as op
 from mjx_grasp.evaluate.numpy_policy import NumpyPolicy
@@ -360,7 +361,7 @@ def test_cli_native_kill_and_resume_equals_an_uninterrupted_run(tmp_path, monkey
     straight, resumed = tmp_path / "straight", tmp_path / "resumed"
     main(TINY_NATIVE + ["--out", str(straight)])
 
-    real = op.HostCollector.collect
+    real = acting.HostCollector.collect_for
     calls = {"n": 0}
 
     def collect(self, state):
@@ -369,7 +370,7 @@ def test_cli_native_kill_and_resume_equals_an_uninterrupted_run(tmp_path, monkey
             raise Killed()
         return real(self, state)
 
-    monkeypatch.setattr(op.HostCollector, "collect", collect)
+    monkeypatch.setattr(acting.HostCollector, "collect_for", collect)
     with pytest.raises(Killed):
         main(TINY_NATIVE + ["--out", str(resumed)])
     monkeypatch.undo()

@@ -21,7 +21,7 @@ import numpy as np
 from mjx_grasp import scene
 from mjx_grasp import domain
 from mjx_grasp import task as cmdp
-from mjx_grasp.config import METRIC_KEYS, EnvConfig
+from mjx_grasp.config import EnvConfig
 
 # MuJoCo resets a simulation (inside the step) whose state goes bad, and counts a warning.
 _BAD_STATE_WARNINGS = np.array([int(mujoco.mjtWarning.mjWARN_BADQPOS),

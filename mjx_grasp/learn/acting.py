@@ -85,16 +85,37 @@ def scan_rollout(env, act: Callable, env_state, rng, num_steps: int,
     return env_state, rng, traj
 
 
-class HostCollector:
-    """[T, N] rollouts from a host env (NativeGraspEnv): the env steps in C and NumPy, the
-    policy is any `act_step(t, obs) -> (action, log_prob, env_action)` (a jitted JAX policy
-    with its t-th key, or a NumPy policy). No JAX here."""
+class HostPolicy(NamedTuple):
+    """A learner's policy as HostCollector.collect_for runs it: `act(inputs, obs, key) ->
+    (action, log_prob, env_action)`, jitted; `inputs(state)` what it reads of the learner's
+    state (its parameters...); `num_steps` per rollout; the metrics it keeps."""
 
-    def __init__(self, env, seed: int = 0, stagger: bool = False, uniforms=None):
+    act: Callable
+    inputs: Callable
+    num_steps: int
+    metric_keys: tuple = ROLLOUT_METRICS
+
+
+class HostCollector:
+    """[T, N] rollouts from a host env (NativeGraspEnv), for training and evaluation alike: the
+    env steps in C and NumPy, the policy is any `act_step(t, obs) -> (action, log_prob,
+    env_action)` (a jitted JAX policy with its t-th key, or a NumPy policy), or a learner's
+    HostPolicy (collect_for)."""
+
+    def __init__(self, env, seed: int = 0, stagger: bool = False, uniforms=None,
+                 policy: HostPolicy | None = None):
         self.env = env
+        self.policy = policy
         self.obs = env.reset(seed=seed, uniforms=uniforms)
         if stagger:
             env.stagger()
+
+    def collect_for(self, state) -> tuple[Transition, Any]:
+        """One rollout of the learner's HostPolicy from its `state` (whose rng it splits):
+        (the transitions, the rng to carry on with)."""
+        p = self.policy
+        act_step, rng = jax_act_step(p.act, p.inputs(state), state.rng, p.num_steps)
+        return self.collect(act_step, p.num_steps, p.metric_keys), rng
 
     def collect(self, act_step: Callable, num_steps: int, metric_keys=ROLLOUT_METRICS,
                 observe: Callable | None = None, until_first_episodes_end: bool = False

@@ -4,7 +4,7 @@
 transitions)` inserts a [num_steps, num_envs] batch into the replay buffer and runs
 `grad_steps` gradient steps in one `lax.scan`; `iteration(state)` (JAX env only) rolls the env
 out for `num_steps` steps first, so a whole iteration is one compiled function.
-`HostCollector` feeds `update` from a host env (mjx_grasp.envs.native_env.NativeGraspEnv).
+`collector` feeds `update` from a host env (mjx_grasp.envs.native_env.NativeGraspEnv).
 
 The cost is not used for learning (the paper's plain baselines train on the reward, which
 already holds R_danger); per-episode cost metrics are recorded as in mjx_grasp.learn.train.
@@ -435,7 +435,7 @@ def make_offpolicy(env, config: OffPolicyConfig) -> OffPolicy:
 
     def iteration(state: OffPolicyState):
         if not fused:
-            raise ValueError("iteration(state) needs a JAX env; use HostCollector and update")
+            raise ValueError("iteration(state) needs a JAX env; use collector and update")
         env_state, rng, traj = rollout(state)
         return update(state.replace(env_state=env_state, rng=rng), traj)
 
@@ -448,37 +448,25 @@ def make_offpolicy(env, config: OffPolicyConfig) -> OffPolicy:
                      policy=policy, q_values=q_values)
 
 
-class HostCollector:
-    """[num_steps, num_envs] transitions from a host env (NativeGraspEnv) with the jitted
-    exploration policy: acting.HostCollector, as host_rollout.HostCollector is for PPO."""
+def collector(algo: OffPolicy, env, seed: int = 0) -> acting.HostCollector:
+    """The collector of [num_steps, num_envs] transitions from host env `env` with the jitted
+    exploration policy (acting.HostCollector.collect_for; `host_batch` makes its rollout the
+    update's input)."""
+    def act(params_and_steps, obs, key):
+        params, env_steps = params_and_steps
+        action = algo.explore_action(params, obs, key, env_steps)
+        return action, jnp.zeros(action.shape[:-1]), action
 
-    def __init__(self, algo: OffPolicy, env, seed: int = 0):
-        self.algo = algo
-        self.env = env
-        self._collector = acting.HostCollector(env, seed=seed)
+    policy = acting.HostPolicy(jax.jit(act), lambda state: (state.params, state.env_steps),
+                               algo.config.num_steps, EPISODE_METRICS)
+    return acting.HostCollector(env, seed=seed, policy=policy)
 
-        def act(params_and_steps, obs, key):
-            params, env_steps = params_and_steps
-            action = algo.explore_action(params, obs, key, env_steps)
-            return action, jnp.zeros(action.shape[:-1]), action
 
-        self._act = jax.jit(act)
-
-    @property
-    def obs(self):
-        return self._collector.obs
-
-    @obs.setter
-    def obs(self, value):
-        self._collector.obs = value
-
-    def collect(self, state: OffPolicyState) -> tuple[dict, jax.Array]:
-        n = self.algo.config.num_steps
-        act_step, rng = acting.jax_act_step(self._act, (state.params, state.env_steps),
-                                            state.rng, n)
-        traj = self._collector.collect(act_step, n, EPISODE_METRICS)._asdict()
-        traj.pop("log_prob")  # no log-probabilities off-policy
-        return traj, rng
+def host_batch(traj: acting.Transition) -> dict:
+    """A host rollout as `update` takes it: no log-probabilities off-policy."""
+    batch = traj._asdict()
+    batch.pop("log_prob")
+    return batch
 
 
 def export_params(algo: OffPolicy, params: dict) -> dict:

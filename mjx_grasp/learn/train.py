@@ -271,12 +271,6 @@ PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(num_steps=10, update_epochs=40, learning_rate=3e-4, entropy_coef=0.0,
                   clip=0.2, gamma=0.99, gae_lambda=0.95, cost_limit=25.0, lambda_init=0.001,
                   lambda_lr=0.035, lambda_method="adam", normalize_obs=False),
-    # The earlier defaults, kept for comparison. Thousands of envs: short rollouts, few large
-    # minibatches.
-    "gpu": dict(num_steps=32, update_epochs=4, num_minibatches=8, normalize_obs=True),
-    # A CPU machine with the native MuJoCo backend: 64 envs, minutes on 2 cores.
-    "cpu": dict(num_envs=64, num_steps=32, update_epochs=4, num_minibatches=4,
-                total_env_steps=2_000_000),
 }
 
 
@@ -289,7 +283,7 @@ TASK_PRESETS: dict[str, dict[str, Any]] = {
     "default": dict(early_end_penalty=True, k_orientation=(2e-3, 2e-3, 2e-3), hold_at_grasp=True,
                     observe_obstacle=True, observe_actions=1, centre_tolerance=0.009),
     # The paper's success: both pads on the target once the gripper has closed.
-    "paper": dict(success="capture"), "gpu": {}, "cpu": {},
+    "paper": dict(success="capture"),
 }
 
 
@@ -305,8 +299,7 @@ def preset_task(name: str, **overrides):
 # Reset-distribution fields each preset sets on top of task.ResetConfig's defaults.
 # The default trains on ranges widened by 20 % of their width on each side, so the boundary set's
 # corners lie well inside what training sees.
-RESET_PRESETS: dict[str, dict[str, Any]] = {"default": dict(range_margin=0.2), "paper": {},
-                                            "gpu": {}, "cpu": {}}
+RESET_PRESETS: dict[str, dict[str, Any]] = {"default": dict(range_margin=0.2), "paper": {}}
 
 
 def preset_reset(name: str, **overrides):
@@ -325,7 +318,7 @@ def preset_reset(name: str, **overrides):
 # target position: a real arm answers a command a step late, and without it the default policy
 # collided in about half of its episodes under one step of latency.
 RANDOMIZE_PRESETS: dict[str, dict[str, Any]] = {
-    "default": dict(max_latency=1, obs_noise_target=0.005), "paper": {}, "gpu": {}, "cpu": {}}
+    "default": dict(max_latency=1, obs_noise_target=0.005), "paper": {}}
 
 
 def preset_randomize(name: str, **overrides):
@@ -643,7 +636,7 @@ def make_train(env, config: TrainConfig) -> Trainer:
     def train(rng):
         if not fused:
             raise ValueError("train(rng) needs a JAX env; a host env (the native backend) trains "
-                             "through host_rollout.HostCollector and update, as assembly.assemble does")
+                             "through host_rollout.collector and update, as assembly.assemble does")
         state = init(rng)
         return jax.lax.scan(lambda s, _: iteration(s), state, None, length=cfg.num_iterations)
 

@@ -649,7 +649,7 @@ def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
              "in docs/results/records/ (one JSON file per run: its curves, its final evaluation, "
              "its git commit and the hash of its config). Definitions: "
              "`mjx_grasp/study/comparison/rerun.py`. The earlier grid on the old learner (every method "
-             "including TD3, DDPG and SAC, 2 M env steps on the `cpu` preset) is "
+             "including TD3, DDPG and SAC, 2 M env steps on the retired `cpu` preset: 64 scenes) is "
              f"[{old_grid}]({old_grid}).", ""]
     out = {"arms": {}}
     for arm in REPORTED_ARMS:
