@@ -30,6 +30,11 @@
 #                                           # $OUT/seeds_NAME_1-8.tgz, to unpack into
 #                                           # runs/seeds/NAME for `experiments/seeds.py
 #                                           # --skip-existing` to table
+#   bash experiments/gpu_measure.sh runs NAME 1-3 [train.py flags]   # one train.py process per
+#                                           # seed (any impl; warp by default on a GPU): each
+#                                           # seed's summary, metrics and policy.npz in
+#                                           # $OUT/NAME/s<seed>, to copy into runs/seeds/NAME for
+#                                           # `experiments/seeds.py --skip-existing` to table
 #   bash experiments/gpu_measure.sh native16k   # the default at 16,384 scenes, native backend on
 #                                               # the machine's CPU cores, 36 M env steps (138
 #                                               # updates, as many as 4.5 M at 2,048); a call
@@ -150,6 +155,31 @@ if [ "$what" = seeds ]; then
   # one file back for all the seeds: mkdir -p runs/seeds/NAME && tar xzf seeds_NAME_K.tgz -C runs/seeds/NAME
   (cd "$dir" && tar czf "$out/seeds_${name}_$seeds.tgz" s*/summary.json s*/evaluation.json \
     s*/metrics.jsonl s*/policy.npz 2>/dev/null)
+fi
+if [ "$what" = runs ]; then
+  name=$2; seeds=$3; shift 3
+  for seed in $(python -c "from mjx_grasp.study.seeds import parse_seeds; print(*parse_seeds('$seeds'))"); do
+    dir=/tmp/mjx_grasp_gpu/runs/$name/s$seed
+    rm -rf "$dir"
+    mkdir -p "$(dirname "$dir")"
+    t0=$(date +%s)
+    python experiments/train.py --num-envs 2048 --seed "$seed" --out "$dir" --no-progress "$@" \
+      > "$dir.log" 2>&1
+    rc=$?
+    mkdir -p "$out/$name/s$seed"
+    cp "$dir"/{summary.json,metrics.jsonl,policy.npz,evaluation.json} "$out/$name/s$seed/" 2>/dev/null
+    cp "$dir.log" "$out/$name/s$seed/train.log"
+    python - "$out/$name/s$seed/summary.json" "$(( $(date +%s) - t0 ))" <<'PY'
+import json, sys
+try:
+    s = json.load(open(sys.argv[1]))
+except OSError:
+    sys.exit(0)
+s["command_wall_s"] = float(sys.argv[2])
+json.dump(s, open(sys.argv[1], "w"), indent=2)
+PY
+    echo "runs $name seed $seed: exit $rc, $(( $(date +%s) - t0 )) s"
+  done
 fi
 if [ "$what" = native16k ]; then
   RESUME=1 run native_16384 --backend native --num-envs 16384
