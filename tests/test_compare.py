@@ -472,3 +472,13 @@ def test_observed_obstacle_arm_pins_what_the_main_command_runs_today():
     lag, _ = configs(rerun.method_flags("observed_obstacle", "ppo_lag"))
     assert lag.algorithm == "ppo_lag" and lag.total_env_steps == 4_500_000
     assert rerun.REPORTED_ARMS[0] == "observed_obstacle"
+
+
+def test_every_committed_arm_is_defined_by_the_arm_file_beside_its_records():
+    records_dir = rerun.ARMS_DIR
+    with_records = {p.name for p in records_dir.iterdir() if p.is_dir()}
+    assert with_records == set(rerun.ARMS)
+    for arm, spec in rerun.ARMS.items():
+        assert spec["arm"] == arm and spec["label"] and isinstance(spec["flags"], list)
+        assert set(spec["methods_asked"]) <= set(rerun.ARM_METHODS + rerun.OFFPOLICY_METHODS)
+    assert rerun.load_arms(records_dir / "no-such-folder") == {}

@@ -1,17 +1,11 @@
 """The comparison rerun on the new default learner, drawn from committed records (records.py).
 
-Arms (each a set of train.py flags every method of the arm shares; the default and the paper
-arm also give TD3, DDPG and SAC, experiments/train_offpolicy.py, their task and budget):
-
-    observed_obstacle
-               the default learner since seeds 505-514: 2,048 scenes, 4.5 M env steps, the
-               obstacle in the observation, training ranges widened by 20 % (all pinned)
-    default    the default learner as `python experiments/train.py` ran it until its budget rose
-               to 4.5 M env steps: 2,048 scenes, 4 M env steps (pinned), its gated d_max 25 -> 2
-    paper      the paper's configuration: --preset paper (Table 1, the literal reward) at 64
-               scenes for 2 M env steps, the paper's 100 updates of 20,000 steps
-    frontier   the default learner with the final cost limit swept (method <base>_d<limit>);
-               the default's own limit (2) is the default arm's record
+Arms are data: docs/results/records/<arm>/arm.json, committed beside each arm's records (its
+label, the flags every method of the arm shares, what it asks for; load_arms). Today's:
+observed_obstacle (the default learner since seeds 505-514), default (the default learner as it
+ran until its budget rose to 4.5 M env steps), before_hold, previous_default, paper (--preset
+paper at 64 scenes for 2 M env steps) and frontier (the final cost limit swept). Every record
+is of the capture task.
 
 Per run (run_metrics): final success and collisions on the held-out resets and the boundary
 set; time-to-95 % (evaluation.time_to_target; censored at the last evaluation when never
@@ -35,50 +29,33 @@ from mjx_grasp.study.seeds import seed_text
 from mjx_grasp.study.comparison.grid import COLORS, METHODS, PAPER_UPDATE, TRAIN
 from mjx_grasp.evaluate.evaluation import SEED_TARGETS, seed_targets_met
 
-DEFAULT_ARM_STEPS = "4000000"  # the default's budget when the arm ran (now 4.5 M)
-PAPER_ARM_STEPS = "2000000"  # the paper's 100 updates of 20,000 env steps
-OBSERVED_ARM_STEPS = "4500000"  # the default budget when the observed_obstacle arm ran
+#: The arms' definitions, committed with their records: records/<arm>/arm.json holds the arm's
+#: label, the train.py flags every method of it shares (offpolicy_flags: train_offpolicy.py's),
+#: where it stands in the report (report_order; null: not an arm of its own there), the methods
+#: and seed counts it asks for, a sweep (the frontier's) and the report's extra sections.
+ARMS_DIR = Path(__file__).resolve().parents[3] / "docs" / "results" / "records"
 
-# Each arm: the train.py flags of the PPO family and, where the off-policy learners run in it
-# too, the train_offpolicy.py flags that give them the arm's task, training resets and budget.
-# The records of every arm but the paper's predate observe_obstacle and the 20 % reset margin:
-# their runs keep Eq. 1's observation and ranges widened by 10 %, as the default had then
-# (the previous default's arm widens none).
-UNSEEN_OBSTACLE = ["--task", "observe_obstacle=false"]
-TEN_PERCENT_MARGIN = ["--reset-margin", "0.1"]
-RECORDED = [*UNSEEN_OBSTACLE, *TEN_PERCENT_MARGIN]
-ARMS = {
-    "default": dict(label="the default learner (2,048 scenes, 4 M env steps, the arm stopped "
-                          "while the gripper closes, the obstacle unobserved)",
-                    flags=["--total-steps", DEFAULT_ARM_STEPS, *RECORDED],
-                    offpolicy_flags=["--total-steps", DEFAULT_ARM_STEPS, *RECORDED]),
-    # The records of the arms below predate hold_at_grasp: their runs keep the arm servoing
-    # while the gripper closes, as the default did then.
-    "before_hold": dict(label="the default learner before the arm stopped at the grasp "
-                              "(--task hold_at_grasp=false; 2,048 scenes, 4 M env steps)",
-                        flags=["--task", "hold_at_grasp=false", *RECORDED]),
-    "previous_default": dict(label="the previous default learner, its multiplier stepping from "
-                                   "the first update, on the reset ranges as they are (2,048 "
-                                   "scenes, 4 M env steps)",
-                             flags=["--no-lambda-waits-for-gate", "--reset-margin", "0",
-                                    "--task", "hold_at_grasp=false", *UNSEEN_OBSTACLE]),
-    "paper": dict(label="the paper's configuration (--preset paper, 64 scenes, 2 M env steps)",
-                  flags=["--preset", "paper", "--num-envs", "64", "--total-steps", PAPER_ARM_STEPS],
-                  offpolicy_flags=["--preset", "paper", "--total-steps", PAPER_ARM_STEPS]),
-    # Today's default, every flag that defines it pinned so that a later default leaves it be.
-    "observed_obstacle": dict(label="the default learner with the obstacle observed and the "
-                                    "training ranges widened by 20 % (2,048 scenes, 4.5 M env "
-                                    "steps), the default since seeds 505-514",
-                              flags=["--num-envs", "2048", "--total-steps", OBSERVED_ARM_STEPS,
-                                     "--task", "observe_obstacle=true", "--reset-margin", "0.2"]),
-    "frontier": dict(label="the default learner (4 M env steps) with the final cost limit swept",
-                     flags=["--total-steps", DEFAULT_ARM_STEPS, *RECORDED]),
-}
-REPORTED_ARMS = ("observed_obstacle", "default", "before_hold", "previous_default", "paper")
+
+def load_arms(records_dir: Path = ARMS_DIR) -> dict[str, dict]:
+    """Every arm.json under records_dir, by arm name; empty where there are none (an installed
+    package without the repository's docs/)."""
+    arms = {}
+    for path in sorted(Path(records_dir).glob("*/arm.json")):
+        arm = json.loads(path.read_text())
+        arms[arm["arm"]] = arm
+    return arms
+
+
+ARMS = load_arms()
+REPORTED_ARMS = tuple(sorted((a for a in ARMS if ARMS[a].get("report_order") is not None),
+                             key=lambda a: ARMS[a]["report_order"]))
+SWEEP_ARM = next((a for a in ARMS if "sweep" in ARMS[a]), None)
+_sweep = ARMS[SWEEP_ARM]["sweep"] if SWEEP_ARM else {"bases": [], "reference_arm": None,
+                                                     "reference_limit": None}
+FRONTIER_BASES = tuple(_sweep["bases"])
+DEFAULT_FINAL_LIMIT = _sweep["reference_limit"]  # d_max the reference arm's records end at
 ARM_METHODS = ("dwl_ppo", "ppo_lag", "pid_lag", "ppo", "optlayer")
 OFFPOLICY_METHODS = ("td3", "ddpg", "sac")
-FRONTIER_BASES = ("dwl_ppo", "ppo_lag", "pid_lag")
-DEFAULT_FINAL_LIMIT = 2.0  # TrainConfig of the default preset: d_max 25 -> 2
 REFERENCE = "dwl_ppo"
 METRICS = {  # key: (label, kind) -- kind "rate" is tested with Welch, "time" with the log-rank test
     "success": ("success, held-out resets", "rate"),
@@ -111,7 +88,7 @@ def method_flags(arm: str, method: str) -> list[str]:
     """train.py flags of a method in an arm; unknown names are refused."""
     if arm not in ARMS:
         raise ValueError(f"unknown arm {arm!r}; choose from {', '.join(ARMS)}")
-    if arm == "frontier":
+    if "sweep" in ARMS[arm]:
         point = parse_frontier(method)
         if point is None:
             raise ValueError(f"frontier methods are <base>_d<limit> with base in "
@@ -267,13 +244,14 @@ def frontier_points(by_arm: dict[str, dict[str, list[dict]]]) -> dict:
     """Per base method: [(limit, summary)] over the frontier arm's points and the default
     arm's record at the default's own limit."""
     points: dict[str, list] = {}
-    for method, recs in by_arm.get("frontier", {}).items():
+    for method, recs in by_arm.get(SWEEP_ARM, {}).items():
         base, limit = parse_frontier(method)
         points.setdefault(base, []).append((limit, summarize({method: recs})[method]))
+    reference = by_arm.get(_sweep["reference_arm"], {})
     for base in FRONTIER_BASES:
-        if base in by_arm.get("default", {}):
+        if base in reference:
             points.setdefault(base, []).append(
-                (DEFAULT_FINAL_LIMIT, summarize({base: by_arm["default"][base]})[base]))
+                (DEFAULT_FINAL_LIMIT, summarize({base: reference[base]})[base]))
     return {b: sorted(p, key=lambda x: x[0]) for b, p in points.items()}
 
 
@@ -457,14 +435,13 @@ def methods_not_run(arm: str, summary: dict) -> list[str]:
     """The methods an arm asks for that have no record in it: the PPO family in the default
     and the paper arm, and TD3, DDPG and SAC in the default arm (on the paper's CMDP their
     earlier records, results/old_learner_grid.md, stand)."""
-    asked = {"default": ARM_METHODS + OFFPOLICY_METHODS, "paper": ARM_METHODS}.get(arm, ())
-    return [m for m in asked if m not in summary]
+    return [m for m in ARMS[arm].get("methods_asked", ()) if m not in summary]
 
 
 def seeds_asked(arm: str, method: str) -> int:
     """The comparison issue's seed counts: 30 for DWL-PPO and PPO-Lag on the default arm (the
     effect size it asks about needs that many), 10 for every other method and arm."""
-    return 30 if arm == "default" and method in (REFERENCE, "ppo_lag") else 10
+    return ARMS[arm].get("seeds_asked", {}).get(method, 10)
 
 
 # ------------------------------------------------------------------------------ figures
@@ -662,9 +639,9 @@ def write_report(by_arm: dict, report: Path, json_path: Path, fig_dir: Path,
         summary = summarize(ordered)
         tests = compare(summary)
         lines += arm_markdown(arm, summary, tests, commands.get(arm, ""))
-        if arm == "paper":
+        if "earlier_offpolicy" in ARMS[arm].get("sections", ()):
             lines += earlier_offpolicy_markdown(report.parent / "results" / "reproduce.json")
-        if arm == "default":
+        if "brax_reference" in ARMS[arm].get("sections", ()):
             lines += brax_reference_markdown(report.parent / "results")
         coll = fig_dir / f"comparison_{arm}_training_collisions.png"
         reached = fig_dir / f"comparison_{arm}_time_to_95.png"
