@@ -64,7 +64,8 @@ import numpy as np  # noqa: E402
 
 from mjx_grasp.config import IMPLS  # noqa: E402
 from mjx_grasp.envs.env import EnvConfig, GraspEnv, random_rollout  # noqa: E402
-from mjx_grasp.learn.train import make_train, preset  # noqa: E402
+from mjx_grasp.learn.train_config import preset  # noqa: E402
+from mjx_grasp.learn.train import make_train  # noqa: E402
 
 UNROLL = 32
 

@@ -22,7 +22,7 @@ from mjx_grasp.envs import brax_env  # noqa: E402
 from mjx_grasp.runs import brax_runs, run_files  # noqa: E402
 from mjx_grasp.config import env_config_from_dict  # noqa: E402
 from mjx_grasp.envs.env import GraspEnv  # noqa: E402
-from mjx_grasp.learn.train import preset_env  # noqa: E402
+from mjx_grasp.learn.train_config import preset_env  # noqa: E402
 
 
 def parse_args(argv=None):

@@ -81,7 +81,8 @@ def profile(args) -> dict:
     from mjx_grasp.learn import networks as nets_lib
     from mjx_grasp import scene
     from mjx_grasp.envs.env import GraspEnv, random_rollout
-    from mjx_grasp.learn.train import make_train, preset, preset_env
+    from mjx_grasp.learn.train_config import preset, preset_env
+    from mjx_grasp.learn.train import make_train
 
     n = args.num_envs
     env = GraspEnv(preset_env(num_envs=n, impl=args.impl))
@@ -165,7 +166,8 @@ def memory_child(impl: str, num_envs: int, schedule: str) -> dict:
     import jax
 
     from mjx_grasp.envs.env import GraspEnv
-    from mjx_grasp.learn.train import make_train, preset, preset_env
+    from mjx_grasp.learn.train_config import preset, preset_env
+    from mjx_grasp.learn.train import make_train
 
     env = GraspEnv(preset_env(num_envs=num_envs, impl=impl))
     trainer = make_train(env, preset("default", schedule=schedule, num_envs=num_envs))

@@ -23,7 +23,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from mjx_grasp.runs import run_files
+from mjx_grasp.runs import run_evaluation, run_files
 from mjx_grasp.study.reselection import reselect, table
 from mjx_grasp.study.seeds import parse_seeds, run_dir
 
@@ -50,7 +50,7 @@ def main(argv=None) -> list[dict]:
                    help="where seeds.py trained the study (default runs/seeds)")
     p.add_argument("--results", type=Path, default=ROOT / "runs" / "results",
                    help="where the tables go (the repository's own: --results docs/results)")
-    p.add_argument("--episodes", type=int, default=run_files.BOUNDARY_VALIDATION_EPISODES,
+    p.add_argument("--episodes", type=int, default=run_evaluation.BOUNDARY_VALIDATION_EPISODES,
                    help="boundary-set episodes per snapshot (default %(default)s, as in training)")
     args = p.parse_args(argv)
     if bool(args.runs) == (args.seeds is not None):

@@ -34,7 +34,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 from mjx_grasp.evaluate import plots  # noqa: E402
-from mjx_grasp.runs import run_files  # noqa: E402
+from mjx_grasp.runs import run_files, run_folder  # noqa: E402
 from mjx_grasp.study.comparison import inference  # noqa: E402
 from mjx_grasp.evaluate.evaluation import POOLED_COLLISIONS_TARGET, SEED_TARGETS  # noqa: E402
 from mjx_grasp.study import seed_tables  # noqa: E402
@@ -48,7 +48,7 @@ def run_seed(name: str, seed: int, train_args: list[str], runs: Path, skip_exist
     out = run_dir(runs, name, seed)
     if skip_existing and (out / "summary.json").is_file():
         print(f"[seeds] {name} seed {seed}: reusing {out}", flush=True)
-    elif run_files.existing_run(out) and not skip_existing:
+    elif run_folder.existing_run(out) and not skip_existing:
         raise SystemExit(f"[seeds] {out} already holds a run: --skip-existing reuses it (or "
                          "continues it from its checkpoints), or choose another --name")
     else:  # with --skip-existing a run killed before continues from its checkpoints

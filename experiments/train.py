@@ -35,14 +35,15 @@ import numpy as np  # noqa: E402
 from mjx_grasp import fields  # noqa: E402
 from mjx_grasp import domain  # noqa: E402
 from mjx_grasp.evaluate import evaluation, plots  # noqa: E402
-from mjx_grasp.runs import assembly, checkpoint, distributed, export, run_files  # noqa: E402
+from mjx_grasp.runs import assembly, checkpoint, distributed, export, loop, run_evaluation, run_files, run_folder  # noqa: E402
 from mjx_grasp import task as cmdp  # noqa: E402
 from mjx_grasp.envs.backends import make_env  # noqa: E402
 from mjx_grasp.study.seeds import parse_seeds  # noqa: E402
-from mjx_grasp.config import ACTION_PROJECTIONS, BACKENDS, IMPLS, EnvConfig  # noqa: E402
-from mjx_grasp.learn.train import (ALGORITHMS, PRESETS, UPDATE_SCHEDULES, TrainConfig,  # noqa: E402
-                                   make_train, preset, preset_randomize, preset_reset, preset_task,
-                                   update_schedule)
+from mjx_grasp.config import ACTION_PROJECTIONS, BACKENDS, IMPLS, EnvConfig, env_config_from_dict  # noqa: E402
+from mjx_grasp.learn.train import make_train  # noqa: E402
+from mjx_grasp.learn.train_config import (ALGORITHMS, PRESETS, UPDATE_SCHEDULES,  # noqa: E402
+                                          TrainConfig, preset, preset_randomize, preset_reset,
+                                          preset_task, update_schedule)
 
 LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "constraint_violation_rate",
             "collision_table_rate", "collision_obstacle_rate", "collision_self_rate",
@@ -141,7 +142,7 @@ def parse_args(argv=None):
     p.add_argument("--eval-during", type=int, default=256,
                    help="held-out episodes per evaluation during training")
     p.add_argument("--eval-boundary-during", type=int,
-                   default=run_files.BOUNDARY_VALIDATION_EPISODES,
+                   default=run_evaluation.BOUNDARY_VALIDATION_EPISODES,
                    help="boundary-set episodes per evaluation during training (plain MuJoCo, "
                         "joint signs of their own; 0: none), for --select best")
     p.add_argument("--select", choices=("best", "last"), default="best",
@@ -268,25 +269,25 @@ def main(argv=None) -> dict:
     if primary:
         try:
             for out in outs:
-                run_files.lock_run_dir(out)
-        except run_files.RunDirError as e:
+                run_folder.lock_run_dir(out)
+        except run_folder.RunDirError as e:
             usage_error(str(e))
-    taken = [str(o) for o in outs if run_files.existing_run(o)]
+    taken = [str(o) for o in outs if run_folder.existing_run(o)]
     if taken and not (args.resume or args.overwrite):
         usage_error(f"{', '.join(taken)} already holds a run: --resume continues it, --overwrite "
                     "starts over there, or choose another --out")
     if args.resume:
         try:
-            cfgs = [run_files.continued_config(c, out / "ckpt", args.total_env_steps,
+            cfgs = [run_folder.continued_config(c, out / "ckpt", args.total_env_steps,
                                                say=print if primary else (lambda *a, **k: None))
                     for c, out in zip(cfgs, outs)]
-        except (run_files.RunDirError, checkpoint.CheckpointError) as e:
+        except (run_folder.RunDirError, checkpoint.CheckpointError) as e:
             usage_error(str(e))
         cfg = cfgs[0]
     if primary:
         for out in outs:
             if args.overwrite and not args.resume:
-                run_files.clear_run(out)
+                run_folder.clear_run(out)
             out.mkdir(parents=True, exist_ok=True)
     if primary:
         where = "no GPU found: training on the CPU" if not gpu else f"training on {jax.devices()[0].device_kind}"
@@ -309,9 +310,9 @@ def main(argv=None) -> dict:
                 saved = checkpoint.read_meta(out / "ckpt")
             except checkpoint.CheckpointError as e:
                 usage_error(str(e))
-            changed = run_files.config_changes(saved, {"train_config": dataclasses.asdict(c),
+            changed = run_folder.config_changes(saved, {"train_config": dataclasses.asdict(c),
                                                        "env_config": dataclasses.asdict(env_config)},
-                                               free=run_files.BUDGET_FIELDS)
+                                               free=run_folder.BUDGET_FIELDS)
             if changed:
                 usage_error(f"--resume: {out} was trained with other settings: "
                             + "; ".join(changed) + ". Pass the original flags, or a new --out")
@@ -329,12 +330,12 @@ def main(argv=None) -> dict:
     run = assembly.assemble(mode, trainer, env, seeds=seeds, run_dirs=outs, metas=metas,
                             resume=args.resume, match=match, primary=primary)
 
-    writers = ([run_files.tensorboard_writer(o / "tb", o / "metrics.jsonl", LOG_KEYS) for o in outs]
+    writers = ([loop.tensorboard_writer(o / "tb", o / "metrics.jsonl", LOG_KEYS) for o in outs]
                if primary else None)
     eval_every = args.eval_every if args.eval_every is not None else (0 if mjx_on_cpu else 320_000)
     evaluate = None
     if eval_every:
-        evaluate = run_files.periodic_evaluator(args.backend, trainer.policy, args.eval_during,
+        evaluate = run_evaluation.periodic_evaluator(args.backend, trainer.policy, args.eval_during,
                                                 cfg.seed, env_config,
                                                 action_projection=args.action_projection,
                                                 seeds=len(seeds), run_dirs=outs if primary else None,
@@ -342,7 +343,7 @@ def main(argv=None) -> dict:
     paths = [o / "metrics.jsonl" for o in outs]
     resumed_from = int(np.ravel(jax.device_get(run.state.iteration))[0])
     try:
-        state, compile_s, steady_steps_per_s, train_s = run_files.training_loop(
+        state, compile_s, steady_steps_per_s, train_s = loop.training_loop(
             run.iterate, run.state, num_iterations=cfg.num_iterations, batch_steps=cfg.batch_size,
             t_start=t_start, metrics_path=paths if len(seeds) > 1 else paths[0],
             writer=(writers if len(seeds) > 1 else writers[0]) if primary else None,
@@ -350,16 +351,16 @@ def main(argv=None) -> dict:
             checkpoint_every=args.checkpoint_every, progress=not args.no_progress,
             primary=primary, evaluate=evaluate,
             eval_every=max(1, round(eval_every / cfg.batch_size)) if eval_every else 0)
-    except run_files.TrainingDiverged as e:
+    except loop.TrainingDiverged as e:
         print(f"train.py: {e}", file=sys.stderr)
         raise SystemExit(1)
     except KeyboardInterrupt:
-        usage_error(f"interrupted; {run_files.resume_hint(outs)}")
+        usage_error(f"interrupted; {run_folder.resume_hint(outs)}")
     except Exception as e:  # noqa: BLE001  (a full disk reaches here wrapped by orbax)
-        if not run_files.disk_full(e):
+        if not run_folder.disk_full(e):
             raise
         usage_error(f"no space left on the device ({getattr(e, 'filename', None) or outs[0]}); "
-                    f"{run_files.resume_hint(outs)} once there is room")
+                    f"{run_folder.resume_hint(outs)} once there is room")
     # OptLayer's projection statistics over the training steps (kept by the host env's wrapper)
     projection_train = env.summary() if mode == "native" and args.action_projection != "none" \
         else None
@@ -382,7 +383,7 @@ def progress_tail(m: dict) -> str:
 
 
 def env_config_of(meta: dict) -> EnvConfig:
-    return run_files.env_config_from_dict(meta["env_config"])
+    return env_config_from_dict(meta["env_config"])
 
 
 def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: bool,
@@ -393,7 +394,7 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: boo
     params, normalizer = jax.device_get((state.params, state.normalizer))
     export.export_policy(out / "policy_last.npz", params["actor"], normalizer, cfg.normalize_obs, meta)
     rows = plots.read_jsonl(out / "metrics.jsonl")
-    params, normalizer, selection = run_files.select_policy(out, rows, params, normalizer, args.select,
+    params, normalizer, selection = run_evaluation.select_policy(out, rows, params, normalizer, args.select,
                                                   int(state.env_steps))
     export.export_policy(out / "policy.npz", params["actor"], normalizer, cfg.normalize_obs,
                          {**meta, "policy_selection": selection})
@@ -402,7 +403,7 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: boo
                           kept_env_steps=selection["env_steps"])
 
     n_eval = args.eval_episodes or (16 if mjx_on_cpu else 1000)
-    summary, eval_env = run_files.evaluate_run(
+    summary, eval_env = run_evaluation.evaluate_run(
         out, args.backend, n_eval, cfg.seed, args.impl,
         lambda policy_params, obs: trainer.policy(*policy_params, obs),
         action_projection=args.action_projection, policy_params=(params, normalizer),
@@ -417,7 +418,7 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: boo
         extra.update(projection_train=projection_train, projection_eval=eval_env.summary())
     if args.seeds is not None and len(args.seeds) > 1:
         extra["vmapped_seeds"] = list(args.seeds)  # wall_clock_s is the whole vmapped run's
-    return run_files.write_summary(
+    return loop.write_summary(
         out, summary, train_s=train_s, first_iteration_s=compile_s,
         steady_steps_per_s=steady_steps_per_s, env_steps=state.env_steps, num_envs=cfg.num_envs,
         backend=args.backend, impl=args.impl, algorithm=cfg.algorithm, command=meta["command"],

@@ -26,12 +26,12 @@ ROOT = Path(__file__).resolve().parent.parent
 import jax  # noqa: E402
 
 from mjx_grasp.evaluate import evaluation, plots  # noqa: E402
-from mjx_grasp.runs import assembly, export, run_files  # noqa: E402
+from mjx_grasp.runs import assembly, export, loop, run_evaluation, run_files  # noqa: E402
 from mjx_grasp.learn import networks as nets_lib  # noqa: E402
 from mjx_grasp.envs.backends import make_env  # noqa: E402
 from mjx_grasp.config import BACKENDS, IMPLS, EnvConfig  # noqa: E402
 from mjx_grasp.learn.offpolicy import ALGORITHMS, OffPolicyConfig, export_params, make_offpolicy  # noqa: E402
-from mjx_grasp.learn.train import TASK_PRESETS, preset_env  # noqa: E402
+from mjx_grasp.learn.train_config import TASK_PRESETS, preset_env  # noqa: E402
 
 LOG_KEYS = ("env_steps", "episode_return", "episode_cost", "success_rate", "constraint_violation_rate",
             "collision_table_rate", "collision_obstacle_rate", "collision_self_rate",
@@ -123,7 +123,7 @@ def make_config(args, gpu: bool) -> OffPolicyConfig:
 
 
 class NoNormalizer(NamedTuple):
-    """What run_files.periodic_evaluator reads of a state: off-policy actors see the raw
+    """What run_evaluation.periodic_evaluator reads of a state: off-policy actors see the raw
     observations (already in [0, 1])."""
 
     params: dict
@@ -158,16 +158,16 @@ def main(argv=None) -> dict:
                             resume=args.resume, match={"train_config": None})
     metrics_path = out / "metrics.jsonl"
 
-    writer = run_files.tensorboard_writer(out / "tb", metrics_path, LOG_KEYS)
+    writer = loop.tensorboard_writer(out / "tb", metrics_path, LOG_KEYS)
     mjx_on_cpu = args.backend == "mjx" and not gpu
     eval_every = args.eval_every if args.eval_every is not None else (0 if mjx_on_cpu else 320_000)
     evaluate = None
     if eval_every:
-        evaluate_policy = run_files.periodic_evaluator(
+        evaluate_policy = run_evaluation.periodic_evaluator(
             args.backend, lambda params, _normalizer, obs: algo.policy(params, obs),
             args.eval_during, cfg.seed, env_config, run_dirs=[out])
         evaluate = lambda s: evaluate_policy(NoNormalizer(s.params, s.env_steps))
-    state, compile_s, steady_steps_per_s, train_s = run_files.training_loop(
+    state, compile_s, steady_steps_per_s, train_s = loop.training_loop(
         run.iterate, run.state, num_iterations=cfg.num_iterations,
         batch_steps=cfg.batch_transitions, t_start=t_start, metrics_path=metrics_path,
         writer=writer, log_keys=LOG_KEYS,
@@ -183,7 +183,7 @@ def main(argv=None) -> dict:
     export.export_policy(out / "policy_last.npz", export_params(algo, params), no_normalizer,
                          False, meta)
     rows = plots.read_jsonl(metrics_path)
-    params, _, selection = run_files.select_policy(out, rows, params, None, args.select,
+    params, _, selection = run_evaluation.select_policy(out, rows, params, None, args.select,
                                                    int(state.env_steps))
     export.export_policy(out / "policy.npz", export_params(algo, params), no_normalizer, False,
                          {**meta, "policy_selection": selection})
@@ -191,11 +191,11 @@ def main(argv=None) -> dict:
                           title=f"{cfg.algorithm}, {cfg.num_envs} envs, seed {cfg.seed}")
 
     n_eval = args.eval_episodes or (16 if mjx_on_cpu else 1000)
-    summary, _ = run_files.evaluate_run(out, args.backend, n_eval, cfg.seed, args.impl,
+    summary, _ = run_evaluation.evaluate_run(out, args.backend, n_eval, cfg.seed, args.impl,
                                         algo.policy, policy_params=params,
                                         env_config=env_config,
                                         boundary_episodes=args.boundary_episodes)
-    report = run_files.write_summary(
+    report = loop.write_summary(
         out, summary, train_s=train_s, first_iteration_s=compile_s,
         steady_steps_per_s=steady_steps_per_s, env_steps=state.env_steps, num_envs=cfg.num_envs,
         backend=args.backend, impl=args.impl, algorithm=cfg.algorithm, command=meta["command"],

@@ -97,7 +97,8 @@ def native_iterations(iterations: int = 2) -> dict:
 
     from mjx_grasp.learn import host_rollout
     from mjx_grasp.envs.native_env import NativeGraspEnv
-    from mjx_grasp.learn.train import TrainConfig, make_train
+    from mjx_grasp.learn.train_config import TrainConfig
+    from mjx_grasp.learn.train import make_train
 
     cfg = TrainConfig(**ITERATION_CONFIG)
     env = NativeGraspEnv(EnvConfig(num_envs=cfg.num_envs, task=PAPER_TASK), seed=cfg.seed,

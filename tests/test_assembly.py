@@ -23,7 +23,8 @@ from mjx_grasp.envs.backends import BACKENDS, Env, HostEnv, JaxEnv, make_env
 from mjx_grasp.config import EnvConfig
 from mjx_grasp.envs.env import GraspEnv
 from mjx_grasp.envs.native_env import NativeGraspEnv
-from mjx_grasp.learn.train import TrainConfig, make_train
+from mjx_grasp.learn.train_config import TrainConfig
+from mjx_grasp.learn.train import make_train
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -15,7 +15,7 @@ import pytest
 from mjx_grasp.study.comparison import inference, records, rerun
 from mjx_grasp.study.seeds import parse_seeds, seed_text
 from mjx_grasp.config import EnvConfig
-from mjx_grasp.learn.train import preset
+from mjx_grasp.learn.train_config import preset
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -294,7 +294,7 @@ def test_the_arms_records_keep_the_observation_and_resets_they_ran_with():
     their runs pin both as they were, in train.py and in the off-policy script alike, so new
     seeds repeat the old ones."""
     from mjx_grasp import task as cmdp
-    from mjx_grasp.learn.train import preset_env, preset_task
+    from mjx_grasp.learn.train_config import preset_env, preset_task
 
     sys.path.insert(0, str(ROOT / "experiments"))
     import train as train_cli  # noqa: PLC0415

@@ -17,7 +17,7 @@ import train as train_cli  # noqa: E402
 
 from mjx_grasp import fields  # noqa: E402
 from mjx_grasp.config import EnvConfig  # noqa: E402
-from mjx_grasp.learn.train import TrainConfig  # noqa: E402
+from mjx_grasp.learn.train_config import TrainConfig  # noqa: E402
 
 #: Set by the run itself, not by a flag: `--resume --total-steps N` keeps the schedules on the
 #: original budget through it.
@@ -106,7 +106,7 @@ def test_every_env_config_field_can_be_set_from_train_py():
 
 
 def test_the_update_schedule_is_a_function_of_backend_and_device():
-    from mjx_grasp.learn.train import update_schedule
+    from mjx_grasp.learn.train_config import update_schedule
 
     assert update_schedule("mjx", "gpu") == "gpu"
     assert update_schedule("mjx", "cpu") == "cpu"

@@ -17,7 +17,8 @@ sys.path.insert(0, {root!r})
 import jax, numpy as np
 from mjx_grasp.runs import checkpoint, distributed
 from mjx_grasp.envs.env import EnvConfig, GraspEnv
-from mjx_grasp.learn.train import TrainConfig, make_train
+from mjx_grasp.learn.train_config import TrainConfig
+from mjx_grasp.learn.train import make_train
 
 assert len(jax.devices()) == 4
 env = GraspEnv(EnvConfig(num_envs=4))

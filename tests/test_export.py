@@ -18,7 +18,8 @@ import pytest
 from mjx_grasp.runs import export
 from mjx_grasp.learn import networks as nets_lib
 from mjx_grasp.evaluate.numpy_policy import FORMAT_VERSION, NumpyPolicy, PolicyFileError
-from mjx_grasp.learn.train import TrainConfig, make_train
+from mjx_grasp.learn.train_config import TrainConfig
+from mjx_grasp.learn.train import make_train
 
 ROOT = Path(__file__).resolve().parent.parent
 OBS, ACT = 12, 6

@@ -223,14 +223,14 @@ def test_summary_records_time_to_target_and_provenance(straight):
 
 
 def test_policy_npz_is_the_snapshot_of_the_selected_evaluation(straight):
-    from mjx_grasp.runs import run_files
+    from mjx_grasp.runs import run_evaluation
 
     summary = json.loads((straight / "summary.json").read_text())
     chosen = summary["policy_selection"]
     evals = [r for r in plots.read_jsonl(straight / "metrics.jsonl") if r.get("eval_success_rate") is not None]
     assert [r["env_steps"] for r in evals] == [256, 512]
     for r in evals:  # every evaluated policy was kept, with its boundary-set figures
-        assert run_files.snapshot_path(straight, r["env_steps"]).is_file()
+        assert run_evaluation.snapshot_path(straight, r["env_steps"]).is_file()
         assert 0.0 <= r["eval_boundary_success_rate"] <= 1.0
         assert 0.0 <= r["eval_boundary_collision_rate"] <= 1.0
     assert chosen["rule"] == "best" and chosen["env_steps"] in (256, 512)
@@ -435,8 +435,8 @@ def test_a_second_run_on_a_live_run_folder_is_refused_naming_the_holder(tmp_path
     out = tmp_path / "run"
     holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
         import sys, time
-        from mjx_grasp.runs import run_files
-        run_files.lock_run_dir(__import__("pathlib").Path({str(out)!r}))
+        from mjx_grasp.runs import run_evaluation, run_folder
+        run_folder.lock_run_dir(__import__("pathlib").Path({str(out)!r}))
         print("locked", flush=True)
         time.sleep(60)
     """)], stdout=subprocess.PIPE, text=True)
@@ -453,8 +453,8 @@ def test_a_second_run_on_a_live_run_folder_is_refused_naming_the_holder(tmp_path
         holder.kill()
         holder.wait()
     # the holder gone, its lock went with it
-    from mjx_grasp.runs import run_files
-    run_files.lock_run_dir(out)
+    from mjx_grasp.runs import run_folder
+    run_folder.lock_run_dir(out)
     assert (out / ".lock").read_text().strip() == str(os.getpid())
 
 
@@ -651,10 +651,10 @@ def test_tensorboard_holds_each_iteration_once_after_a_kill_and_resume(straight,
 
 
 def test_resume_without_a_budget_takes_the_recorded_one(straight):
-    from mjx_grasp.runs import run_files
-    from mjx_grasp.learn.train import TrainConfig
+    from mjx_grasp.runs import run_folder
+    from mjx_grasp.learn.train_config import TrainConfig
 
-    cfg = run_files.continued_config(TrainConfig(total_env_steps=4_500_000), straight / "ckpt", None)
+    cfg = run_folder.continued_config(TrainConfig(total_env_steps=4_500_000), straight / "ckpt", None)
     assert (cfg.total_env_steps, cfg.schedule_env_steps) == (512, None)
 
 

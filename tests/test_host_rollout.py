@@ -10,7 +10,8 @@ import pytest
 from mjx_grasp.config import EnvConfig
 from mjx_grasp.learn.host_rollout import collector as host_collector
 from mjx_grasp.envs.native_env import NativeGraspEnv
-from mjx_grasp.learn.train import TrainConfig, make_train
+from mjx_grasp.learn.train_config import TrainConfig
+from mjx_grasp.learn.train import make_train
 
 
 @pytest.fixture(scope="module")

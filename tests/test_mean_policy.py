@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from mjx_grasp.learn.acting import ROLLOUT_METRICS, Transition
-from mjx_grasp.learn.train import TrainConfig, make_train
+from mjx_grasp.learn.train_config import TrainConfig
+from mjx_grasp.learn.train import make_train
 
 N, T, OBS, ACT = 8, 4, 5, 3
 
@@ -93,7 +94,7 @@ def test_a_fraction_leaving_no_sampling_scene_is_refused(fraction):
 
 
 def test_progress_line_shows_the_mean_action_scenes_rates_when_there_are_some():
-    from mjx_grasp.runs.run_files import progress_line
+    from mjx_grasp.runs.loop import progress_line
 
     trainer = _trainer(0.25)
     state = trainer.init(jax.random.PRNGKey(0))

@@ -305,12 +305,12 @@ def test_cli_native_run_writes_the_train_py_outputs_and_resumes(tmp_path):
     assert summary["policy_selection"]["rule"] == "best"
     assert (tmp_path / "policy_last.npz").is_file()
     # every evaluated actor is kept, so --select best can return to it, as in train.py
-    from mjx_grasp.runs import run_files
-    assert run_files.snapshot_path(tmp_path, 256).is_file()
+    from mjx_grasp.runs import run_evaluation
+    assert run_evaluation.snapshot_path(tmp_path, 256).is_file()
     fake = [{"env_steps": 256, "eval_success_rate": 1.0, "eval_collision_rate": 0.0},
             {"env_steps": 480, "eval_success_rate": 0.5, "eval_collision_rate": 0.0}]
     params = {"actor": jax.tree.map(np.zeros_like, _snapshot_actor(tmp_path, 480)), "critic": 1}
-    chosen, normalizer, selection = run_files.select_policy(tmp_path, fake, params, None, "best", 480)
+    chosen, normalizer, selection = run_evaluation.select_policy(tmp_path, fake, params, None, "best", 480)
     assert selection["env_steps"] == 256 and not selection["last_iterate"] and normalizer is None
     assert chosen["critic"] == 1
     jax.tree.map(np.testing.assert_array_equal, chosen["actor"], _snapshot_actor(tmp_path, 256))
@@ -325,7 +325,7 @@ def test_cli_native_run_writes_the_train_py_outputs_and_resumes(tmp_path):
     evaluation = json.loads((tmp_path / "evaluation.json").read_text())
     assert evaluation["episodes"] == 4
     policy = NumpyPolicy.load(tmp_path / "policy.npz")
-    from mjx_grasp.learn.train import preset_task
+    from mjx_grasp.learn.train_config import preset_task
     assert (policy.observation_size, policy.action_size) == (preset_task("default").observation_size, 6)
     assert policy.config["env_config"]["task"]["early_end_penalty"]  # the default preset's task
     # resuming a finished run restores the last checkpoint and trains no further
@@ -337,8 +337,8 @@ def test_cli_native_run_writes_the_train_py_outputs_and_resumes(tmp_path):
 def _snapshot_actor(run_dir, env_steps):
     from flax import serialization
 
-    from mjx_grasp.runs import run_files
-    return serialization.msgpack_restore(run_files.snapshot_path(run_dir, env_steps).read_bytes())["actor"]
+    from mjx_grasp.runs import run_evaluation
+    return serialization.msgpack_restore(run_evaluation.snapshot_path(run_dir, env_steps).read_bytes())["actor"]
 
 
 class Killed(Exception):

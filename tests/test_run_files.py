@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from flax import struct
 
-from mjx_grasp.runs import checkpoint, run_files
+from mjx_grasp.runs import checkpoint, loop, run_files, run_folder
 
 
 @struct.dataclass
@@ -48,12 +48,12 @@ def train(tmp_path, state, iterations, metas, resume=False, t_start=0.0):
     ckpts, paths = [d / "ckpt" for d in dirs], [d / "metrics.jsonl" for d in dirs]
     for d in dirs:
         d.mkdir(exist_ok=True)
-    state = run_files.resume_or_start_seeds(ckpts, paths, state, metas, resume, {"seed": None})
+    state = run_folder.resume_or_start_seeds(ckpts, paths, state, metas, resume, {"seed": None})
     writers = [Writer() for _ in dirs]
-    state, _, rate, wall_s = run_files.training_loop(
+    state, _, rate, wall_s = loop.training_loop(
         jax.jit(jax.vmap(toy_iteration)), state, num_iterations=iterations, batch_steps=4,
         t_start=t_start, metrics_path=paths, writer=writers, log_keys=("episode_return",),
-        line_tail=lambda m: "", save=lambda i, s: run_files.save_seeds(ckpts, i, s, metas),
+        line_tail=lambda m: "", save=lambda i, s: run_folder.save_seeds(ckpts, i, s, metas),
         checkpoint_every=1, progress=False, print_every=100)
     rows = [[json.loads(l) for l in p.read_text().splitlines()] for p in paths]
     return state, rows, writers, ckpts, wall_s
@@ -127,10 +127,10 @@ def test_shipped_policies_record_no_machine_paths():
 def test_summary_says_how_far_into_the_run_the_first_iteration_ended(tmp_path):
     kwargs = dict(train_s=300.0, first_iteration_s=16.0, steady_steps_per_s=1e5, env_steps=4096,
                   num_envs=8, backend="mjx", impl="warp", algorithm="dwl_ppo", command="python x")
-    report = run_files.write_summary(tmp_path, {"success_rate": 1.0}, **kwargs)
+    report = loop.write_summary(tmp_path, {"success_rate": 1.0}, **kwargs)
     assert report["first_iteration_end_s"] is None  # no metrics written
     (tmp_path / "metrics.jsonl").write_text(json.dumps({"wall_s": 240.0}) + "\n"
                                             + json.dumps({"wall_s": 240.2}) + "\n")
-    report = run_files.write_summary(tmp_path, {"success_rate": 1.0}, **kwargs)
+    report = loop.write_summary(tmp_path, {"success_rate": 1.0}, **kwargs)
     assert report["first_iteration_end_s"] == 240.0 and report["first_iteration_s"] == 16.0
     assert json.loads((tmp_path / "summary.json").read_text())["first_iteration_end_s"] == 240.0

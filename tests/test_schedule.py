@@ -10,8 +10,9 @@ import pytest
 
 from mjx_grasp import task as cmdp
 from mjx_grasp.evaluate import evaluation
-from mjx_grasp.runs.run_files import _finite_or_none, progress_line
-from mjx_grasp.learn.train import CAP_FULL_SUCCESS, TrainConfig, episode_stats, lambda_steps, preset
+from mjx_grasp.runs.loop import _finite_or_none, progress_line
+from mjx_grasp.learn.train_config import CAP_FULL_SUCCESS, TrainConfig, lambda_steps, preset
+from mjx_grasp.learn.train import episode_stats
 
 
 @pytest.mark.parametrize("small,large", [(64, 2048), (64, 16384)])
@@ -75,17 +76,17 @@ def test_paper_preset_is_table_1():
     assert (cfg.cost_limit, cfg.lambda_init, cfg.lambda_lr) == (25.0, 0.001, 0.035)
     assert cfg.hidden == (64, 64)
     assert not cfg.lambda_waits_for_gate and preset("default").lambda_waits_for_gate
-    from mjx_grasp.learn.train import preset_task
+    from mjx_grasp.learn.train_config import preset_task
 
     assert preset_task("paper") == cmdp.TaskConfig(success="capture")  # the literal reward
     assert preset_task("default").early_end_penalty
-    from mjx_grasp.learn.train import preset_reset
+    from mjx_grasp.learn.train_config import preset_reset
 
     assert preset_reset("paper").range_margin == 0.0 and preset_reset("default").range_margin == 0.2
 
 
 def test_every_learner_trains_on_the_default_presets_env():
-    from mjx_grasp.learn.train import preset_env, preset_reset, preset_task
+    from mjx_grasp.learn.train_config import preset_env, preset_reset, preset_task
 
     env = preset_env("default", num_envs=8, impl="jax")
     assert (env.task, env.reset, env.num_envs) == (preset_task("default"), preset_reset("default"), 8)

@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 from mjx_grasp.runs import checkpoint
-from mjx_grasp.learn.train import TrainConfig, make_train
+from mjx_grasp.learn.train_config import TrainConfig
+from mjx_grasp.learn.train import make_train
 
 NUM_ENVS = 2  # the session env of conftest.py (make_train refuses any other)
 

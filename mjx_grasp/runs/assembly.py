@@ -25,7 +25,7 @@ from typing import Any, Callable, Sequence
 import jax
 
 from mjx_grasp.learn import host_rollout, offpolicy
-from mjx_grasp.runs import distributed, run_files
+from mjx_grasp.runs import distributed, run_folder
 from mjx_grasp.envs.backends import HostEnv
 from mjx_grasp.config import BACKENDS, IMPLS
 
@@ -83,7 +83,7 @@ def default_impl(backend: str, platform: str, mode: str, physics_randomized: boo
 
 @dataclasses.dataclass(frozen=True)
 class Assembly:
-    """What run_files.training_loop needs."""
+    """What loop.training_loop needs."""
 
     mode: str
     state: Any  # initial or resumed; stacked over seeds in mode "seeds"
@@ -96,7 +96,7 @@ def assemble(mode: str, learner, env, *, seeds: Sequence[int], run_dirs: Sequenc
     """Builds `mode` (from choose_mode) for `learner` (make_train's or make_offpolicy's, on
     `env`): one seed, run directory (its ckpt/ and metrics.jsonl) and checkpoint meta per seed.
     With `resume` the state comes from the newest intact checkpoint (see
-    run_files.resume_or_start; `match` as there), and metrics.jsonl is trimmed to it."""
+    run_folder.resume_or_start; `match` as there), and metrics.jsonl is trimmed to it."""
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r}; choose one of {MODES}")
     if not len(seeds) == len(run_dirs) == len(metas) or (mode == "seeds") != (len(seeds) > 1):
@@ -114,12 +114,12 @@ def assemble(mode: str, learner, env, *, seeds: Sequence[int], run_dirs: Sequenc
         init = jax.jit(learner.init)
         stacked = jax.tree.map(lambda *xs: jax.numpy.stack(xs),
                                *[init(jax.random.PRNGKey(seed)) for seed in seeds])
-        state = run_files.resume_or_start_seeds(ckpt_dirs, metrics_paths, stacked, list(metas),
+        state = run_folder.resume_or_start_seeds(ckpt_dirs, metrics_paths, stacked, list(metas),
                                                 resume, match)
         say(f"[mjx_grasp] seeds {', '.join(map(str, seeds))} vmapped in one compiled iteration",
             flush=True)
         return Assembly(mode, state, jax.jit(jax.vmap(learner.iteration), donate_argnums=0),
-                        lambda i, s: run_files.save_seeds(ckpt_dirs, i, s, list(metas)))
+                        lambda i, s: run_folder.save_seeds(ckpt_dirs, i, s, list(metas)))
 
     key = jax.random.PRNGKey(seeds[0])
     if mode == "sharded":
@@ -132,7 +132,7 @@ def assemble(mode: str, learner, env, *, seeds: Sequence[int], run_dirs: Sequenc
         # The collector resets (and for PPO staggers) the env; a resumed run then loads the
         # checkpointed env state back over it.
         collector, host_iteration = _host_collection(learner, env, seeds[0])
-    state = run_files.resume_or_start(ckpt_dirs[0], metrics_paths[0], state, metas[0], resume,
+    state = run_folder.resume_or_start(ckpt_dirs[0], metrics_paths[0], state, metas[0], resume,
                                       match=match, primary=primary, host_env=host_env)
     if mode == "native":
         collector.obs = env.observations()
@@ -144,7 +144,7 @@ def assemble(mode: str, learner, env, *, seeds: Sequence[int], run_dirs: Sequenc
     else:
         iterate = jax.jit(learner.iteration, donate_argnums=0)
     return Assembly(mode, state, iterate,
-                    lambda i, s: run_files.save_run(ckpt_dirs[0], i, s, metas[0],
+                    lambda i, s: run_folder.save_run(ckpt_dirs[0], i, s, metas[0],
                                                     host_env=host_env))
 
 

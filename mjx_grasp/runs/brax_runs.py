@@ -21,7 +21,7 @@ import jax
 import numpy as np
 
 from mjx_grasp.evaluate import plots
-from mjx_grasp.runs import run_files
+from mjx_grasp.runs import loop, run_evaluation, run_files
 
 #: metrics.jsonl key -> brax evaluator metric (per-step metrics summed over an episode by brax's
 #: EpisodeWrapper: a 0/1 event that happens at most once per episode sums to its rate).
@@ -54,7 +54,7 @@ def start(args, algorithm: str):
     num_eval_envs, compile_cache), with brax's compatibility shims installed."""
     from mjx_grasp.envs import brax_env
     from mjx_grasp.envs.env import GraspEnv
-    from mjx_grasp.learn.train import preset_env
+    from mjx_grasp.learn.train_config import preset_env
 
     run_files.enable_compile_cache(args.compile_cache)
     brax_env.install_brax_compat()
@@ -84,7 +84,7 @@ class BraxRun:
         row = progress_row(len(times) - 1, step, metrics, self.num_eval_envs, now - self.t_start, rate)
         with open(self.metrics_path, "a") as f:
             f.write(json.dumps(row) + "\n")
-        print(f"[{self.algorithm}] {run_files.progress_line(row, f'wall {now - self.t_start:.0f} s')}",
+        print(f"[{self.algorithm}] {loop.progress_line(row, f'wall {now - self.t_start:.0f} s')}",
               flush=True)
 
     def finish(self, make_policy, params, args, *, title: str, brax_config: dict) -> dict:
@@ -102,7 +102,7 @@ class BraxRun:
                                   args.boundary_episodes)
         times = self.times
         steady = [(s1 - s0) / (t1 - t0) for (t0, s0), (t1, s1) in zip(times[1:], times[2:]) if t1 > t0]
-        return run_files.write_summary(
+        return loop.write_summary(
             self.out, summary, train_s=train_s,
             first_iteration_s=(times[1][0] - self.t_start) if len(times) > 1 else None,
             steady_steps_per_s=float(np.median(steady)) if steady else None,
@@ -122,9 +122,9 @@ def deterministic_policy(make_policy, params):
 
 def evaluate_native(out: Path, policy, env_config, num_episodes: int, seed: int,
                     boundary_episodes: int = 1000) -> dict:
-    """run_files.evaluate_run on plain MuJoCo with a brax policy: the held-out resets and the
+    """run_evaluation.evaluate_run on plain MuJoCo with a brax policy: the held-out resets and the
     boundary set of env_config's task (evaluation.json is written)."""
-    summary, _ = run_files.evaluate_run(out, "native", num_episodes, seed, "jax", None,
+    summary, _ = run_evaluation.evaluate_run(out, "native", num_episodes, seed, "jax", None,
                                         env_config=env_config, native_policy=policy,
                                         boundary_episodes=boundary_episodes)
     return summary

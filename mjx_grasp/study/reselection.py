@@ -11,7 +11,7 @@ from pathlib import Path
 from mjx_grasp.config import env_config_from_dict
 from mjx_grasp.evaluate import evaluation, plots
 from mjx_grasp.evaluate.numpy_policy import NumpyPolicy
-from mjx_grasp.runs import run_files
+from mjx_grasp.runs import run_evaluation
 from mjx_grasp.runs.export import export_policy
 from mjx_grasp.study import seed_tables
 
@@ -19,7 +19,7 @@ from mjx_grasp.study import seed_tables
 def snapshot_policy(run: Path, env_steps: int, config: dict, normalize: bool, scratch: Path):
     from flax import serialization
 
-    snap = serialization.msgpack_restore(run_files.snapshot_path(run, env_steps).read_bytes())
+    snap = serialization.msgpack_restore(run_evaluation.snapshot_path(run, env_steps).read_bytes())
     path = scratch / f"{run.name}_{env_steps}.npz"
     export_policy(path, snap["actor"], types.SimpleNamespace(**snap["normalizer"]), normalize,
                   config)
@@ -44,11 +44,11 @@ def reselect(run: Path, scratch: Path, episodes: int) -> dict:
             if r.get("eval_success_rate") is not None]
     missing = [r for r in rows if r.get("eval_boundary_success_rate") is None]
     if missing:  # periodic_evaluator's boundary set, one env for every snapshot
-        boundary_seed = run_files.BOUNDARY_VALIDATION_SEED_OFFSET + seed
-        env, uniforms = run_files.boundary_set(env_config, episodes, boundary_seed,
+        boundary_seed = run_evaluation.BOUNDARY_VALIDATION_SEED_OFFSET + seed
+        env, uniforms = run_evaluation.boundary_set(env_config, episodes, boundary_seed,
                                                config.get("action_projection", "none"))
         for r in missing:
-            r.update(run_files.boundary_validation(
+            r.update(run_evaluation.boundary_validation(
                 env, uniforms, boundary_seed,
                 snapshot_policy(run, int(r["env_steps"]), config, normalize, scratch)))
         env.close()
@@ -68,11 +68,11 @@ def reselect(run: Path, scratch: Path, episodes: int) -> dict:
         chosen = evaluation.select_policy(view)
         steps = int(chosen["env_steps"]) if chosen else last
         if steps not in final:
-            if not run_files.snapshot_path(run, steps).is_file():
+            if not run_evaluation.snapshot_path(run, steps).is_file():
                 raise ValueError(f"{run} has no snapshot at {steps:,} env steps (the last "
                                  "iterate is not one): not comparable")
             policy = snapshot_policy(run, steps, config, normalize, scratch)
-            s, _ = run_files.evaluate_run(scratch, "native", summary["episodes"], seed, "jax",
+            s, _ = run_evaluation.evaluate_run(scratch, "native", summary["episodes"], seed, "jax",
                                           None, env_config=env_config, native_policy=policy,
                                           boundary_episodes=summary["boundary"]["episodes"])
             final[steps] = {"success": s["success_rate"], "collisions": s["collision_rate"],

@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from mjx_grasp.runs import run_files
+from mjx_grasp.runs import run_evaluation, run_files, run_folder
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -59,7 +59,7 @@ def train_seed(script: Path, seed: int, out: Path, flags: list[str], *, jobs: in
     run was resumed (a resumed command timed its last part only), and `resumed`. Raises
     RuntimeError naming the log when the command fails."""
     cmd = [sys.executable, str(script), "--seed", str(seed), "--out", str(out), "--no-progress", *flags]
-    resumed = run_files.existing_run(out)
+    resumed = run_folder.existing_run(out)
     if resumed:
         cmd.append("--resume")
     say(f"seed {seed}: {' '.join(cmd[1:])}")
@@ -98,8 +98,8 @@ def boundary_of(policy_path: Path, seed: int, episodes: int = 1000) -> dict:
 
     policy = NumpyPolicy.load(policy_path)
     env_config = env_config_from_dict(policy.config["env_config"])
-    env, uniforms = run_files.boundary_set(env_config, episodes, run_files.BOUNDARY_SEED_OFFSET + seed)
-    result = evaluation.evaluate_native(env, policy, seed=run_files.BOUNDARY_SEED_OFFSET + seed,
+    env, uniforms = run_evaluation.boundary_set(env_config, episodes, run_evaluation.BOUNDARY_SEED_OFFSET + seed)
+    result = evaluation.evaluate_native(env, policy, seed=run_evaluation.BOUNDARY_SEED_OFFSET + seed,
                                         uniforms=uniforms)
     env.close()
     return {**evaluation.summarize(result), "corners": evaluation.corner_rates(result, env_config.reset),

@@ -36,7 +36,7 @@ def resolved_config(meta: dict) -> dict:
     defaults) and written back as plain JSON values."""
     from mjx_grasp.config import env_config_from_dict
     from mjx_grasp.learn.offpolicy import ALGORITHMS as OFF_POLICY, OffPolicyConfig
-    from mjx_grasp.learn.train import TrainConfig
+    from mjx_grasp.learn.train_config import TrainConfig
 
     recorded = meta["train_config"]
     config_class = OffPolicyConfig if recorded.get("algorithm") in OFF_POLICY else TrainConfig
