@@ -26,7 +26,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 
-from mjx_grasp.study.comparison import records, rerun  # noqa: E402
+from mjx_grasp.study.comparison import records, rerun
+from mjx_grasp.study.comparison import report as comparison_report  # noqa: E402
 from mjx_grasp.study.seeds import parse_seeds, seed_text, train_seed  # noqa: E402
 
 _PRINT = threading.Lock()
@@ -127,12 +128,12 @@ def arm_commands(arm: str, by_method: dict, docs: bool = False) -> str:
                        f"--seeds {seeds}" for seeds, methods in by_seeds.items())
 
 
-def report(args) -> None:
+def write_the_report(args) -> None:
     by_arm = {arm: records.load_records(args.records, arm) for arm in rerun.ARMS}
     if not any(by_arm.values()):
         raise SystemExit(f"no records under {args.records}: train some first")
     commands = {arm: arm_commands(arm, by_arm[arm], args.docs) for arm in by_arm if by_arm[arm]}
-    rerun.write_report(by_arm, args.report, args.report_json, args.figures, commands)
+    comparison_report.write_report(by_arm, args.report, args.report_json, args.figures, commands)
     say(f"report: {args.report}")
 
 
@@ -148,7 +149,7 @@ def main(argv=None) -> None:
         say(f"{len(jobs)} runs: {status.count('recorded')} already recorded, "
             f"{status.count('trained')} trained, {len(failed)} failed {failed or ''}")
     if not args.no_report:
-        report(args)
+        write_the_report(args)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjx_grasp.study.comparison import inference, records, rerun
+from mjx_grasp.study.comparison import inference, records, report, rerun
 from mjx_grasp.study.seeds import parse_seeds, seed_text
 from mjx_grasp.config import EnvConfig
 from mjx_grasp.learn.train_config import preset
@@ -164,8 +164,8 @@ def test_report_gives_each_rate_difference_with_its_interval():
     tests = {t["metric"]: t for t in rerun.compare(summary)}
     assert tests["success"]["difference"]["difference"] == pytest.approx(0.10)
     assert tests["time_to_95"]["difference"] is None
-    assert rerun._difference("success", tests["success"]["difference"]).startswith("+10.0 [")
-    assert rerun._difference("colliding_until_95", tests["colliding_until_95"]["difference"]).startswith("-20 [")
+    assert report._difference("success", tests["success"]["difference"]).startswith("+10.0 [")
+    assert report._difference("colliding_until_95", tests["colliding_until_95"]["difference"]).startswith("-20 [")
 
 
 def test_seed_counts_asked_are_thirty_only_for_the_default_arms_two_lagrangians():
@@ -211,10 +211,10 @@ def test_spearman_is_a_rank_correlation_and_refuses_a_constant_side():
 def test_late_violation_correlates_need_ten_seeds_and_follow_the_time_to_95():
     runs = [dict(violations_last20=0.01 * i, time_to_95=1e6 + 1e5 * i, boundary_success=0.99)
             for i in range(10)]
-    rho = rerun.late_violation_correlates(runs)
+    rho = report.late_violation_correlates(runs)
     assert rho["time_to_95"]["rho"] == pytest.approx(1.0)
     assert rho["boundary_success"] is None  # constant
-    assert rerun.late_violation_correlates(runs[:9]) == {"time_to_95": None,
+    assert report.late_violation_correlates(runs[:9]) == {"time_to_95": None,
                                                           "boundary_success": None}
 
 
@@ -232,7 +232,7 @@ def test_report_compares_dwl_ppo_with_holm_and_draws_the_figures(tmp_path):
         recs["ppo_lag"].append(records.build_record(
             _run(tmp_path / "p", seed, None, success=0.50 + 0.01 * seed, algorithm="ppo_lag",
                  collide_per_iter=40), "ppo_lag", "default", seed))
-    out = rerun.write_report({"default": recs}, tmp_path / "cmp.md", tmp_path / "cmp.json",
+    out = report.write_report({"default": recs}, tmp_path / "cmp.md", tmp_path / "cmp.json",
                              tmp_path / "fig", {"default": "python experiments/compare.py"})
     tests = {(t["method"], t["metric"]): t for t in out["arms"]["default"]["tests"]}
     assert tests[("ppo_lag", "success")]["p_holm"] < 0.05
@@ -254,7 +254,7 @@ def test_frontier_joins_the_default_arms_limit_and_reports_the_boundary_set(tmp_
     frontier = {"dwl_ppo_d0": [records.build_record(_run(tmp_path / "f", s, None, success=0.9,
                                                          collide_per_iter=2), "dwl_ppo_d0", "frontier", s)
                                for s in (0, 1)]}
-    out = rerun.write_report({"default": default, "frontier": frontier}, tmp_path / "cmp.md",
+    out = report.write_report({"default": default, "frontier": frontier}, tmp_path / "cmp.md",
                              tmp_path / "cmp.json", tmp_path / "fig", {})
     assert [p["cost_limit_final"] for p in out["frontier"]["dwl_ppo"]] == [0.0, rerun.DEFAULT_FINAL_LIMIT]
     text = (tmp_path / "cmp.md").read_text()
@@ -385,14 +385,14 @@ def test_m_schedule_equivalence_covers_both_success_rates():
                                rerun.M_SCHEDULE_METHOD: runs([0.80, 0.85, 0.90, 0.75, 0.80])})
     assert set(close["metrics"]) == {"success", "boundary_success"}
     assert close["metrics"]["success"]["p"] < 0.05 and apart["metrics"]["success"]["p"] > 0.5
-    assert "TOST p =" in rerun.equivalence_markdown(close)
+    assert "TOST p =" in report.equivalence_markdown(close)
     assert rerun.equivalence({"dwl_ppo": runs([0.9, 0.9])}) is None
     # below five seeds a side nothing is tested; with no spread on both sides the t statistic
     # is undefined, so no p-value is given
     assert rerun.equivalence({"dwl_ppo": runs([0.98] * 5), rerun.M_SCHEDULE_METHOD: runs([0.99] * 4)}) is None
     same = rerun.equivalence({"dwl_ppo": runs([1.0] * 5), rerun.M_SCHEDULE_METHOD: runs([1.0] * 5)})
     assert same["metrics"]["success"]["p"] is None
-    assert "no TOST: every seed of both scored the same" in rerun.equivalence_markdown(same)
+    assert "no TOST: every seed of both scored the same" in report.equivalence_markdown(same)
 
 
 def test_seed_targets_are_judged_per_seed_and_counted_in_the_report():
@@ -408,7 +408,7 @@ def test_seed_targets_are_judged_per_seed_and_counted_in_the_report():
     summary = {"dwl_ppo": {"label": "DWL-PPO", "runs": [good, corner],
                            "stats": {"seeds_meeting": {"held_out": 2, "boundary": 1,
                                                        "late_violations": 2, "all_three": 1}}}}
-    row = [line for line in rerun.seed_targets_markdown(summary) if line.startswith("| DWL-PPO")]
+    row = [line for line in report.seed_targets_markdown(summary) if line.startswith("| DWL-PPO")]
     assert row == ["| DWL-PPO | 2 | 2 | 1 | 2 | 1 |"]
 
 
@@ -418,10 +418,10 @@ def test_the_paper_arm_names_the_earlier_grids_off_policy_figures(tmp_path):
                                           "eval_collision_rate": {"mean": c}}}
                         for m, c in (("td3", 0.992), ("sac", 1.0))}}
     (tmp_path / "reproduce.json").write_text(json.dumps(grid))
-    text = " ".join(rerun.earlier_offpolicy_markdown(tmp_path / "reproduce.json"))
+    text = " ".join(report.earlier_offpolicy_markdown(tmp_path / "reproduce.json"))
     assert "TD3 10 seeds, 0.0 % success and 99.2 % collisions; SAC 10 seeds" in text
     assert "DDPG" not in text.split(":")[-1]
-    assert rerun.earlier_offpolicy_markdown(tmp_path / "missing.json") == []
+    assert report.earlier_offpolicy_markdown(tmp_path / "missing.json") == []
 
 
 def test_a_method_with_fewer_than_five_seeds_is_described_and_left_out_of_the_tests():
@@ -438,9 +438,9 @@ def test_a_method_with_fewer_than_five_seeds_is_described_and_left_out_of_the_te
     tests = rerun.compare(summary)
     assert {t["method"] for t in tests} == {"ppo"} and len(tests) == len(rerun.METRICS)
     assert "Described, without intervals or tests, until they have 5 seeds: td3 (2)." in \
-        rerun.verdict("default", summary, tests)
+        report.verdict("default", summary, tests)
     only_short = {m: summary[m] for m in ("dwl_ppo", "td3")}
-    assert rerun.verdict("default", only_short, rerun.compare(only_short))[0] == \
+    assert report.verdict("default", only_short, rerun.compare(only_short))[0] == \
         "No other method has 5 seeds yet: nothing is tested."
 
 
@@ -450,13 +450,13 @@ def test_brax_references_are_tabled_from_their_gpu_summaries(tmp_path):
                "card": "NVIDIA H200", "wall_clock_s": 451.2}
     (tmp_path / "results").mkdir()
     (tmp_path / "results" / "gpu_h200_brax_ppo.json").write_text(json.dumps(summary))
-    lines = rerun.brax_reference_markdown(tmp_path / "results")
+    lines = report.brax_reference_markdown(tmp_path / "results")
     row = [l for l in lines if l.startswith("| brax's PPO")]
     assert row == ["| brax's PPO (Playground's manipulation config) | 20.2 M | 98.1 % / 1.9 % "
                    "| 84.8 % / 15.2 % | NVIDIA H200, 451 s "
                    "| [gpu_h200_brax_ppo.json](results/gpu_h200_brax_ppo.json) |"]
     assert not any(l.startswith("| brax's SAC") for l in lines)
-    assert rerun.brax_reference_markdown(tmp_path / "empty") == []
+    assert report.brax_reference_markdown(tmp_path / "empty") == []
 
 
 def test_observed_obstacle_arm_pins_what_the_main_command_runs_today():
