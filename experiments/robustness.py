@@ -8,12 +8,12 @@ MuJoCo with NumPy alone (no JAX import).
 
 Every family and magnitude runs the same --episodes resets (reset uniforms from --seed), so two
 policies evaluated with the same seed see the same scenes, and observation noise is drawn from
-(seed, family, magnitude), the same for every policy. The families, their magnitudes and the
-lift-and-hold check are defined in mjx_grasp/evaluate/perturb.py. Noise magnitudes are the std in the
+(seed, family, magnitude), the same for every policy. The families and their magnitudes are
+defined in mjx_grasp/evaluate/perturb.py. Noise magnitudes are the std in the
 observation's own normalised units (Eq. 1's [0, 1] scaling), independent of any policy.
 
 Writes runs/robustness/robustness_<policy>.json (per family and magnitude: success_rate,
-lift_success_rate, lift_flat_success_rate, collision_rate, episodes, and the rest of the
+dropped_rate, collision_rate, episodes, and the rest of the
 evaluation summary; the nominal row; seed, command, provenance) and
 runs/robustness/figures/robustness_<policy>_<family>.png (--out-json and --figures put them
 elsewhere: docs/results/... and docs/figures for the repository's own). With --update, the families run replace theirs
@@ -24,7 +24,6 @@ same), the other families' rows are kept, and the run is recorded under "updates
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import shlex
 import subprocess
@@ -41,8 +40,7 @@ from mjx_grasp import task as cmdp  # noqa: E402
 from mjx_grasp.evaluate.numpy_policy import NumpyPolicy, PolicyFileError  # noqa: E402
 
 DEFAULT_SEED = 30000  # apart from the training and evaluation seeds (10000, 12345, 20000)
-METRICS = (("success_rate", "task success"), ("lift_success_rate", "lift and hold"),
-           ("lift_flat_success_rate", "lift and hold, flat pads"),
+METRICS = (("success_rate", "success (grasp, lift and hold)"), ("dropped_rate", "dropped"),
            ("collision_rate", "collisions"))
 MM_FAMILIES = {"target_radius", "standoff", "beyond_box"}  # shown in mm
 
@@ -100,14 +98,6 @@ def definitions() -> dict:
         "beyond_box": "obstacle centres on the outline of the training box grown by the magnitude "
                       "(exactly that far outside it), the target against the obstacle as in "
                       "training",
-        "lift": "from the state at the task's success: TCP raised along a vertical line by "
-                "LiftConfig.height over raise_steps control steps (damped least-squares IK on "
-                "the position servos, orientation held, gripper closed), held hold_steps; passes "
-                "if the target rose >= min_rise and both pads touch it at the end; rates are over "
-                "all episodes",
-        "lift_flat": "the same lift with the pads swapped for flat boxes of the same thickness "
-                     "for the lift only (the model's capsule pads touch the cylinder in one point "
-                     "each, so a held target pivots and slips)",
         "magnitude_identity": "nominal = no perturbation (noise 0, latency 0, scale 1, offset 0)",
     }
 
@@ -128,9 +118,8 @@ def evaluate_all(policies: dict, families: list[str], episodes: int, seed: int,
             s = perturb.summarize(perturb.evaluate(policy, config, p, uniforms, seed))
             s["wall_s"] = round(time.perf_counter() - t, 2)
             label = "nominal" if family is None else f"{family} {magnitude_text(family, m)}"
-            say(f"[robustness] {name} {label}: success {s['success_rate']:.1%}, lift "
-                f"{s['lift_success_rate']:.1%}, lift (flat pads) "
-                f"{s['lift_flat_success_rate']:.1%}, collisions {s['collision_rate']:.1%} "
+            say(f"[robustness] {name} {label}: success {s['success_rate']:.1%}, dropped "
+                f"{s.get('dropped_rate', 0.0):.1%}, collisions {s['collision_rate']:.1%} "
                 f"({s['episodes']} episodes, {s['wall_s']:.1f} s)", flush=True)
             if family is None:
                 nominal[name] = s
@@ -198,9 +187,9 @@ def plot_family(report: dict, family: str, out_png: Path) -> None:
         rows.sort(key=lambda r: r["magnitude"])
         x = np.array([r["magnitude"] for r in rows]) * scale
         for ax, (key, _) in zip(axes, METRICS):
-            y = np.array([r[key] for r in rows]) * 100
+            y = np.array([r.get(key, 0.0) for r in rows]) * 100
             ax.plot(x, y, marker="o", color=f"C{k}", label=name)
-            ax.plot([identity * scale], [report["nominal"][name][key] * 100], marker="*",
+            ax.plot([identity * scale], [report["nominal"][name].get(key, 0.0) * 100], marker="*",
                     ms=14, color=f"C{k}", ls="none")
     unit = "mm" if family in MM_FAMILIES else entry["unit"]
     for ax, (key, title) in zip(axes, METRICS):
@@ -222,12 +211,12 @@ def plot_family(report: dict, family: str, out_png: Path) -> None:
 
 def markdown_table(report: dict) -> str:
     names = list(report["policies"])
-    cols = [f"{n} {c}" for n in names for c in ("success", "lift", "lift (flat)", "collisions")]
+    cols = [f"{n} {c}" for n in names for c in ("success", "dropped", "collisions")]
     lines = ["| family | magnitude | " + " | ".join(cols) + " |",
              "|---|---|" + "---:|" * len(cols)]
 
     def cells(rows):
-        return " | ".join(f"{rows[n][k] * 100:.1f} %" for n in names
+        return " | ".join(f"{rows[n].get(k, 0.0) * 100:.1f} %" for n in names
                           for k, _ in METRICS)
 
     lines.append("| nominal | - | " + cells(report["nominal"]) + " |")
@@ -365,7 +354,6 @@ def main(argv=None) -> dict:
             .tolist(),
             "target_m_per_unit_magnitude": units[perturb.NOISE_COLUMNS["obs_noise_target"]]
             .tolist()},
-        "lift": dataclasses.asdict(perturb.LiftConfig()),
         "nominal": nominal,
         "families": {f: {"label": perturb.FAMILIES[f].label, "kind": perturb.FAMILIES[f].kind,
                          "unit": perturb.FAMILIES[f].unit,

@@ -5,7 +5,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -49,8 +48,7 @@ def test_target_offset_is_read_from_the_noisy_observation():
     seen = ZeroPolicy()
     cfg = EnvConfig(num_envs=8)
     cfg = dataclasses.replace(cfg, task=dataclasses.replace(cfg.task, observe_offset=True))
-    perturb.evaluate(seen, cfg, perturb.Perturbation("obs_noise_target", 0.05), uniforms(8),
-                     lift=None)
+    perturb.evaluate(seen, cfg, perturb.Perturbation("obs_noise_target", 0.05), uniforms(8))
     obs = np.concatenate(seen.seen)
     assert obs.shape[1] == 15
     np.testing.assert_allclose(obs, cmdp.policy_observation(obs[:, :12], None, cfg.task),
@@ -63,9 +61,8 @@ def test_noise_has_the_set_scale_on_its_part_only():
         for magnitude in (0.01, 0.05):
             clean, noisy = ZeroPolicy(), ZeroPolicy()
             cfg = EnvConfig(num_envs=8)
-            perturb.evaluate(clean, cfg, perturb.NOMINAL, uniforms(8), lift=None)
-            perturb.evaluate(noisy, cfg, perturb.Perturbation(family, magnitude), uniforms(8),
-                             lift=None)
+            perturb.evaluate(clean, cfg, perturb.NOMINAL, uniforms(8))
+            perturb.evaluate(noisy, cfg, perturb.Perturbation(family, magnitude), uniforms(8))
             diff = np.stack(noisy.seen) - np.stack(clean.seen)  # zero actions: same states
             other = np.ones(12, bool)
             other[cols] = False
@@ -80,7 +77,7 @@ def test_noise_does_not_depend_on_the_policy_normaliser():
     seen = []
     for obs_std in (None, np.full(12, 1e-3), np.linspace(0.01, 0.12, 12)):
         policy = ZeroPolicy(obs_std)
-        perturb.evaluate(policy, EnvConfig(num_envs=4), p, uniforms(4), seed=7, lift=None)
+        perturb.evaluate(policy, EnvConfig(num_envs=4), p, uniforms(4), seed=7)
         seen.append(np.stack(policy.seen))
     assert all(np.array_equal(seen[0], s) for s in seen[1:])
 
@@ -134,7 +131,7 @@ def test_latency_applies_the_action_of_k_steps_before(k, monkeypatch):
             return a
 
     perturb.evaluate(CountingPolicy(), EnvConfig(num_envs=2),
-                     perturb.Perturbation("latency", k), uniforms(2), lift=None)
+                     perturb.Perturbation("latency", k), uniforms(2))
     applied, outputs = np.stack(applied), np.stack(outputs)
     assert np.all(applied[:k] == 0.0)
     assert np.array_equal(applied[k:], outputs[:-k])
@@ -152,11 +149,10 @@ def test_a_policy_observing_its_actions_sees_the_commanded_ones_under_latency():
         outputs.append(0.01 * (len(outputs) + 1))
         return np.full((len(obs), 6), outputs[-1])
 
-    perturb.evaluate(counting, cfg, perturb.Perturbation("obs_noise_target", 0.05), uniforms(2),
-                     lift=None)  # noise and past actions together
+    perturb.evaluate(counting, cfg, perturb.Perturbation("obs_noise_target", 0.05), uniforms(2))  # noise and past actions together
     np.testing.assert_allclose(seen[4], np.broadcast_to(outputs[1:4][::-1], (2, 3)), atol=1e-7)
     start = len(seen)
-    perturb.evaluate(counting, cfg, perturb.Perturbation("latency", 2), uniforms(2), lift=None)
+    perturb.evaluate(counting, cfg, perturb.Perturbation("latency", 2), uniforms(2))
     t = start + 4  # the fifth step: its last three outputs, not the three the env applied
     np.testing.assert_allclose(seen[t], np.broadcast_to(outputs[t - 3:t][::-1], (2, 3)), atol=1e-7)
     np.testing.assert_array_equal(seen[start], 0.0)
@@ -270,66 +266,11 @@ def test_nominal_and_zero_magnitudes_are_bit_identical_to_evaluate_native(policy
     cases = [perturb.NOMINAL] + [perturb.Perturbation(f, perturb.IDENTITY[fam.kind])
                                  for f, fam in perturb.FAMILIES.items()]
     for p in cases:
-        assert_same(perturb.evaluate(policy, cfg, p, u, seed=5, lift=None), ref)
+        assert_same(perturb.evaluate(policy, cfg, p, u, seed=5), ref)
     # the edited-model path itself (an MjSpec compiled without edits, set into the batch)
     model = perturb.perturbed_spec(perturb.NOMINAL).compile()
     env = perturb.PerturbedGraspEnv(cfg, seed=5, model=model)
     assert_same(evaluation.evaluate_native(env, policy, seed=5, uniforms=u), ref)
-
-
-def scripted_grasp(model: mujoco.MjModel, above: float = 0.0) -> np.ndarray:
-    """Integration state of a centred top-down grasp (IK to `above` over the target centre,
-    fingers closed for 9 control steps) from a mid-range reset."""
-    env = perturb.PerturbedGraspEnv(EnvConfig(num_envs=1), model=model)
-    env.reset(uniforms=np.full((1, cmdp.N_RESET_UNIFORMS), 0.5))
-    ids = env.ids
-    d = mujoco.MjData(model)
-    spec = mujoco.mjtState.mjSTATE_INTEGRATION
-    mujoco.mj_setState(model, d, env.batch.state[0], spec)
-    goal = d.qpos[ids.target_qpos:ids.target_qpos + 3] + np.array([0.0, 0.0, above])
-    for _ in range(100):
-        mujoco.mj_kinematics(model, d)
-        mujoco.mj_comPos(model, d)
-        jp, jr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
-        mujoco.mj_jacSite(model, d, jp, jr, ids.tcp_site)
-        r = d.site_xmat[ids.tcp_site].reshape(3, 3)
-        err = np.concatenate([goal - d.site_xpos[ids.tcp_site],
-                              0.5 * np.cross(r.T, cmdp.GRASP_ROTATION.T).sum(0)])
-        jac = np.vstack([jp, jr])[:, ids.arm_dof]
-        d.qpos[ids.arm_qpos] += np.linalg.solve(jac.T @ jac + 1e-6 * np.eye(6), jac.T @ err)
-    d.ctrl[ids.arm_actuators] = d.qpos[ids.arm_qpos]
-    d.ctrl[ids.finger_actuators] = scene.FINGER_CLOSED
-    mujoco.mj_forward(model, d)
-    mujoco.mj_step(model, d, 45)
-    state = np.zeros(mujoco.mj_stateSize(model, spec))
-    mujoco.mj_getState(model, d, state, spec)
-    return state
-
-
-def test_lift_and_hold():
-    spec = perturb.perturbed_spec(perturb.NOMINAL)
-    perturb.flat_pads(spec)
-    flat = spec.compile()
-    lifted = perturb.lift_and_hold(flat, scripted_grasp(flat)[None], 5)
-    assert lifted["passed"][0] and lifted["held"][0] and lifted["rise"][0] > 0.03
-    missed = perturb.lift_and_hold(flat, scripted_grasp(flat, above=0.06)[None], 5)
-    assert not missed["passed"][0] and not missed["held"][0] and abs(missed["rise"][0]) < 0.002
-    none = perturb.lift_and_hold(flat, np.zeros((0, flat.nq)), 5)
-    assert none["passed"].shape == (0,)
-
-
-def test_lift_path_raises_the_tcp_straight_up():
-    model = scene.load_model()
-    ids = scene.scene_ids(model)
-    d = mujoco.MjData(model)
-    d.qpos[ids.arm_qpos] = scene.HOME_QPOS
-    path = perturb.lift_path(model, d.qpos[None].copy(), perturb.LiftConfig(height=0.04))
-    mujoco.mj_kinematics(model, d)
-    p0, r0 = d.site_xpos[ids.tcp_site].copy(), d.site_xmat[ids.tcp_site].copy()
-    d.qpos[ids.arm_qpos] = path[-1, 0]
-    mujoco.mj_kinematics(model, d)
-    np.testing.assert_allclose(d.site_xpos[ids.tcp_site] - p0, [0, 0, 0.04], atol=1e-5)
-    np.testing.assert_allclose(d.site_xmat[ids.tcp_site], r0, atol=1e-4)
 
 
 # ---- the command line ---------------------------------------------------------------------------
@@ -388,7 +329,7 @@ def test_cli_writes_json_and_figures_without_jax(tmp_path):
     assert set(report["families"]) == {"latency", "target_mass"}
     rows = report["families"]["latency"]["results"]
     assert [r["magnitude"] for r in rows["dwl_ppo"]] == [1, 2, 3]
-    for key in ("success_rate", "lift_success_rate", "lift_flat_success_rate", "collision_rate"):
+    for key in ("success_rate", "dropped_rate", "collision_rate"):
         assert all(0.0 <= r[key] <= 1.0 for r in rows["other"])
     strip = lambda rs: [{k: v for k, v in r.items() if k != "wall_s"} for r in rs]
     assert strip(rows["dwl_ppo"]) == strip(rows["other"])  # same policy, same scenes
@@ -473,9 +414,9 @@ def test_target_bias_offsets_the_observed_target_xy_by_one_error_per_episode():
         return policy
 
     u = uniforms(64)
-    perturb.evaluate(recording("nominal"), cfg, perturb.NOMINAL, u, seed=3, lift=None)
+    perturb.evaluate(recording("nominal"), cfg, perturb.NOMINAL, u, seed=3)
     perturb.evaluate(recording("bias"), cfg, perturb.Perturbation("target_bias", 0.005), u,
-                     seed=3, lift=None)
+                     seed=3)
     steps = min(len(seen["nominal"]), len(seen["bias"]), 5)
     diff = np.stack(seen["bias"][:steps]) - np.stack(seen["nominal"][:steps])  # (T, N, D)
     box = (cmdp.WORKSPACE_HIGH - cmdp.WORKSPACE_LOW)[:2]

@@ -35,16 +35,7 @@ backend with fixed reset uniforms:
 Magnitude IDENTITY[kind] (0, or a scale of 1) leaves the task untouched: evaluate() is then
 bit for bit evaluation.evaluate_native.
 
-Success is reported as the task's own (evaluation.summarize) and as lift-and-hold: from the
-state at each first-episode success, a scripted phase raises the TCP by LiftConfig.height over
-raise_steps control steps along a vertical line (joint targets from damped least-squares IK,
-orientation held, gripper kept closed), holds for hold_steps, and passes if the target rose by
-min_rise or more and both pads still touch it. It runs on the perturbed model, without the
-policy (no noise or latency there), twice: "lift" on the model as it is, and "lift_flat" with
-the pads swapped for flat boxes of the same thickness for the lift only (flat_pads). Each
-capsule pad meets the cylinder in one contact point, so a held target pivots about the line
-between the two points and slips or falls, even from a centred scripted grasp; the flat pads
-show what the grasp pose itself would hold.
+Success is the task's own (evaluation.summarize): grasp, lift and hold.
 """
 
 from __future__ import annotations
@@ -159,18 +150,6 @@ def edit_spec(spec: mujoco.MjSpec, p: Perturbation) -> None:
         geom.size[0] += m
 
 
-def flat_pads(spec: mujoco.MjSpec) -> None:
-    """The gripper pads as boxes whose inner faces lie where the capsules' surfaces are (a
-    flat face gives a patch of contacts, a capsule on the cylinder a single point)."""
-    for name in scene.PADS:
-        g = spec.geom(name)
-        g.type = mujoco.mjtGeom.mjGEOM_BOX
-        g.fromto = np.full(6, np.nan)
-        g.size = np.array([PAD_RADIUS, PAD_RADIUS, 0.045])
-        g.pos = np.array([0.0, 0.0, 0.05])
-
-
-PAD_RADIUS = 0.01  # of the capsule pads in models/fr5.xml (fromto z 0.005 to 0.095)
 MODEL_FAMILIES = ("servo_gain", "joint_damping", "friction", "target_mass", "target_radius")
 
 
@@ -271,8 +250,7 @@ def box_distance(xy: np.ndarray, reset) -> np.ndarray:
 
 class PerturbedGraspEnv(NativeGraspEnv):
     """NativeGraspEnv on an edited model (`model`, same layout as the scene), with the target
-    reset `standoff` metres off the obstacle, keeping in grasp_states the integration state
-    (mjSTATE_INTEGRATION) of every scene at its first episode's success, for lift_and_hold."""
+    reset `standoff` metres off the obstacle."""
 
     def __init__(self, config: EnvConfig = EnvConfig(), seed: int = 0, nthread: int | None = None,
                  model: mujoco.MjModel | None = None, standoff: float = 0.0):
@@ -282,12 +260,8 @@ class PerturbedGraspEnv(NativeGraspEnv):
             self.ids = scene.scene_ids(model)
             self.batch.set_models(model)
         self.standoff = float(standoff)
-        self._final = np.zeros_like(self.batch.state)
-        self._first = np.ones(self.num_envs, bool)
-        self.grasp_states: dict[int, np.ndarray] = {}
 
     def _reset_ids(self, ids, uniforms=None) -> None:
-        self._final[ids] = self.batch.state[ids]
         super()._reset_ids(ids, uniforms)
         if self.standoff:
             i, t = self.ids, self.ids.target_qpos
@@ -296,20 +270,6 @@ class PerturbedGraspEnv(NativeGraspEnv):
             qpos[:, t:t + 2] = domain.target_standoff(qpos[:, t:t + 2], obstacle,
                                                       np.full(len(ids), self.standoff))
             self.set_state(qpos, mocap_pos=mocap, ids=ids)
-
-    def reset(self, seed=None, uniforms=None):
-        obs = super().reset(seed, uniforms)
-        self._first[:] = True
-        self.grasp_states = {}
-        return obs
-
-    def step(self, actions):
-        out = super().step(actions)
-        success = out[5]["metrics"]["success"] > 0
-        for k in np.flatnonzero(success & self._first):
-            self.grasp_states[int(k)] = self._final[k].copy()
-        self._first &= ~(out[3] | out[4])
-        return out
 
 
 def make_env(config: EnvConfig, p: Perturbation = NOMINAL, seed: int = 0,
@@ -329,97 +289,18 @@ def reset_uniforms(p: Perturbation, uniforms: np.ndarray, reset) -> np.ndarray:
     return uniforms
 
 
-# ---- lift and hold ---------------------------------------------------------------------------
-
-@dataclasses.dataclass(frozen=True)
-class LiftConfig:
-    height: float = 0.04  # m the TCP rises
-    raise_steps: int = 50  # control steps of the rise (1 s at 50 Hz)
-    hold_steps: int = 25  # control steps held at the top
-    min_rise: float = 0.02  # m the target must rise
-    damping: float = 1e-4  # of the least-squares IK
-
-
-def lift_path(model: mujoco.MjModel, qpos: np.ndarray, lift: LiftConfig = LiftConfig(),
-              nthread: int | None = None) -> np.ndarray:
-    """Arm joint angles (raise_steps, K, 6) that move each scene's TCP straight up by
-    lift.height in raise_steps equal steps, holding its orientation (damped least squares,
-    two iterations per step, kinematics only)."""
-    ids = scene.scene_ids(model)
-    k = len(qpos)
-    kin = mujoco.batch.Batch(model, k, nthread=0 if nthread is None else nthread)
-    q = kin.bind("qpos")
-    q[:] = qpos
-    xpos, xmat = kin.bind("site_xpos"), kin.bind("site_xmat")
-    kin.forward(stage=mujoco.mjtStage.mjSTAGE_POS)
-    p0 = xpos[:, ids.tcp_site].copy()
-    r0 = xmat[:, ids.tcp_site].reshape(k, 3, 3).copy()
-    body = int(model.site_bodyid[ids.tcp_site])
-    eye = lift.damping * np.eye(6)
-    path = []
-    for t in range(1, lift.raise_steps + 1):
-        goal = p0 + np.array([0.0, 0.0, lift.height * t / lift.raise_steps])
-        for _ in range(2):
-            kin.forward(stage=mujoco.mjtStage.mjSTAGE_POS)
-            p, r = xpos[:, ids.tcp_site].copy(), xmat[:, ids.tcp_site].reshape(k, 3, 3)
-            jacp, jacr = kin.jac(body, p)
-            jac = np.concatenate([jacp, jacr], axis=1)[:, :, ids.arm_dof]
-            err = np.concatenate([goal - p, 0.5 * np.cross(r, r0, axis=1).sum(axis=2)], axis=1)
-            jt = np.swapaxes(jac, 1, 2)
-            dq = np.linalg.solve(jt @ jac + eye, (jt @ err[:, :, None]))[:, :, 0]
-            q[:, ids.arm_qpos] += dq
-        path.append(q[:, ids.arm_qpos].copy())
-    return np.stack(path)
-
-
-def lift_and_hold(model: mujoco.MjModel, states: np.ndarray, n_substeps: int,
-                  lift: LiftConfig = LiftConfig(), nthread: int | None = None) -> dict:
-    """Runs the scripted lift from integration states (K, nstate) of grasped scenes. Returns
-    rise (K,) of the target's z, held (both pads touch it at the end), passed (rise >=
-    min_rise and held, and no state gone bad)."""
-    k = len(states)
-    if k == 0:
-        return {"rise": np.zeros(0), "held": np.zeros(0, bool), "passed": np.zeros(0, bool)}
-    ids = scene.scene_ids(model)
-    nthread = 0 if nthread is None else nthread
-    b = mujoco.batch.Batch(model, k, nthread=nthread)
-    b.state[:] = states
-    qpos, ctrl, sensors = b.bind("qpos"), b.bind("ctrl"), b.bind("sensordata")
-    q0, c0 = qpos[:, ids.arm_qpos].copy(), ctrl[:, ids.arm_actuators].copy()
-    z0 = qpos[:, ids.target_qpos + 2].copy()
-    path = lift_path(model, qpos.copy(), lift, nthread)
-    warnings = b.warning[:, :, 1].copy()
-    ctrl[:, ids.finger_actuators] = scene.FINGER_CLOSED
-    for t in range(lift.raise_steps + lift.hold_steps):
-        ctrl[:, ids.arm_actuators] = c0 + (path[min(t, lift.raise_steps - 1)] - q0)
-        b.step(nstep=n_substeps)
-    b.forward()  # sensors of the final state
-    held = _found(sensors, ids.sensor_pad_left) & _found(sensors, ids.sensor_pad_right)
-    rise = qpos[:, ids.target_qpos + 2] - z0
-    sound = np.all(b.warning[:, :, 1] == warnings, axis=1) & np.all(np.isfinite(qpos), axis=1)
-    return {"rise": rise, "held": held, "passed": (rise >= lift.min_rise) & held & sound}
-
-
-# ---- evaluation ------------------------------------------------------------------------------
-
 def noise_generator(seed: int, p: Perturbation) -> np.random.Generator:
     """The noise draws of (seed, family, magnitude): the same for every policy."""
     key = [seed, zlib.crc32(p.family.encode()), int(round(p.magnitude * 1e6))]
     return np.random.default_rng(np.random.SeedSequence(key))
 
 
-LIFT_VARIANTS = ("lift", "lift_flat")  # the model's capsule pads; flat_pads for the lift only
-
-
 def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.ndarray,
-             seed: int = 0, lift: LiftConfig | None = LiftConfig(),
-             nthread: int | None = None) -> dict:
+             seed: int = 0, nthread: int | None = None) -> dict:
     """One episode per row of `uniforms` (config.num_envs rows) under perturbation p: the
-    per-episode arrays of evaluation.evaluate_native, plus for each of LIFT_VARIANTS
-    <variant>_success (1 where the task succeeded and lift-and-hold passed) and <variant>_rise
-    (the target's rise, NaN where the task failed). Observation noise has std p.magnitude in the
-    observation's normalised units, drawn from noise_generator(seed, p): the same for every
-    policy. lift None skips lift-and-hold."""
+    per-episode arrays of evaluation.evaluate_native. Observation noise has std p.magnitude in
+    the observation's normalised units, drawn from noise_generator(seed, p): the same for every
+    policy."""
     from mjx_grasp.learn.acting import EVAL_METRICS, HostCollector
     from mjx_grasp.evaluate.evaluation import first_episodes
 
@@ -462,33 +343,12 @@ def evaluate(policy: Callable, config: EnvConfig, p: Perturbation, uniforms: np.
     traj = collector.collect(act_step, config.task.max_episode_steps, EVAL_METRICS,
                              until_first_episodes_end=True)
     out = first_episodes(traj)
-    if lift is not None:
-        success = (out["success"] > 0) & ~(out["nonfinite_action"] > 0)
-        scenes = np.array(sorted(k for k in env.grasp_states if success[k]), np.int64)
-        states = np.array([env.grasp_states[k] for k in scenes])
-        states = states.reshape(len(scenes), env.batch.nstate)
-        flat = perturbed_spec(p, config.model_path)
-        flat_pads(flat)
-        for name, model in zip(LIFT_VARIANTS, (env.mj_model, flat.compile())):
-            res = lift_and_hold(model, states, config.n_substeps, lift, env.batch.nthread)
-            out[f"{name}_success"] = np.zeros(n)
-            out[f"{name}_success"][scenes] = res["passed"]
-            out[f"{name}_rise"] = np.full(n, np.nan)
-            out[f"{name}_rise"][scenes] = res["rise"]
     env.close()
     return out
 
 
 def summarize(result: dict) -> dict:
-    """evaluation.summarize plus, per lift variant, <variant>_success_rate (over all episodes)
-    and mean_<variant>_rise_m (over the task's successes)."""
+    """evaluation.summarize of an evaluate() result."""
     from mjx_grasp.evaluate.evaluation import summarize as task_summary
 
-    s = task_summary(result)
-    for name in LIFT_VARIANTS:
-        if f"{name}_success" not in result:
-            continue
-        s[f"{name}_success_rate"] = float((result[f"{name}_success"] > 0).mean())
-        rise = result[f"{name}_rise"][np.isfinite(result[f"{name}_rise"])]
-        s[f"mean_{name}_rise_m"] = float(rise.mean()) if rise.size else None
-    return s
+    return task_summary(result)

@@ -122,7 +122,7 @@ def robustness_of(policy_path: Path, seed: int) -> dict:
     out = {}
     for family, magnitude in ROBUSTNESS:
         s = evaluation.summarize(perturb.evaluate(policy, cfg, perturb.Perturbation(family, magnitude),
-                                                  u, seed=seed, lift=None))
+                                                  u, seed=seed))
         out[f"{family}_{magnitude:g}"] = {"success_rate": s["success_rate"],
                                           "collision_rate": s["collision_rate"],
                                           "episodes": s["episodes"]}
