@@ -14,6 +14,7 @@ from mjx_grasp.runs import checkpoint, export
 from mjx_grasp.learn import acting
 from mjx_grasp.learn import networks as nets_lib
 from mjx_grasp.learn import offpolicy as op
+from mjx_grasp.learn import offpolicy_parts
 from mjx_grasp.evaluate.numpy_policy import NumpyPolicy
 
 
@@ -87,15 +88,15 @@ def bandit(request):
 # ---- replay buffer ------------------------------------------------------------------------
 
 def test_buffer_wraps_around_and_samples_only_filled_slots():
-    buf = op.buffer_init(5, {"x": jnp.zeros(()), "v": jnp.zeros(2)})
-    buf = op.buffer_insert(buf, {"x": jnp.arange(3.0), "v": jnp.ones((3, 2))})
+    buf = offpolicy_parts.buffer_init(5, {"x": jnp.zeros(()), "v": jnp.zeros(2)})
+    buf = offpolicy_parts.buffer_insert(buf, {"x": jnp.arange(3.0), "v": jnp.ones((3, 2))})
     assert int(buf.size) == 3 and int(buf.insert_pos) == 3
-    drawn = op.buffer_sample(buf, jax.random.PRNGKey(0), 2000)["x"]
+    drawn = offpolicy_parts.buffer_sample(buf, jax.random.PRNGKey(0), 2000)["x"]
     assert set(np.unique(np.asarray(drawn))) == {0.0, 1.0, 2.0}
-    buf = op.buffer_insert(buf, {"x": jnp.arange(3.0, 7.0), "v": jnp.ones((4, 2))})
+    buf = offpolicy_parts.buffer_insert(buf, {"x": jnp.arange(3.0, 7.0), "v": jnp.ones((4, 2))})
     assert int(buf.size) == 5 and int(buf.insert_pos) == 2
     np.testing.assert_array_equal(buf.data["x"], [5.0, 6.0, 2.0, 3.0, 4.0])
-    drawn = op.buffer_sample(buf, jax.random.PRNGKey(1), 2000)["x"]
+    drawn = offpolicy_parts.buffer_sample(buf, jax.random.PRNGKey(1), 2000)["x"]
     assert set(np.unique(np.asarray(drawn))) == {2.0, 3.0, 4.0, 5.0, 6.0}
 
 
@@ -105,22 +106,22 @@ def test_td3_target_takes_the_min_of_twin_critics_and_stops_at_termination():
     next_q = jnp.array([[1.0, 5.0, -2.0], [3.0, 2.0, -1.0]])
     reward = jnp.array([10.0, 20.0, 30.0])
     terminated = jnp.array([False, False, True])
-    y = op.critic_target(reward, terminated, next_q, gamma=0.5, reward_scale=0.1)
+    y = offpolicy_parts.critic_target(reward, terminated, next_q, gamma=0.5, reward_scale=0.1)
     np.testing.assert_allclose(y, [1.0 + 0.5 * 1.0, 2.0 + 0.5 * 2.0, 3.0], rtol=1e-6)
 
 
 def test_target_policy_smoothing_noise_is_clipped():
     a = jnp.zeros((10_000, 6))
-    smoothed = op.smoothed_target_action(a, jax.random.PRNGKey(0), policy_noise=5.0, noise_clip=0.5)
+    smoothed = offpolicy_parts.smoothed_target_action(a, jax.random.PRNGKey(0), policy_noise=5.0, noise_clip=0.5)
     assert float(jnp.max(jnp.abs(smoothed))) == pytest.approx(0.5)
-    near_edge = op.smoothed_target_action(a + 0.9, jax.random.PRNGKey(1), 5.0, 0.5)
+    near_edge = offpolicy_parts.smoothed_target_action(a + 0.9, jax.random.PRNGKey(1), 5.0, 0.5)
     assert float(jnp.max(near_edge)) <= 1.0 and float(jnp.min(near_edge)) == pytest.approx(0.4)
 
 
 def test_polyak_moves_targets_by_tau():
     target = {"w": jnp.zeros(3), "b": jnp.full(2, 4.0)}
     online = {"w": jnp.ones(3), "b": jnp.zeros(2)}
-    new = op.polyak(target, online, 0.1)
+    new = offpolicy_parts.polyak(target, online, 0.1)
     np.testing.assert_allclose(new["w"], 0.1)
     np.testing.assert_allclose(new["b"], 3.6)
 
@@ -146,12 +147,12 @@ def _td_loss(b, cfg, state, key):
     bonus = 0.0
     if cfg.algorithm == "sac":
         mean, log_std = algo.actor.apply({"params": state.params["actor"]}, t["final_obs"])
-        a_next, log_prob = op.tanh_gaussian_sample(key, mean, log_std)
+        a_next, log_prob = offpolicy_parts.tanh_gaussian_sample(key, mean, log_std)
         bonus = -jnp.exp(state.params["log_alpha"]) * log_prob
     else:
         a_next = jnp.tanh(algo.actor.apply({"params": state.target_params["actor"]}, t["final_obs"]))
     next_q = algo.q_values(state.target_params["critic"], t["final_obs"], a_next)
-    y = op.critic_target(t["reward"], t["terminated"], next_q, cfg.gamma, cfg.reward_scale, bonus)
+    y = offpolicy_parts.critic_target(t["reward"], t["terminated"], next_q, cfg.gamma, cfg.reward_scale, bonus)
     q = algo.q_values(state.params["critic"], t["obs"], t["action"])
     return float(jnp.mean((q - y[None]) ** 2))
 
