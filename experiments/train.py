@@ -135,7 +135,7 @@ def parse_args(argv=None):
                    help="final evaluation episodes (default 1000; 16 for MJX on a CPU)")
     p.add_argument("--boundary-episodes", type=int, default=None,
                    help="final evaluation on the boundary set, on the run's backend (default: as "
-                        "many as --eval-episodes; 0: none)")
+                        "many as --eval-episodes, none for MJX on a CPU; 0: none)")
     p.add_argument("--eval-every", type=int, default=None,
                    help="env steps between evaluations during training (default 320,000 on the "
                         "native backend or a GPU, 0 (none) for MJX on a CPU)")
@@ -408,7 +408,8 @@ def finish_run(out: Path, cfg, meta: dict, trainer, state, args, mjx_on_cpu: boo
         lambda policy_params, obs: trainer.policy(*policy_params, obs),
         action_projection=args.action_projection, policy_params=(params, normalizer),
         env_config=env_config_of(meta),
-        boundary_episodes=args.boundary_episodes if args.boundary_episodes is not None else n_eval)
+        boundary_episodes=(args.boundary_episodes if args.boundary_episodes is not None
+                           else 0 if mjx_on_cpu else n_eval))
     extra = {"action_projection": args.action_projection, "policy_selection": selection,
              "time_to_target": evaluation.time_to_target(rows),
              "training_violations": evaluation.training_violations(rows),
