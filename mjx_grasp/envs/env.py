@@ -70,6 +70,12 @@ def _any_found(sensordata, adr):
     return jnp.any(sensordata[adr] > 0)
 
 
+def _reset_draw(rng):
+    """(the scene's rng to carry on, the reset's key, its reset uniforms) from a scene's rng."""
+    rng, key = jax.random.split(rng)
+    return rng, key, jax.random.uniform(key, (cmdp.N_RESET_UNIFORMS,))
+
+
 class GraspEnv:
     """Batched MJX env: `reset(rng)` and `step(state, action)` over `num_envs` scenes.
 
@@ -116,8 +122,8 @@ class GraspEnv:
         """A fresh initial state as the fields to write into Data, plus info and obs; from the
         given reset uniforms (task.reset_from_uniforms) where there are any."""
         ids, cfg = self.ids, self.config
-        rng, key = jax.random.split(rng)
-        u = jax.random.uniform(key, (cmdp.N_RESET_UNIFORMS,)) if uniforms is None else uniforms
+        rng, key, drawn = _reset_draw(rng)
+        u = drawn if uniforms is None else uniforms
         if cfg.reset.edge_fraction > 0 and uniforms is None:
             v = jax.random.uniform(jax.random.fold_in(key, 1), u.shape)
             u = cmdp.edge_biased(u, v, cfg.reset.edge_fraction)
@@ -177,10 +183,7 @@ class GraspEnv:
 
     def reset_uniforms(self, rng) -> jax.Array:
         """The reset uniforms reset(rng) draws for its scenes, before any edge or corner bias."""
-        def one(key):
-            return jax.random.uniform(jax.random.split(key)[1], (cmdp.N_RESET_UNIFORMS,))
-
-        return jax.vmap(one)(jax.random.split(rng, self.config.num_envs))
+        return jax.vmap(lambda k: _reset_draw(k)[2])(jax.random.split(rng, self.config.num_envs))
 
     def reset(self, rng, uniforms=None) -> EnvState:
         """Every scene's first state; `uniforms` (num_envs, task.N_RESET_UNIFORMS) fixes where
