@@ -71,9 +71,9 @@ def choose_mode(backend: str, num_seeds: int = 1, impl: str | None = None, num_d
 def default_impl(backend: str, platform: str, mode: str, physics_randomized: bool,
                  warp_available: bool) -> str | None:
     """The MJX implementation a run gets without --impl: MuJoCo Warp for one seed on one GPU
-    where it is installed (on one H100 the main command finishes in 161 s from cold caches and
-    57 s warm, against impl jax's 295 s and 187 s: docs/benchmarks.md), else jax; None for
-    the native backend."""
+    where it is installed (on one H100 the main command finished in 161-280 s from cold caches
+    and 57-80 s warm on two machines, against impl jax's 295 s and 187 s: docs/benchmarks.md),
+    else jax; None for the native backend."""
     if backend != "mjx":
         return None
     if platform == "gpu" and mode == "single" and warp_available and not physics_randomized:
